@@ -1,0 +1,36 @@
+"""Every error kstar raises on bad user input, in one place.
+
+Each message says what is wrong and how to fix it, on one line. The command line prints
+``error: <message>`` and exits with status 2 for any :class:`KStarError`; anything else is a bug
+and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+
+class KStarError(Exception):
+    """Base class of every user-facing kstar error."""
+
+
+class UnknownRobotError(KStarError, KeyError):
+    """A robot name that is neither built in nor a description file."""
+
+    def __init__(self, name: str, known: list[str]):
+        super().__init__(
+            f"unknown robot {name!r}; known robots: {', '.join(known)} (or pass a .json/.toml robot description file)"
+        )
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+class RobotDescriptionError(KStarError, ValueError):
+    """A robot description (URDF/MJCF + arms) that cannot be turned into a bimanual robot."""
+
+
+class JointMismatchError(RobotDescriptionError):
+    """Joint names or counts that do not match what the caller or the data expects."""
+
+
+class ShapeError(KStarError, ValueError):
+    """A tensor or array whose shape does not match the interface."""

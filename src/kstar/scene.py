@@ -1,0 +1,36 @@
+"""The world frame and fixed geometry shared by the simulated benchmark and the robots.
+
+kstar's world frame is the MuJoCo world frame of the bimanual Panda scene: origin on the floor
+under the centre of the table, z up, x from the left arm's base to the right arm's base
+(``TASKS.md`` measures heights from the table top instead; add :data:`TABLE_TOP_Z`).
+
+- The table top is at ``z = TABLE_TOP_Z`` (0.8 m, robosuite's table height).
+- The two Pandas face each other across the table, their bases (``panda_link0``) 1.1 m apart on
+  the x axis: the left arm at ``x = -0.55`` facing +x, the right arm at ``x = +0.55`` facing -x,
+  both at robosuite's standard mounted height (``link0`` 0.112 m above the table top).
+- :data:`PANDA_PAIR_BOUNDS` is the workspace box used to normalise positions (RLBench2 style:
+  1.2 x 1.2 x 1.0 m starting just under the table top); it contains every keyframe of every task.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+TABLE_TOP_Z = 0.8
+PANDA_BASE_X = 0.55
+PANDA_BASE_Z = TABLE_TOP_Z + 0.112
+
+#: Start joints of each Panda (RLBench2), radians.
+PANDA_START_JOINTS = np.array([0.0, 0.1745, 0.0, -0.8727, 0.0, 1.2217, 0.7854])
+
+#: (position, quaternion wxyz) of each Panda's ``link0`` in the world frame, left then right.
+PANDA_PAIR_BASES: tuple[tuple[tuple[float, float, float], tuple[float, float, float, float]], ...] = (
+    ((-PANDA_BASE_X, 0.0, PANDA_BASE_Z), (1.0, 0.0, 0.0, 0.0)),
+    ((PANDA_BASE_X, 0.0, PANDA_BASE_Z), (0.0, 0.0, 0.0, 1.0)),
+)
+
+#: Workspace box [[xmin, ymin, zmin], [xmax, ymax, zmax]] in metres.
+PANDA_PAIR_BOUNDS = np.array([[-0.6, -0.6, TABLE_TOP_Z - 0.05], [0.6, 0.6, TABLE_TOP_Z + 0.95]])
+
+#: gym-aloha's own world frame: table centre at (0, 0.6), top at z = 0 (the arms stand on it).
+ALOHA_BOUNDS = np.array([[-0.6, 0.1, -0.05], [0.6, 1.1, 0.75]])

@@ -1,0 +1,1 @@
+"""The simulated bimanual benchmark (MuJoCo through robosuite)."""

@@ -1,0 +1,239 @@
+"""Bimanual robots: FK against MuJoCo's own kinematics, gradients, descriptions, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from kstar.exceptions import JointMismatchError, RobotDescriptionError, ShapeError, UnknownRobotError
+from kstar.robots import load_robot
+from kstar.robots.builtin import PANDA_TOOL, aloha_mjcf, panda_urdf
+from kstar.robots.transforms import rotation_angle
+
+N_CONFIGS = 1000
+
+
+def _pose(pos, mat):
+    out = np.eye(4)
+    out[:3, :3] = np.asarray(mat).reshape(3, 3)
+    out[:3, 3] = pos
+    return out
+
+
+def _mujoco_reference(model, joint_names, tool_fn, qs):
+    """World joint anchors [N, n, 3] and tool poses [N, 2, 4, 4] from MuJoCo's own FK."""
+    data = mujoco.MjData(model)
+    qadr = [model.joint(j).qposadr[0] for j in joint_names]
+    jids = [model.joint(j).id for j in joint_names]
+    anchors, tools = [], []
+    for q in qs:
+        data.qpos[:] = model.qpos0
+        data.qpos[qadr] = q
+        mujoco.mj_kinematics(model, data)
+        anchors.append(data.xanchor[jids].copy())
+        tools.append(np.stack([tool_fn(data, arm) for arm in (0, 1)]))
+    return np.stack(anchors), np.stack(tools)
+
+
+def _check_fk(robot, qs, anchors, tools, dtype):
+    fk = robot.forward_kinematics(torch.as_tensor(qs, dtype=dtype))
+    assert fk.joint_positions.dtype == dtype and fk.joint_positions.shape == (len(qs), robot.n_joints, 3)
+    assert fk.tool_poses.shape == (len(qs), 2, 4, 4)
+    joint_err = (fk.joint_positions.double() - torch.as_tensor(anchors)).norm(dim=-1).max().item()
+    ref = torch.as_tensor(tools)
+    pos_err = (fk.tool_poses[..., :3, 3].double() - ref[..., :3, 3]).norm(dim=-1).max().item()
+    rot_err = rotation_angle(fk.tool_poses[..., :3, :3].double(), ref[..., :3, :3]).max().item()
+    frame_err = (fk.joint_frames[..., :3, 3].double() - torch.as_tensor(anchors)).norm(dim=-1).max().item()
+    assert frame_err < 1e-4, f"joint frame origin error {frame_err:.2e} m"
+    assert joint_err < 1e-4, f"joint position error {joint_err:.2e} m"
+    assert pos_err < 1e-4, f"tool-tip position error {pos_err:.2e} m"
+    assert rot_err < 1e-3, f"tool-tip orientation error {rot_err:.2e} rad"
+
+
+@pytest.fixture(scope="module")
+def panda_mujoco():
+    from kstar.sim.panda_model import panda_pair_mujoco_model
+
+    return panda_pair_mujoco_model()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_panda_pair_fk_matches_robosuite_mjcf(panda_pair, panda_mujoco, dtype):
+    names = [f"robot{arm}_joint{i}" for arm in (0, 1) for i in range(1, 8)]
+    site = [panda_mujoco.site(f"gripper{arm}_grip_site").id for arm in (0, 1)]
+
+    def tool(data, arm):
+        return _pose(data.site_xpos[site[arm]], data.site_xmat[site[arm]])
+
+    qs = panda_pair.sample_joints(N_CONFIGS, np.random.default_rng(0))
+    anchors, tools = _mujoco_reference(panda_mujoco, names, tool, qs)
+    _check_fk(panda_pair, qs, anchors, tools, dtype)
+
+
+def test_panda_limits_and_tool_offset_match_mjcf(panda_pair, panda_mujoco):
+    names = [f"robot{arm}_joint{i}" for arm in (0, 1) for i in range(1, 8)]
+    ranges = np.stack([panda_mujoco.joint(n).range for n in names])
+    np.testing.assert_allclose(panda_pair.lower, ranges[:, 0], atol=1e-6)
+    np.testing.assert_allclose(panda_pair.upper, ranges[:, 1], atol=1e-6)
+    data = mujoco.MjData(panda_mujoco)
+    mujoco.mj_kinematics(panda_mujoco, data)
+    b, s = panda_mujoco.body("robot0_link7").id, panda_mujoco.site("gripper0_grip_site").id
+    measured = np.linalg.inv(_pose(data.xpos[b], data.xmat[b])) @ _pose(data.site_xpos[s], data.site_xmat[s])
+    np.testing.assert_allclose(PANDA_TOOL, measured, atol=1e-8)
+
+
+def test_aloha_fk_matches_gym_aloha_mjcf(aloha):
+    model = mujoco.MjModel.from_xml_path(str(aloha_mjcf()))
+    fingers = [
+        [model.geom(f"vx300s_{side}/10_{f}_gripper_finger").id for f in ("left", "right")] for side in ("left", "right")
+    ]
+    grip = [model.body(f"vx300s_{side}/gripper_link").id for side in ("left", "right")]
+
+    def tool(data, arm):  # centre of the finger pads, gripper_link orientation: computed in the world
+        centres = [data.geom_xpos[g] + data.geom_xmat[g].reshape(3, 3) @ model.geom_aabb[g][:3] for g in fingers[arm]]
+        return _pose(np.mean(centres, axis=0), data.xmat[grip[arm]])
+
+    qs = aloha.sample_joints(N_CONFIGS, np.random.default_rng(1))
+    anchors, tools = _mujoco_reference(model, list(aloha.joint_names), tool, qs)
+    _check_fk(aloha, qs, anchors, tools, torch.float64)
+    ranges = np.stack([model.joint(n).range for n in aloha.joint_names])
+    np.testing.assert_allclose(np.stack([aloha.lower, aloha.upper], 1), ranges, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["panda_pair", "aloha"])
+def test_fk_gradients_match_finite_differences(name, panda_pair, aloha):
+    robot = {"panda_pair": panda_pair, "aloha": aloha}[name]
+    q = torch.as_tensor(robot.sample_joints(3, np.random.default_rng(2)), dtype=torch.float64).requires_grad_()
+    weights = torch.randn(3, 2, 4, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    jweights = torch.randn(3, robot.n_joints, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+
+    def scalar(x):
+        fk = robot.forward_kinematics(x)
+        return (fk.tool_poses * weights).sum() + (fk.joint_positions * jweights).sum()
+
+    (grad,) = torch.autograd.grad(scalar(q), q)
+    assert torch.isfinite(grad).all()
+    eps = 1e-6
+    numeric = torch.zeros_like(q)
+    with torch.no_grad():
+        for i in range(q.shape[0]):
+            for j in range(q.shape[1]):
+                d = torch.zeros_like(q)
+                d[i, j] = eps
+                numeric[i, j] = (scalar(q + d) - scalar(q - d)) / (2 * eps)
+    torch.testing.assert_close(grad, numeric, atol=1e-6, rtol=1e-5)
+
+
+def test_fk_accepts_leading_dims_and_cuda_when_present(panda_pair):
+    q = torch.as_tensor(panda_pair.sample_joints(6, np.random.default_rng(3)), dtype=torch.float32)
+    flat = panda_pair.forward_kinematics(q)
+    nested = panda_pair.forward_kinematics(q.reshape(2, 3, 14))
+    torch.testing.assert_close(nested.tool_poses.reshape(6, 2, 4, 4), flat.tool_poses)
+    if torch.cuda.is_available():
+        on_gpu = panda_pair.forward_kinematics(q.cuda())
+        torch.testing.assert_close(on_gpu.tool_poses.cpu(), flat.tool_poses, atol=1e-5, rtol=1e-5)
+
+
+def test_start_pose_is_within_limits(panda_pair, aloha):
+    for robot in (panda_pair, aloha):
+        assert np.all(robot.start_joints >= robot.lower) and np.all(robot.start_joints <= robot.upper)
+
+
+def test_bad_q_shape_is_refused(panda_pair):
+    with pytest.raises(ShapeError, match=r"\[\.\.\., 14\]"):
+        panda_pair.forward_kinematics(torch.zeros(4, 12))
+
+
+def _write_description(tmp_path, **overrides):
+    arm = {
+        "file": str(panda_urdf()),
+        "root": "panda_link0",
+        "end": "panda_link7",
+        "tool": {"pos": [0, 0, 0.2035], "quat": [-0.382455858, 0, 0, 0.9239737641]},
+        "dof": 7,
+    }
+    arm.update(overrides)
+    desc = {
+        "name": "my_pandas",
+        "arms": [
+            {**arm, "name": "left", "base": {"pos": [-0.55, 0, 0.912], "quat": [1, 0, 0, 0]}},
+            {**arm, "name": "right", "base": {"pos": [0.55, 0, 0.912], "quat": [0, 0, 0, 1]}},
+        ],
+    }
+    path = tmp_path / "robot.json"
+    path.write_text(json.dumps(desc))
+    return path
+
+
+def test_user_description_reproduces_builtin(tmp_path, panda_pair):
+    robot = load_robot(_write_description(tmp_path))
+    assert robot.name == "my_pandas" and robot.joint_names == panda_pair.joint_names
+    q = torch.as_tensor(panda_pair.sample_joints(16, np.random.default_rng(4)))
+    torch.testing.assert_close(robot.forward_kinematics(q).tool_poses, panda_pair.forward_kinematics(q).tool_poses)
+
+
+def test_user_mjcf_description(tmp_path):
+    desc = {
+        "arms": [
+            {"file": str(aloha_mjcf()), "root": f"vx300s_{s}", "end": f"vx300s_{s}/gripper_link", "dof": 6}
+            for s in ("left", "right")
+        ],
+        "workspace_bounds": [[-1, -1, -1], [1, 1, 1]],
+    }
+    path = tmp_path / "viperx.toml"
+    path.write_text(
+        "\n".join(
+            ["workspace_bounds = [[-1, -1, -1], [1, 1, 1]]"]
+            + [
+                f'[[arms]]\nfile = "{a["file"]}"\nroot = "{a["root"]}"\nend = "{a["end"]}"\ndof = 6'
+                for a in desc["arms"]
+            ]
+        )
+    )
+    robot = load_robot(path)
+    assert robot.n_joints == 12 and len(robot.spatial_edges) == 10
+
+
+def test_missing_end_link_is_named(tmp_path):
+    with pytest.raises(RobotDescriptionError, match="end link 'panda_link9' is not in panda_arm_hand.urdf"):
+        load_robot(_write_description(tmp_path, end="panda_link9"))
+
+
+def test_joint_count_mismatch_is_named(tmp_path):
+    with pytest.raises(JointMismatchError, match="has 7 joints, expected 6"):
+        load_robot(_write_description(tmp_path, dof=6))
+    with pytest.raises(JointMismatchError, match="do not match the expected"):
+        load_robot(_write_description(tmp_path, dof=None, joints=["a", "b"]))
+
+
+def test_unknown_robot_lists_known_names():
+    with pytest.raises(UnknownRobotError, match="known robots: panda_pair, aloha"):
+        load_robot("ur5_pair")
+
+
+def test_cli_unknown_robot_one_line_exit_2():
+    proc = subprocess.run(
+        [sys.executable, "-m", "kstar.cli", "robot", "info", "ur5_pair"], capture_output=True, text=True
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "panda_pair, aloha" in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_cli_robot_info_json():
+    proc = subprocess.run(
+        [sys.executable, "-m", "kstar.cli", "robot", "info", "panda_pair", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    info = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(info["joints"]) == 14 and len(info["lower"]) == len(info["upper"]) == 14
+    assert (info["nodes_per_step"], info["spatial_edges"], info["history"], info["nodes"]) == (14, 12, 3, 42)
+    assert (info["temporal_edges"], info["node_dim"]) == (42, 19)
