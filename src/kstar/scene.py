@@ -20,8 +20,13 @@ TABLE_TOP_Z = 0.8
 PANDA_BASE_X = 0.55
 PANDA_BASE_Z = TABLE_TOP_Z + 0.112
 
-#: Start joints of each Panda (RLBench2), radians.
-PANDA_START_JOINTS = np.array([0.0, 0.1745, 0.0, -0.8727, 0.0, 1.2217, 0.7854])
+#: RLBench2's start joints of each Panda, radians. In this layout (bases 1.1 m apart, facing each
+#: other) they put both tool tips at the table centre, 0.8 m up, touching each other.
+RLBENCH2_START_JOINTS = np.array([0.0, 0.1745, 0.0, -0.8727, 0.0, 1.2217, 0.7854])
+
+#: kstar's start joints of each Panda: gripper open, pointing down, its tool tip 0.43 m in front of
+#: its base and 0.34 m above the table (the two tips 0.25 m apart), fingers closing along y.
+PANDA_START_JOINTS = np.array([0.0, -0.2, 0.0, -2.6, 0.0, 2.4, 0.7854])
 
 #: (position, quaternion wxyz) of each Panda's ``link0`` in the world frame, left then right.
 PANDA_PAIR_BASES: tuple[tuple[tuple[float, float, float], tuple[float, float, float, float]], ...] = (
