@@ -162,8 +162,8 @@ def _write_description(tmp_path, **overrides):
     desc = {
         "name": "my_pandas",
         "arms": [
-            {**arm, "name": "left", "base": {"pos": [-0.55, 0, 0.912], "quat": [1, 0, 0, 0]}},
-            {**arm, "name": "right", "base": {"pos": [0.55, 0, 0.912], "quat": [0, 0, 0, 1]}},
+            {**arm, "name": "left", "base": {"pos": [-0.65, 0, 0.912], "quat": [1, 0, 0, 0]}},
+            {**arm, "name": "right", "base": {"pos": [0.65, 0, 0.912], "quat": [0, 0, 0, 1]}},
         ],
     }
     path = tmp_path / "robot.json"

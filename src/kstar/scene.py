@@ -5,9 +5,12 @@ under the centre of the table, z up, x from the left arm's base to the right arm
 (``TASKS.md`` measures heights from the table top instead; add :data:`TABLE_TOP_Z`).
 
 - The table top is at ``z = TABLE_TOP_Z`` (0.8 m, robosuite's table height).
-- The two Pandas face each other across the table, their bases (``panda_link0``) 1.1 m apart on
-  the x axis: the left arm at ``x = -0.55`` facing +x, the right arm at ``x = +0.55`` facing -x,
+- The two Pandas face each other across the table, their bases (``panda_link0``) 1.3 m apart on
+  the x axis: the left arm at ``x = -0.65`` facing +x, the right arm at ``x = +0.65`` facing -x,
   both at robosuite's standard mounted height (``link0`` 0.112 m above the table top).
+  ``TASKS.md`` reads about 1.1 m off RLBench2's scene; with robosuite's Panda (a pointing-down tool
+  tip cannot come closer than about 0.3 m to its own base at table height) 1.1 m leaves no room to
+  approach the 0.30 m ball from the side, so kstar moves each base 0.1 m back.
 - :data:`PANDA_PAIR_BOUNDS` is the workspace box used to normalise positions (RLBench2 style:
   1.2 x 1.2 x 1.0 m starting just under the table top); it contains every keyframe of every task.
 """
@@ -17,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 TABLE_TOP_Z = 0.8
-PANDA_BASE_X = 0.55
+PANDA_BASE_X = 0.65
 PANDA_BASE_Z = TABLE_TOP_Z + 0.112
 
 #: RLBench2's start joints of each Panda, radians. In this layout (bases 1.1 m apart, facing each
@@ -25,7 +28,7 @@ PANDA_BASE_Z = TABLE_TOP_Z + 0.112
 RLBENCH2_START_JOINTS = np.array([0.0, 0.1745, 0.0, -0.8727, 0.0, 1.2217, 0.7854])
 
 #: kstar's start joints of each Panda: gripper open, pointing down, its tool tip 0.43 m in front of
-#: its base and 0.34 m above the table (the two tips 0.25 m apart), fingers closing along y.
+#: its base and 0.34 m above the table (the two tips 0.45 m apart), fingers closing along y.
 PANDA_START_JOINTS = np.array([0.0, -0.2, 0.0, -2.6, 0.0, 2.4, 0.7854])
 
 #: (position, quaternion wxyz) of each Panda's ``link0`` in the world frame, left then right.

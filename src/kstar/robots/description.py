@@ -6,10 +6,10 @@
   "workspace_bounds": [[-0.6, -0.6, 0.75], [0.6, 0.6, 1.75]],
   "arms": [
     {"name": "left", "file": "panda.urdf", "root": "panda_link0", "end": "panda_link7",
-     "base": {"pos": [-0.55, 0, 0.912], "quat": [1, 0, 0, 0]},
+     "base": {"pos": [-0.65, 0, 0.912], "quat": [1, 0, 0, 0]},
      "tool": {"pos": [0, 0, 0.2035], "quat": [1, 0, 0, 0]}, "dof": 7},
     {"name": "right", "file": "panda.urdf", "root": "panda_link0", "end": "panda_link7",
-     "base": {"pos": [0.55, 0, 0.912], "quat": [0, 0, 0, 1]}, "dof": 7}
+     "base": {"pos": [0.65, 0, 0.912], "quat": [0, 0, 0, 1]}, "dof": 7}
   ]
 }
 ```

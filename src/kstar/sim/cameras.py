@@ -1,0 +1,134 @@
+"""The six RLBench2 cameras: RGB, depth in metres, intrinsics, extrinsics and world point clouds.
+
+Names as in RLBench2: ``front``, ``overhead``, ``over_shoulder_left``, ``over_shoulder_right`` (fixed
+in the scene) and ``wrist_left``, ``wrist_right`` (robosuite's ``eye_in_hand`` camera of each Panda).
+
+Conventions (one place for every consumer):
+- ``rgb``: ``[H, W, 3]`` uint8; ``depth``: ``[H, W]`` float32 metres along the optical axis.
+- ``intrinsics``: 3x3 pinhole ``K`` (pixels; square pixels, principal point at the centre).
+- ``extrinsics``: 4x4 camera-to-world in the OpenCV convention (x right, y down, z forward), so a
+  pixel ``(u, v)`` at depth ``d`` is ``extrinsics @ [d * K^-1 [u, v, 1], 1]`` in the world.
+- ``points``: ``[H, W, 3]`` float32 world coordinates of every pixel (from the three above).
+
+Rendering is offscreen (``MUJOCO_GL=egl``), one :class:`mujoco.Renderer` per image size, created
+only when a frame is asked for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from kstar import scene
+
+CAMERA_NAMES = ("front", "overhead", "over_shoulder_left", "over_shoulder_right", "wrist_left", "wrist_right")
+
+#: MuJoCo names of the wrist cameras (robosuite's Panda model carries them).
+WRIST_CAMERAS = {"wrist_left": "robot0_eye_in_hand", "wrist_right": "robot1_eye_in_hand"}
+
+_T = scene.TABLE_TOP_Z
+#: Fixed cameras: (position, look-at point, vertical field of view in degrees).
+FIXED_CAMERAS = {
+    "front": ((0.0, -1.35, _T + 0.75), (0.0, 0.0, _T + 0.05), 50.0),
+    "overhead": ((0.0, -0.25, _T + 1.45), (0.0, 0.0, _T), 55.0),
+    "over_shoulder_left": ((-0.85, -0.45, _T + 0.8), (0.1, 0.05, _T), 55.0),
+    "over_shoulder_right": ((0.85, -0.45, _T + 0.8), (-0.1, 0.05, _T), 55.0),
+}
+
+
+def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``wxyz`` quaternion of a MuJoCo camera at ``pos`` looking at ``target`` (camera -z forward, +y up)."""
+    forward = np.asarray(target, float) - np.asarray(pos, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    cam_up = np.cross(right, forward)
+    mat = np.stack([right, cam_up, -forward], axis=1)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, mat.flatten())
+    return quat
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    rgb: np.ndarray  # [H, W, 3] uint8
+    depth: np.ndarray  # [H, W] float32, metres
+    intrinsics: np.ndarray  # [3, 3]
+    extrinsics: np.ndarray  # [4, 4] camera-to-world, OpenCV axes
+
+    @property
+    def points(self) -> np.ndarray:
+        return depth_to_points(self.depth, self.intrinsics, self.extrinsics)
+
+
+def intrinsics_from_fovy(fovy_deg: float, height: int, width: int) -> np.ndarray:
+    f = 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2)
+    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def camera_extrinsics(model: mujoco.MjModel, data: mujoco.MjData, cam_id: int) -> np.ndarray:
+    """Camera-to-world 4x4 in OpenCV axes (MuJoCo cameras look along their -z with +y up)."""
+    out = np.eye(4)
+    out[:3, :3] = data.cam_xmat[cam_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+    out[:3, 3] = data.cam_xpos[cam_id]
+    return out
+
+
+def depth_to_points(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> np.ndarray:
+    """World coordinates ``[..., H, W, 3]`` of every pixel of a depth image."""
+    h, w = depth.shape[-2:]
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    pix = np.stack([u, v, np.ones_like(u)], axis=-1).astype(np.float64)
+    rays = pix @ np.linalg.inv(intrinsics).T  # [H, W, 3], z = 1
+    cam = rays * depth[..., None]
+    world = cam @ extrinsics[:3, :3].T + extrinsics[:3, 3]
+    return world.astype(np.float32)
+
+
+class CameraRig:
+    """Renders named cameras of a MuJoCo model at a given square resolution."""
+
+    def __init__(self, model: mujoco.MjModel, size: int = 128):
+        self.model = model
+        self.size = size
+        self._renderer: mujoco.Renderer | None = None
+        self._ids = {}
+        for name in CAMERA_NAMES:
+            mj_name = WRIST_CAMERAS.get(name, name)
+            cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, mj_name)
+            if cam_id < 0:
+                raise KeyError(f"camera {mj_name!r} is not in the model")
+            self._ids[name] = cam_id
+
+    def _ensure(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.size)
+            self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.size)
+            self._renderer = mujoco.Renderer(self.model, self.size, self.size)
+        return self._renderer
+
+    def render(self, data: mujoco.MjData, names=CAMERA_NAMES) -> dict[str, CameraFrame]:
+        renderer = self._ensure()
+        frames = {}
+        for name in names:
+            cam_id = self._ids[name]
+            renderer.update_scene(data, camera=cam_id)
+            renderer.disable_depth_rendering()
+            rgb = renderer.render().copy()
+            renderer.enable_depth_rendering()
+            depth = renderer.render().astype(np.float32).copy()
+            renderer.disable_depth_rendering()
+            frames[name] = CameraFrame(
+                rgb=rgb,
+                depth=depth,
+                intrinsics=intrinsics_from_fovy(float(self.model.cam_fovy[cam_id]), self.size, self.size),
+                extrinsics=camera_extrinsics(self.model, data, cam_id),
+            )
+        return frames
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,258 @@
+"""The pose executor: the one way experts and policies move the robots (RLBench2 semantics).
+
+A decision is, per arm, a target tool-tip pose (position + ``wxyz`` quaternion) and a gripper
+command (open or closed). :meth:`PoseExecutor.execute` validates both targets and plans each arm's
+joint-space path: first along the straight tool path (IK of poses every 2 cm, each warm-started
+from the last, like RLBench's linear paths); when that fails, or when a joint seed is given (a
+policy's predicted joints), one IK solve within joint limits seeded by the joint guess, then the
+current joints, then the start pose, then a few deterministic random restarts, and a straight
+joint-space move. Both arms then move together with the simulator's joint controller
+(minimum-jerk timing, at most ``max_joint_speed`` rad/s), settle, and the grippers whose command
+changed are actuated. An arm whose target the IK cannot reach stays where it is and is
+reported as an IK failure. The report also counts arm-arm contacts and the smallest joint-limit
+margin along the path. Execution stops as soon as the task succeeds.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kstar import scene
+from kstar.exceptions import KStarError
+from kstar.robots.transforms import quat_to_matrix
+from kstar.sim.env import BimanualTaskEnv, StepInfo
+from kstar.sim.ik import ArmIK, rotation_error
+
+
+class InvalidTarget(KStarError, ValueError):
+    """A target pose that must not reach the simulator (NaN, infinite, non-unit quaternion)."""
+
+
+@dataclass(frozen=True)
+class ArmCommand:
+    """Target of one arm: tool-tip position ``[3]`` (m, world), orientation ``[4]`` (wxyz), gripper."""
+
+    pos: np.ndarray
+    quat: np.ndarray
+    gripper_open: bool
+
+    @staticmethod
+    def from_vector(v: np.ndarray) -> ArmCommand:
+        """From ``[x, y, z, qw, qx, qy, qz, open]``."""
+        v = np.asarray(v, dtype=float)
+        return ArmCommand(pos=v[:3], quat=v[3:7], gripper_open=bool(v[7] > 0.5))
+
+
+@dataclass
+class ArmReport:
+    ik_failed: bool
+    ik_pos_error: float
+    ik_rot_error: float
+    pos_error: float = float("nan")  # after the motion
+    rot_error: float = float("nan")
+
+    @property
+    def reached(self) -> bool:
+        return self.pos_error <= 0.01 and self.rot_error <= 0.05
+
+
+@dataclass
+class ExecutionReport:
+    arms: list[ArmReport]
+    steps: int = 0
+    contact_steps: int = 0
+    min_joint_margin: float = float("inf")
+    success: bool = False
+    contacts: list[tuple[str, str]] = field(default_factory=list)
+
+    @property
+    def arm_contact(self) -> bool:
+        return self.contact_steps > 0
+
+    @property
+    def ik_failures(self) -> int:
+        return sum(a.ik_failed for a in self.arms)
+
+
+def validate_command(cmd: ArmCommand, arm: int) -> None:
+    pos, quat = np.asarray(cmd.pos, float), np.asarray(cmd.quat, float)
+    if pos.shape != (3,) or quat.shape != (4,):
+        raise InvalidTarget(
+            f"arm {arm}: target needs a position [3] and a quaternion [4], got {pos.shape}, {quat.shape}"
+        )
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
+        raise InvalidTarget(f"arm {arm}: target pose has NaN or infinite values; refusing to send it to the simulator")
+    if abs(np.linalg.norm(quat) - 1.0) > 1e-3:
+        raise InvalidTarget(
+            f"arm {arm}: target quaternion has norm {np.linalg.norm(quat):.4f}, not 1; normalise it (wxyz) first"
+        )
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
+    """Spherical interpolation of ``wxyz`` quaternions (shortest way)."""
+    q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
+    dot = float(q0 @ q1)
+    if dot < 0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        out = q0 + s * (q1 - q0)
+        return out / np.linalg.norm(out)
+    theta = np.arccos(dot)
+    return (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
+
+
+def _along(path: np.ndarray, s: float) -> np.ndarray:
+    """Point at fraction ``s`` of a piecewise-linear joint path ``[K+1, 7]`` (equal segments)."""
+    x = s * (len(path) - 1)
+    i = min(int(x), len(path) - 2)
+    return path[i] + (x - i) * (path[i + 1] - path[i])
+
+
+def smoothstep(s: np.ndarray) -> np.ndarray:
+    """Minimum-jerk time scaling on [0, 1]."""
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+class PoseExecutor:
+    """Executes bimanual pose decisions on a :class:`BimanualTaskEnv`."""
+
+    def __init__(
+        self,
+        env: BimanualTaskEnv,
+        max_joint_speed: float = 1.0,
+        min_steps: int = 5,
+        settle_steps: int = 5,
+        gripper_steps: int = 10,
+        cartesian_step: float = 0.02,
+        stop_on_success: bool = True,
+    ):
+        self.env = env
+        self.max_joint_speed = max_joint_speed
+        self.min_steps = min_steps
+        self.settle_steps = settle_steps
+        self.gripper_steps = gripper_steps
+        self.cartesian_step = cartesian_step
+        self.stop_on_success = stop_on_success
+        m = env.mj_model
+        self.lower, self.upper = env.joint_lower, env.joint_upper
+        self.iks = [
+            ArmIK(
+                m,
+                env.arm_qpos[a],
+                env.arm_qvel[a],
+                env.grip_sites[a],
+                self.lower[7 * a : 7 * a + 7],
+                self.upper[7 * a : 7 * a + 7],
+            )
+            for a in range(2)
+        ]
+        self.on_step: Callable[[StepInfo], None] | None = None  # e.g. a demonstration recorder
+
+    def _seeds(self, arm: int, current: np.ndarray, joint_seed: np.ndarray | None, target: np.ndarray):
+        seeds = [] if joint_seed is None else [np.asarray(joint_seed, float)[7 * arm : 7 * arm + 7]]
+        seeds += [current, scene.PANDA_START_JOINTS]
+        rng = np.random.default_rng(zlib.crc32(np.round(np.asarray(target, float), 4).tobytes()))
+        seeds += [rng.uniform(self.lower[7 * arm : 7 * arm + 7], self.upper[7 * arm : 7 * arm + 7]) for _ in range(4)]
+        return seeds
+
+    def _step(self, q: np.ndarray, grip: np.ndarray, report: ExecutionReport) -> bool:
+        info = self.env.step_joints(q, grip)
+        report.steps += 1
+        actual = self.env.joint_positions()
+        report.min_joint_margin = min(
+            report.min_joint_margin, float(np.min(np.minimum(actual - self.lower, self.upper - actual)))
+        )
+        if info.arm_contact:
+            report.contact_steps += 1
+            report.contacts.extend(c for c in info.contacts if c not in report.contacts)
+        if self.on_step is not None:
+            self.on_step(info)
+        report.success = info.success
+        return info.success
+
+    def _cartesian_path(self, arm: int, qpos: np.ndarray, q0: np.ndarray, cmd: ArmCommand) -> list[np.ndarray] | None:
+        """Joint waypoints along the straight tool path (position lerp, rotation slerp), or None."""
+        start = self.env.tool_poses()[arm]
+        p0, p1 = start[:3], np.asarray(cmd.pos, float)
+        r0, r1 = quat_to_matrix(start[3:]), quat_to_matrix(cmd.quat)
+        angle = float(np.linalg.norm(rotation_error(r1, r0)))
+        k = int(max(1, np.ceil(np.linalg.norm(p1 - p0) / self.cartesian_step), np.ceil(angle / 0.1)))
+        path, q = [q0], q0
+        for i in range(1, k + 1):
+            s = i / k
+            quat = slerp(start[3:], np.asarray(cmd.quat, float), s)
+            res = self.iks[arm].solve(qpos, p0 + s * (p1 - p0), quat_to_matrix(quat), [q], iterations=60)
+            if not res.success or np.max(np.abs(res.q - q)) > 0.5:  # unreachable or a flip: give up
+                return None
+            path.append(res.q)
+            q = res.q
+        return path
+
+    def execute(self, commands: Sequence[ArmCommand], joint_seed: np.ndarray | None = None) -> ExecutionReport:
+        """Move both arms to their targets, then actuate changed grippers (see the module docstring)."""
+        if len(commands) != 2:
+            raise InvalidTarget(f"a bimanual decision has 2 arm commands, got {len(commands)}")
+        for arm, cmd in enumerate(commands):
+            validate_command(cmd, arm)
+        env = self.env
+        q0 = env.joint_positions()
+        qpos = env.mj_data.qpos.copy()
+        report = ExecutionReport(arms=[])
+        paths: list[np.ndarray] = []
+        for arm, cmd in enumerate(commands):
+            cur = q0[7 * arm : 7 * arm + 7]
+            path = None if joint_seed is not None else self._cartesian_path(arm, qpos, cur, cmd)
+            if path is not None:
+                res_err = self.iks[arm]._pose_error(path[-1], np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat))
+                report.arms.append(
+                    ArmReport(False, float(np.linalg.norm(res_err[0])), float(np.linalg.norm(res_err[1])))
+                )
+            else:
+                res = self.iks[arm].solve(
+                    qpos,
+                    np.asarray(cmd.pos, float),
+                    quat_to_matrix(cmd.quat),
+                    self._seeds(arm, cur, joint_seed, cmd.pos),
+                )
+                path = [cur, res.q] if res.success else [cur, cur]
+                report.arms.append(ArmReport(not res.success, res.pos_error, res.rot_error))
+            paths.append(np.asarray(path))
+        q1 = np.concatenate([p[-1] for p in paths])
+        grip_now = env.gripper_cmd_open.copy()
+        travel = max(float(np.abs(np.diff(p, axis=0)).sum(axis=0).max()) for p in paths)
+        n = max(self.min_steps, int(np.ceil(travel / self.max_joint_speed * env.control_freq)))
+        for s in smoothstep(np.arange(1, n + 1) / n):
+            q = np.concatenate([_along(p, s) for p in paths])
+            if self._step(q, grip_now, report) and self.stop_on_success:
+                return self._finish(report, commands)
+        for _ in range(self.settle_steps):
+            if self._step(q1, grip_now, report) and self.stop_on_success:
+                return self._finish(report, commands)
+        grip_new = np.array([c.gripper_open for c in commands])
+        if np.any(grip_new != grip_now):
+            for _ in range(self.gripper_steps):
+                if self._step(q1, grip_new, report) and self.stop_on_success:
+                    break
+        return self._finish(report, commands)
+
+    def _finish(self, report: ExecutionReport, commands: Sequence[ArmCommand]) -> ExecutionReport:
+        poses = self.env.tool_poses()
+        for arm, cmd in enumerate(commands):
+            report.arms[arm].pos_error = float(np.linalg.norm(poses[arm, :3] - cmd.pos))
+            report.arms[arm].rot_error = float(
+                np.linalg.norm(rotation_error(quat_to_matrix(cmd.quat), quat_to_matrix(poses[arm, 3:])))
+            )
+        return report
+
+    def hold(self, steps: int) -> ExecutionReport:
+        """Keep the current joint targets for ``steps`` control steps (e.g. to let a task settle)."""
+        report = ExecutionReport(arms=[])
+        q, grip = self.env.q_target.copy(), self.env.gripper_cmd_open.copy()
+        for _ in range(steps):
+            if self._step(q, grip, report):
+                break
+        return report
