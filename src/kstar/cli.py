@@ -9,6 +9,8 @@ import json
 import sys
 from collections.abc import Sequence
 
+import numpy as np
+
 from kstar.exceptions import KStarError
 
 
@@ -36,6 +38,64 @@ def _robot_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _expert(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from kstar.sim.expert import run_expert_episode
+    from kstar.sim.tasks import make_env, task_class
+
+    task_class(args.task)  # unknown task: one line, before building anything
+    if args.episodes < 1:
+        raise KStarError(f"--episodes must be at least 1, got {args.episodes}")
+    env = make_env(args.task, seed=args.seed)
+    recorder = None
+    if args.video:
+        from kstar.sim.video import VideoRecorder
+
+        recorder = VideoRecorder(env)
+    results = []
+    bar = tqdm(
+        range(args.seed, args.seed + args.episodes),
+        desc=f"expert {args.task}",
+        unit="ep",
+        disable=args.quiet,
+        file=sys.stderr,
+    )
+    for i, seed in enumerate(bar):
+        hook = recorder.capture if recorder is not None and i < args.video_episodes else None
+        results.append(run_expert_episode(env, seed, on_step=hook))
+        bar.set_postfix(success=f"{np.mean([r.success for r in results]):.0%}")
+    env.close()
+    summary = {
+        "task": args.task,
+        "episodes": len(results),
+        "seed": args.seed,
+        "success_rate": float(np.mean([r.success for r in results])),
+        "seconds_per_episode": float(np.mean([r.wall_seconds for r in results])),
+        "sim_seconds_per_episode": float(np.mean([r.sim_seconds for r in results])),
+        "decisions_per_episode": float(np.mean([r.decisions for r in results])),
+        "ik_failures": int(sum(r.ik_failures for r in results)),
+        "arm_contacts": int(sum(r.arm_contact_decisions for r in results)),
+        "failures": [{"seed": r.seed, "reason": r.reason} for r in results if not r.success],
+    }
+    if recorder is not None:
+        summary["video"] = str(recorder.save(args.video))
+    if args.json:
+        summary["per_episode"] = [r.to_dict() for r in results]
+        print(json.dumps(summary))
+    else:
+        print(
+            f"{args.task}: {summary['success_rate']:.0%} success over {len(results)} episodes "
+            f"(seeds {args.seed}..{args.seed + args.episodes - 1}), {summary['seconds_per_episode']:.2f} s per episode, "
+            f"{summary['ik_failures']} IK failures, {summary['arm_contacts']} decisions with arm-arm contact"
+        )
+        for f in summary["failures"]:
+            print(f"  seed {f['seed']}: {f['reason']}")
+        if recorder is not None:
+            print(f"video: {summary['video']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -57,6 +117,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=_robot_info)
+
+    expert = sub.add_parser(
+        "expert",
+        help="run a task's scripted expert",
+        description="Run a task's scripted expert on seeds S..S+N-1 and report its success rate.",
+    )
+    expert.add_argument("--task", required=True, help="push_box, lift_ball, handover_item_easy, ...")
+    expert.add_argument("--episodes", type=int, default=10, help="number of episodes (default 10)")
+    expert.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    expert.add_argument("--video", metavar="PATH", help="write an MP4 of the first episode(s) here")
+    expert.add_argument("--video-episodes", type=int, default=1, help="episodes in the video (default 1)")
+    expert.add_argument("--json", action="store_true", help="print one JSON object")
+    expert.add_argument("--quiet", action="store_true", help="no progress bar")
+    expert.set_defaults(func=_expert)
     return parser
 
 

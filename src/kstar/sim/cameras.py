@@ -31,10 +31,10 @@ WRIST_CAMERAS = {"wrist_left": "robot0_eye_in_hand", "wrist_right": "robot1_eye_
 _T = scene.TABLE_TOP_Z
 #: Fixed cameras: (position, look-at point, vertical field of view in degrees).
 FIXED_CAMERAS = {
-    "front": ((0.0, -1.35, _T + 0.75), (0.0, 0.0, _T + 0.05), 50.0),
-    "overhead": ((0.0, -0.25, _T + 1.45), (0.0, 0.0, _T), 55.0),
-    "over_shoulder_left": ((-0.85, -0.45, _T + 0.8), (0.1, 0.05, _T), 55.0),
-    "over_shoulder_right": ((0.85, -0.45, _T + 0.8), (-0.1, 0.05, _T), 55.0),
+    "front": ((0.0, -1.5, _T + 0.8), (0.0, 0.0, _T + 0.1), 60.0),
+    "overhead": ((0.0, -0.3, _T + 1.6), (0.0, 0.0, _T), 60.0),
+    "over_shoulder_left": ((-0.9, -0.5, _T + 0.75), (0.05, 0.05, _T), 60.0),
+    "over_shoulder_right": ((0.9, -0.5, _T + 0.75), (-0.05, 0.05, _T), 60.0),
 }
 
 
@@ -107,6 +107,8 @@ class CameraRig:
             self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.size)
             self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.size)
             self._renderer = mujoco.Renderer(self.model, self.size, self.size)
+            self._option = mujoco.MjvOption()
+            self._option.geomgroup[0] = 0  # robosuite's collision geoms; visual geoms are group 1
         return self._renderer
 
     def render(self, data: mujoco.MjData, names=CAMERA_NAMES) -> dict[str, CameraFrame]:
@@ -114,7 +116,7 @@ class CameraRig:
         frames = {}
         for name in names:
             cam_id = self._ids[name]
-            renderer.update_scene(data, camera=cam_id)
+            renderer.update_scene(data, camera=cam_id, scene_option=self._option)
             renderer.disable_depth_rendering()
             rgb = renderer.render().copy()
             renderer.enable_depth_rendering()

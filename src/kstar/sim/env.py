@@ -159,12 +159,6 @@ class BimanualTaskEnv(ManipulationEnv):
             if np.abs(link0 - pos).max() > 1e-6:
                 raise RuntimeError(f"robot{i}_link0 is at {link0}, the scene says {pos}; robosuite's mount changed")
         self.object_bodies = {n: m.body(self._object_body(n)).id for n in self.object_names}
-        self._fixed_camera_check()
-
-    def _fixed_camera_check(self):
-        for r in self.robots:
-            if "robot%d_eye_in_hand" % r.idn not in r.robot_model.cameras:
-                raise RuntimeError("robosuite's Panda lost its eye_in_hand camera")
 
     def _reset_internal(self):
         super()._reset_internal()

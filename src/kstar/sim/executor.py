@@ -126,6 +126,7 @@ class PoseExecutor:
         max_joint_speed: float = 1.0,
         min_steps: int = 5,
         settle_steps: int = 5,
+        max_settle_steps: int = 30,
         gripper_steps: int = 10,
         cartesian_step: float = 0.02,
         stop_on_success: bool = True,
@@ -134,6 +135,7 @@ class PoseExecutor:
         self.max_joint_speed = max_joint_speed
         self.min_steps = min_steps
         self.settle_steps = settle_steps
+        self.max_settle_steps = max_settle_steps
         self.gripper_steps = gripper_steps
         self.cartesian_step = cartesian_step
         self.stop_on_success = stop_on_success
@@ -158,6 +160,10 @@ class PoseExecutor:
         rng = np.random.default_rng(zlib.crc32(np.round(np.asarray(target, float), 4).tobytes()))
         seeds += [rng.uniform(self.lower[7 * arm : 7 * arm + 7], self.upper[7 * arm : 7 * arm + 7]) for _ in range(4)]
         return seeds
+
+    def _settled(self, q1: np.ndarray) -> bool:
+        """The arms are nearly at rest (at the target, or held against a contact)."""
+        return bool(np.max(np.abs(self.env.joint_velocities())) < 0.05)
 
     def _step(self, q: np.ndarray, grip: np.ndarray, report: ExecutionReport) -> bool:
         info = self.env.step_joints(q, grip)
@@ -229,9 +235,11 @@ class PoseExecutor:
             q = np.concatenate([_along(p, s) for p in paths])
             if self._step(q, grip_now, report) and self.stop_on_success:
                 return self._finish(report, commands)
-        for _ in range(self.settle_steps):
+        for i in range(self.max_settle_steps):
             if self._step(q1, grip_now, report) and self.stop_on_success:
                 return self._finish(report, commands)
+            if i + 1 >= self.settle_steps and self._settled(q1):
+                break
         grip_new = np.array([c.gripper_open for c in commands])
         if np.any(grip_new != grip_now):
             for _ in range(self.gripper_steps):

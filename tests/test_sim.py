@@ -1,0 +1,177 @@
+"""The simulated benchmark: tasks, success checks, experts, the pose executor, cameras, bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from kstar import scene
+from kstar.sim.env import SimulationUnstable
+from kstar.sim.executor import ArmCommand, InvalidTarget, PoseExecutor
+from kstar.sim.expert import run_expert_episode
+from kstar.sim.tasks import UnknownTaskError, make_env, task_class
+
+TASKS = ("push_box", "lift_ball", "handover_item_easy")
+
+
+@pytest.fixture(scope="module")
+def envs():
+    built = {t: make_env(t, seed=0) for t in TASKS}
+    yield built
+    for env in built.values():
+        env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_succeeds(envs, task):
+    env = envs[task]
+    for seed in (100000, 100001):
+        result = run_expert_episode(env, seed)
+        assert result.success, f"{task} seed {seed}: {result.reason}"
+        assert result.ik_failures == 0 and result.decisions >= 3
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_doing_nothing_fails(envs, task):
+    env = envs[task]
+    env.reset(7)
+    PoseExecutor(env).hold(40)
+    assert not env.succeeded and not env.success()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_variation_comes_from_the_seed_only(envs, task):
+    env = envs[task]
+    a = env.reset(11)["object_state"]
+    env.reset(12)
+    b = env.reset(11)["object_state"]
+    c = env.reset(12)["object_state"]
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-3
+
+
+def _put(env, name, pos, quat=(1, 0, 0, 0)):
+    obj = {"ball": "ball", "box": "box", "item": "item"}[name]
+    env.set_free_pose(getattr(env, obj), pos, quat)
+    mujoco.mj_forward(env.mj_model, env.mj_data)
+
+
+def test_lift_ball_success_and_near_miss(envs):
+    env = envs["lift_ball"]
+    env.reset(3)
+    _put(env, "ball", env.rest_pos + [0, 0, 0.06])
+    assert env.success()
+    _put(env, "ball", env.rest_pos + [0, 0, 0.04])
+    assert not env.success()
+
+
+def test_push_box_success_and_near_miss(envs):
+    env = envs["push_box"]
+    env.reset(3)
+    center = env.target + np.array([0, 0, 0.064])
+    _put(env, "box", center + env.frame.vector((0.03, -0.03, 0)))
+    assert env.success()
+    _put(env, "box", center + env.frame.vector((0.0, -0.06, 0)))
+    assert not env.success()
+
+
+def test_handover_success_needs_right_grip_and_left_release(envs):
+    env = envs["handover_item_easy"]
+    env.reset(5)
+    executor = PoseExecutor(env, stop_on_success=False)
+    checks = []
+    for commands in env.expert():
+        executor.execute(commands)
+        checks.append(env.success())
+    # after the right arm closes the left still holds (near miss); after the left opens: success
+    assert checks[4] is False and checks[5] is True and checks[6] is True
+    _put(env, "item", [0.0, -0.3, scene.TABLE_TOP_Z + 0.3])  # in the air, in no gripper
+    assert not env.success()
+
+
+def test_unknown_task_one_line():
+    with pytest.raises(UnknownTaskError, match="known tasks: push_box"):
+        task_class("stack_blocks")
+    proc = subprocess.run(
+        [sys.executable, "-m", "kstar.cli", "expert", "--task", "stack_blocks"], capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "push_box" in proc.stderr
+
+
+def test_bad_targets_are_refused_before_the_simulator(envs):
+    env = envs["lift_ball"]
+    env.reset(0)
+    executor = PoseExecutor(env)
+    before = env.sim_state()
+    good = ArmCommand(np.array([-0.2, 0, 1.1]), np.array([0, 1.0, 0, 0]), True)
+    with pytest.raises(InvalidTarget, match="NaN"):
+        executor.execute([ArmCommand(np.array([np.nan, 0, 1]), np.array([0, 1.0, 0, 0]), True), good])
+    with pytest.raises(InvalidTarget, match="norm"):
+        executor.execute([good, ArmCommand(np.array([0.2, 0, 1.1]), np.array([0, 2.0, 0, 0]), True)])
+    np.testing.assert_array_equal(env.sim_state(), before)
+
+
+def test_unreachable_target_leaves_that_arm_still(envs):
+    env = envs["lift_ball"]
+    env.reset(0)
+    q0 = env.joint_positions()
+    executor = PoseExecutor(env)
+    far = ArmCommand(np.array([-0.65, 0.0, 3.0]), np.array([0, 1.0, 0, 0]), True)
+    near = ArmCommand(env.tool_poses()[1, :3] + [0, 0.05, 0], env.tool_poses()[1, 3:], True)
+    report = executor.execute([far, near])
+    assert report.arms[0].ik_failed and not report.arms[1].ik_failed
+    assert np.abs(env.joint_positions()[:7] - q0[:7]).max() < 0.02
+    assert report.arms[1].pos_error < 0.01
+    assert 0 < report.min_joint_margin < 3
+
+
+def test_arm_contacts_are_counted(envs):
+    env = envs["lift_ball"]
+    env.reset(0)
+    env.set_free_pose(env.ball, [0, 0.5, scene.TABLE_TOP_Z + 0.15])  # out of the way
+    mujoco.mj_forward(env.mj_model, env.mj_data)
+    down = np.array([0, 1.0, 0, 0])
+    meet = [ArmCommand(np.array([-0.02, -0.2, 1.05]), down, True), ArmCommand(np.array([0.02, -0.2, 1.05]), down, True)]
+    report = PoseExecutor(env).execute(meet)
+    assert report.arm_contact and report.contacts
+
+
+def test_instability_ends_the_episode_with_a_reason(envs):
+    env = envs["lift_ball"]
+
+    def blow_up(_commands, _report):
+        env.mj_data.qvel[:] = 1e12  # an exploding state, as a bad contact would produce
+
+    result = run_expert_episode(env, 0, on_decision=blow_up)
+    assert not result.success and ("MuJoCo warning" in result.reason or "NaN" in result.reason)
+    assert run_expert_episode(env, 1).success  # and the process goes on
+    with pytest.raises(SimulationUnstable):
+        env.reset(0)
+        env.mj_data.qpos[0] = np.nan
+        env.step_joints(env.joint_positions(), np.array([True, True]))
+
+
+def test_cameras_and_point_cloud_on_the_table(envs):
+    env = envs["lift_ball"]
+    env.reset(0)
+    frames = env.render(size=64)
+    assert set(frames) == {
+        "front",
+        "overhead",
+        "over_shoulder_left",
+        "over_shoulder_right",
+        "wrist_left",
+        "wrist_right",
+    }
+    for f in frames.values():
+        assert f.rgb.shape == (64, 64, 3) and f.rgb.dtype == np.uint8
+        assert f.depth.shape == (64, 64) and np.isfinite(f.depth).all() and f.depth.min() > 0
+        np.testing.assert_allclose(f.extrinsics[:3, :3] @ f.extrinsics[:3, :3].T, np.eye(3), atol=1e-6)
+    pts = frames["overhead"].points.reshape(-1, 3)
+    table = pts[(np.abs(pts[:, 0]) < 0.3) & (pts[:, 1] > -0.7) & (pts[:, 1] < -0.3)]
+    assert len(table) > 50
+    assert np.mean(np.abs(table[:, 2] - scene.TABLE_TOP_Z) < 0.01) > 0.95
