@@ -185,8 +185,10 @@ class BimanualTaskEnv(ManipulationEnv):
 
     def set_free_pose(self, obj, pos, quat=(1.0, 0.0, 0.0, 0.0)) -> None:
         """Put a robosuite object with a free joint at ``pos`` / ``quat`` (wxyz), at rest."""
-        self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([np.asarray(pos, float), np.asarray(quat, float)]))
-        self.sim.data.set_joint_qvel(obj.joints[0], np.zeros(6))
+        m = self.mj_model
+        free = next(j for j in obj.joints if m.jnt_type[m.joint(j).id] == mujoco.mjtJoint.mjJNT_FREE)
+        self.sim.data.set_joint_qpos(free, np.concatenate([np.asarray(pos, float), np.asarray(quat, float)]))
+        self.sim.data.set_joint_qvel(free, np.zeros(6))
 
     def _place_objects(self, rng: np.random.Generator) -> None:
         """Sample the variation (only from ``rng``) and put the objects there."""

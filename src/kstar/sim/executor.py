@@ -7,7 +7,8 @@ from the last, like RLBench's linear paths); when that fails, or when a joint se
 policy's predicted joints), one IK solve within joint limits seeded by the joint guess, then the
 current joints, then the start pose, then a few deterministic random restarts, and a straight
 joint-space move. Both arms then move together with the simulator's joint controller
-(minimum-jerk timing, at most ``max_joint_speed`` rad/s), settle, and the grippers whose command
+(minimum-jerk timing, on average at most ``max_joint_speed`` rad/s per joint and
+``max_tool_speed`` m/s per tool tip), settle, and the grippers whose command
 changed are actuated. An arm whose target the IK cannot reach stays where it is and is
 reported as an IK failure. The report also counts arm-arm contacts and the smallest joint-limit
 margin along the path. Execution stops as soon as the task succeeds.
@@ -129,6 +130,7 @@ class PoseExecutor:
         max_settle_steps: int = 30,
         gripper_steps: int = 10,
         cartesian_step: float = 0.02,
+        max_tool_speed: float = 0.25,
         stop_on_success: bool = True,
     ):
         self.env = env
@@ -138,6 +140,7 @@ class PoseExecutor:
         self.max_settle_steps = max_settle_steps
         self.gripper_steps = gripper_steps
         self.cartesian_step = cartesian_step
+        self.max_tool_speed = max_tool_speed
         self.stop_on_success = stop_on_success
         m = env.mj_model
         self.lower, self.upper = env.joint_lower, env.joint_upper
@@ -230,7 +233,9 @@ class PoseExecutor:
         q1 = np.concatenate([p[-1] for p in paths])
         grip_now = env.gripper_cmd_open.copy()
         travel = max(float(np.abs(np.diff(p, axis=0)).sum(axis=0).max()) for p in paths)
-        n = max(self.min_steps, int(np.ceil(travel / self.max_joint_speed * env.control_freq)))
+        reach = max(float(np.linalg.norm(np.asarray(c.pos) - env.tool_poses()[a, :3])) for a, c in enumerate(commands))
+        seconds = max(travel / self.max_joint_speed, reach / self.max_tool_speed)
+        n = max(self.min_steps, int(np.ceil(seconds * env.control_freq)))
         for s in smoothstep(np.arange(1, n + 1) / n):
             q = np.concatenate([_along(p, s) for p in paths])
             if self._step(q, grip_now, report) and self.stop_on_success:

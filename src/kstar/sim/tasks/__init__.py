@@ -16,9 +16,11 @@ class UnknownTaskError(KStarError, KeyError):
 def _registry() -> dict:
     from kstar.sim.tasks.handover_item_easy import HandoverItemEasy
     from kstar.sim.tasks.lift_ball import LiftBall
+    from kstar.sim.tasks.pick_laptop import PickLaptop
     from kstar.sim.tasks.push_box import PushBox
+    from kstar.sim.tasks.sweep_dustpan import SweepDustpan
 
-    return {cls.task_name: cls for cls in (PushBox, LiftBall, HandoverItemEasy)}
+    return {cls.task_name: cls for cls in (PushBox, LiftBall, HandoverItemEasy, PickLaptop, SweepDustpan)}
 
 
 TASK_NAMES = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
