@@ -86,7 +86,8 @@ def _expert(args: argparse.Namespace) -> int:
     else:
         print(
             f"{args.task}: {summary['success_rate']:.0%} success over {len(results)} episodes "
-            f"(seeds {args.seed}..{args.seed + args.episodes - 1}), {summary['seconds_per_episode']:.2f} s per episode, "
+            f"(seeds {args.seed}..{args.seed + args.episodes - 1}), "
+            f"{summary['seconds_per_episode']:.2f} s per episode, "
             f"{summary['ik_failures']} IK failures, {summary['arm_contacts']} decisions with arm-arm contact"
         )
         for f in summary["failures"]:

@@ -34,3 +34,11 @@ class JointMismatchError(RobotDescriptionError):
 
 class ShapeError(KStarError, ValueError):
     """A tensor or array whose shape does not match the interface."""
+
+
+class DatasetError(KStarError, ValueError):
+    """An episode store that is missing, foreign, truncated, newer, or of another task or robot."""
+
+
+class CheckpointError(KStarError, ValueError):
+    """A training run or checkpoint that is missing, corrupt, or for another task or robot."""

@@ -20,6 +20,7 @@ import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from kstar import scene
@@ -185,15 +186,16 @@ class PoseExecutor:
 
     def _cartesian_path(self, arm: int, qpos: np.ndarray, q0: np.ndarray, cmd: ArmCommand) -> list[np.ndarray] | None:
         """Joint waypoints along the straight tool path (position lerp, rotation slerp), or None."""
-        start = self.env.tool_poses()[arm]
-        p0, p1 = start[:3], np.asarray(cmd.pos, float)
-        r0, r1 = quat_to_matrix(start[3:]), quat_to_matrix(cmd.quat)
+        p0, r0 = self.iks[arm].site_pose(qpos, q0)  # from the commanded joints (keeps a squeeze)
+        p1, r1 = np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat)
+        q_start = np.zeros(4)
+        mujoco.mju_mat2Quat(q_start, r0.reshape(9))
         angle = float(np.linalg.norm(rotation_error(r1, r0)))
         k = int(max(1, np.ceil(np.linalg.norm(p1 - p0) / self.cartesian_step), np.ceil(angle / 0.1)))
         path, q = [q0], q0
         for i in range(1, k + 1):
             s = i / k
-            quat = slerp(start[3:], np.asarray(cmd.quat, float), s)
+            quat = slerp(q_start, np.asarray(cmd.quat, float), s)
             res = self.iks[arm].solve(qpos, p0 + s * (p1 - p0), quat_to_matrix(quat), [q], iterations=60)
             if not res.success or np.max(np.abs(res.q - q)) > 0.5:  # unreachable or a flip: give up
                 return None
@@ -208,7 +210,7 @@ class PoseExecutor:
         for arm, cmd in enumerate(commands):
             validate_command(cmd, arm)
         env = self.env
-        q0 = env.joint_positions()
+        q0 = env.q_target.copy()  # plan from the commanded joints: an arm held against a contact stays so
         qpos = env.mj_data.qpos.copy()
         report = ExecutionReport(arms=[])
         paths: list[np.ndarray] = []
@@ -233,7 +235,10 @@ class PoseExecutor:
         q1 = np.concatenate([p[-1] for p in paths])
         grip_now = env.gripper_cmd_open.copy()
         travel = max(float(np.abs(np.diff(p, axis=0)).sum(axis=0).max()) for p in paths)
-        reach = max(float(np.linalg.norm(np.asarray(c.pos) - env.tool_poses()[a, :3])) for a, c in enumerate(commands))
+        reach = max(
+            float(np.linalg.norm(np.asarray(c.pos) - self.iks[a].site_pose(qpos, q0[7 * a : 7 * a + 7])[0]))
+            for a, c in enumerate(commands)
+        )
         seconds = max(travel / self.max_joint_speed, reach / self.max_tool_speed)
         n = max(self.min_steps, int(np.ceil(seconds * env.control_freq)))
         for s in smoothstep(np.arange(1, n + 1) / n):

@@ -42,10 +42,13 @@ def run_expert_episode(
     stop_on_success: bool = True,
     on_step: Callable[[StepInfo], None] | None = None,
     on_decision: Callable[[list, ExecutionReport], None] | None = None,
+    on_reset: Callable[[], None] | None = None,
 ) -> EpisodeResult:
     """Reset ``env`` to ``seed`` and run the task's expert; never raises on a physics blow-up."""
     start = time.perf_counter()
     env.reset(seed)
+    if on_reset is not None:
+        on_reset()
     executor = PoseExecutor(env, stop_on_success=stop_on_success)
     executor.on_step = on_step
     decisions = ik_failures = contact_decisions = contact_steps = 0

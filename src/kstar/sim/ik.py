@@ -53,6 +53,13 @@ class ArmIK:
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
 
+    def site_pose(self, qpos: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool-tip position and rotation matrix at arm joints ``q`` (the rest of the state from ``qpos``)."""
+        self.data.qpos[:] = qpos
+        self.data.qpos[self.qpos_idx] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.site_xpos[self.site].copy(), self.data.site_xmat[self.site].reshape(3, 3).copy()
+
     def _pose_error(self, q, pos, mat):
         d = self.data
         d.qpos[self.qpos_idx] = q

@@ -51,7 +51,8 @@ DOWN_RIGHT = tool_quat((0, 0, -1), (0, -1, 0))
 _BROOM = f"""<body name="object">
   <geom name="head" type="box" size="{HEAD[0]} {HEAD[1]} {HEAD[2]}" mass="0.06" rgba="0.7 0.5 0.2 1"
         friction="0.3 0.005 0.0001" group="0"/>
-  <geom name="handle" type="box" pos="0 0 {HEAD[2] + HANDLE_HALF[2]}" size="{HANDLE_HALF[0]} {HANDLE_HALF[1]} {HANDLE_HALF[2]}"
+  <geom name="handle" type="box" pos="0 0 {HEAD[2] + HANDLE_HALF[2]}"
+        size="{HANDLE_HALF[0]} {HANDLE_HALF[1]} {HANDLE_HALF[2]}"
         mass="0.04" rgba="0.45 0.3 0.15 1" friction="1.2 0.005 0.0001" group="0"/>
 </body>"""
 

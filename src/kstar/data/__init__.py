@@ -1,0 +1,1 @@
+"""Demonstrations: keyframe discovery, the zarr episode store, collection, the training dataset."""

@@ -1,0 +1,243 @@
+"""Collecting demonstrations: run the scripted expert on seeds upward, keep the successes, store them.
+
+Each episode records every control step (joints, velocities, grippers, tool-tip poses as the
+simulator measures them, object state, the full simulator state), finds its keyframes
+(:func:`~kstar.data.keyframes.keyframe_discovery`), and then renders the cameras at every keyframe and
+every ``frame_stride``-th step by restoring the stored simulator states (not during the motion).
+
+Seeds are tried in order from ``seed``; a seed's episode depends on that seed only, so W worker
+processes store exactly what one process stores. ``resume`` continues a store after a kill: episodes
+without their ``complete`` mark are removed and collection goes on from the seed after the last
+stored one, so there is no duplicate and no gap.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from kstar.data.keyframes import keyframe_discovery
+from kstar.data.store import STEP_ARRAYS, Episode, EpisodeStore
+from kstar.exceptions import DatasetError, KStarError
+from kstar.sim.cameras import CAMERA_NAMES
+from kstar.sim.env import BimanualTaskEnv
+from kstar.sim.expert import EpisodeResult, run_expert_episode
+
+ROBOT = "panda_pair"
+
+
+class EpisodeRecorder:
+    """Captures the per-step arrays of an episode (call :meth:`capture` after every control step)."""
+
+    def __init__(self, env: BimanualTaskEnv):
+        self.env = env
+        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in STEP_ARRAYS}
+
+    def reset(self) -> None:
+        self.rows = {k: [] for k in STEP_ARRAYS}
+        self.capture()
+
+    def capture(self, _info=None) -> None:
+        env = self.env
+        state = env.lowdim_state()
+        self.rows["joint_positions"].append(state["joint_positions"].astype(np.float32))
+        self.rows["joint_velocities"].append(state["joint_velocities"].astype(np.float32))
+        self.rows["gripper_opening"].append(state["gripper_opening"].astype(np.float32))
+        self.rows["gripper_open"].append(state["gripper_open"].astype(bool))
+        self.rows["gripper_command"].append(env.gripper_cmd_open.astype(bool))
+        self.rows["tool_poses"].append(state["tool_poses"].astype(np.float32))
+        self.rows["object_state"].append(state["object_state"].astype(np.float32))
+        self.rows["sim_state"].append(env.sim_state())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.stack(v) for k, v in self.rows.items()}
+
+
+def render_frames(env: BimanualTaskEnv, sim_states: np.ndarray, steps: Sequence[int], cameras, size: int):
+    """Camera arrays at ``steps``, rendered by restoring the stored simulator states."""
+    out = {c: {"rgb": [], "depth": [], "extrinsics": [], "intrinsics": None} for c in cameras}
+    for i in steps:
+        env.set_sim_state(sim_states[i])
+        frames = env.render(cameras, size=size)
+        for c in cameras:
+            out[c]["rgb"].append(frames[c].rgb)
+            out[c]["depth"].append(frames[c].depth.astype(np.float16))
+            out[c]["extrinsics"].append(frames[c].extrinsics.astype(np.float32))
+            out[c]["intrinsics"] = frames[c].intrinsics
+    return {c: {k: (np.stack(v) if k != "intrinsics" else v) for k, v in d.items()} for c, d in out.items()}
+
+
+def record_demo(
+    env: BimanualTaskEnv, seed: int, cameras=CAMERA_NAMES, image_size: int = 128, frame_stride: int = 10
+) -> tuple[Episode | None, EpisodeResult]:
+    """Run the expert on ``seed``; the recorded episode when it succeeded, else None."""
+    recorder = EpisodeRecorder(env)
+    result = run_expert_episode(env, seed, stop_on_success=False, on_step=recorder.capture, on_reset=recorder.reset)
+    if not result.success:
+        return None, result
+    steps = recorder.arrays()
+    keyframes = np.asarray(keyframe_discovery(steps["joint_velocities"], steps["gripper_open"]), dtype=np.int64)
+    frame_steps = np.array(
+        sorted(set(keyframes.tolist()) | set(range(0, len(keyframes) and steps["sim_state"].shape[0], frame_stride)))
+    )
+    cams = render_frames(env, steps["sim_state"], frame_steps, cameras, image_size) if cameras else {}
+    episode = Episode(
+        seed=seed,
+        task=env.task_name,
+        robot=ROBOT,
+        instruction=env.instruction,
+        steps=steps,
+        keyframes=keyframes,
+        frame_steps=frame_steps,
+        cameras=cams,
+        info=result.to_dict(),
+    )
+    return episode, result
+
+
+# ---------------------------------------------------------------------------- worker processes
+_worker_env: BimanualTaskEnv | None = None  # one environment per worker process
+_worker_args: tuple = ()
+
+
+def _init_worker(task: str, image_size: int, cameras, frame_stride: int) -> None:
+    global _worker_env, _worker_args
+    from kstar.sim.tasks import make_env
+
+    _worker_env = make_env(task, image_size=image_size)
+    _worker_args = (tuple(cameras), image_size, frame_stride)
+
+
+def _record_in_worker(seed: int):
+    assert _worker_env is not None
+    cameras, size, stride = _worker_args
+    return record_demo(_worker_env, seed, cameras, size, stride)
+
+
+@dataclass
+class CollectReport:
+    task: str
+    out: str
+    demos: int
+    new_demos: int
+    failures: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+    workers: int = 1
+    seeds: list[int] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "task": self.task,
+            "out": self.out,
+            "demos": self.demos,
+            "new_demos": self.new_demos,
+            "failures": len(self.failures),
+            "failed_seeds": [f["seed"] for f in self.failures],
+            "seconds": self.seconds,
+            "workers": self.workers,
+            "demos_per_minute": 60.0 * self.new_demos / self.seconds if self.seconds > 0 else 0.0,
+            "demos_per_minute_per_core": 60.0 * self.new_demos / self.seconds / self.workers
+            if self.seconds > 0
+            else 0.0,
+        }
+
+
+def collect(
+    task: str,
+    demos: int,
+    out: str | Path,
+    seed: int = 0,
+    image_size: int = 128,
+    cameras: Sequence[str] = CAMERA_NAMES,
+    frame_stride: int = 10,
+    workers: int = 1,
+    resume: bool = False,
+    on_progress: Callable[[int, int], None] | None = None,
+    max_attempts_factor: int = 3,
+) -> CollectReport:
+    """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
+    from kstar.sim.tasks import task_class
+
+    task_class(task)
+    unknown = [c for c in cameras if c not in CAMERA_NAMES]
+    if unknown:
+        raise KStarError(f"unknown camera(s) {', '.join(unknown)}; cameras are {', '.join(CAMERA_NAMES)}")
+    if demos < 1 or workers < 1 or frame_stride < 1 or image_size < 8:
+        raise KStarError("--demos, --workers and the frame stride must be positive and --image-size at least 8")
+    out = Path(out)
+    if resume and out.exists() and (out / "zarr.json").exists():
+        store = EpisodeStore.open(out, mode="a")
+        expected = {
+            "task": task,
+            "robot": ROBOT,
+            "cameras": list(cameras),
+            "image_size": image_size,
+            "frame_stride": frame_stride,
+        }
+        for key, value in expected.items():
+            if store.meta.get(key) != value:
+                raise DatasetError(
+                    f"{out} was collected with {key}={store.meta.get(key)!r}, not {value!r}; "
+                    "resume with the same settings or choose another --out"
+                )
+        store.discard_incomplete()
+        seeds = store.seeds()
+        next_seed = max(seeds) + 1 if seeds else seed
+    else:
+        store = EpisodeStore.create(out, task, ROBOT, cameras, image_size, frame_stride)
+        next_seed = seed
+    have = len(store)
+    report = CollectReport(task=task, out=str(out), demos=have, new_demos=0, workers=workers)
+    log_path = out / "collect_log.jsonl"
+    start = time.perf_counter()
+    attempts_left = max_attempts_factor * max(demos - have, 1) + 10
+
+    def handle(episode: Episode | None, result: EpisodeResult) -> None:
+        with log_path.open("a") as log:
+            log.write(json.dumps({"seed": result.seed, "success": result.success, "reason": result.reason}) + "\n")
+        if episode is None:
+            report.failures.append({"seed": result.seed, "reason": result.reason})
+            return
+        store.write(episode)
+        report.demos += 1
+        report.new_demos += 1
+        report.seeds.append(result.seed)
+        if on_progress is not None:
+            on_progress(report.demos, demos)
+
+    if workers == 1:
+        from kstar.sim.tasks import make_env
+
+        env = make_env(task, image_size=image_size)
+        s = next_seed
+        while report.demos < demos and attempts_left > 0:
+            handle(*record_demo(env, s, tuple(cameras), image_size, frame_stride))
+            s += 1
+            attempts_left -= 1
+        env.close()
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(
+            workers, initializer=_init_worker, initargs=(task, image_size, tuple(cameras), frame_stride)
+        ) as pool:
+            s = next_seed
+            pending = []
+            while report.demos < demos and attempts_left > 0:
+                while len(pending) < 2 * workers:
+                    pending.append(pool.apply_async(_record_in_worker, (s,)))
+                    s += 1
+                handle(*pending.pop(0).get())  # in seed order: the same episodes as one process
+                attempts_left -= 1
+            pool.terminate()
+    report.seconds = time.perf_counter() - start
+    if report.demos < demos:
+        raise KStarError(
+            f"{task}: only {report.demos} of {demos} demos after {len(report.failures)} expert failures; see {log_path}"
+        )
+    return report

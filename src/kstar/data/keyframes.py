@@ -1,0 +1,48 @@
+"""PerAct2's bimanual keyframe discovery (``TASKS.md``; PerAct's ``keypoint_discovery`` for two arms).
+
+For each frame i > 0: the arms are *stopped* at i when every joint velocity of both arms is within
+``stopping_delta`` (0.1 rad/s) of zero, each arm's binary gripper state is the same at i-2, i-1, i
+and i+1, i is not one of the last two frames, and the stop buffer has run out (it is set to 4 at
+each stop and counts down by one per frame, so two stops are at least 5 frames apart). Frame i is a
+keyframe if either arm's gripper state changed since i-1, or i is the last frame, or the arms are
+stopped. If the last two keyframes are adjacent, the second-to-last is dropped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def keyframe_discovery(
+    joint_velocities: np.ndarray,
+    gripper_open: np.ndarray,
+    arm_dof: Sequence[int] = (7, 7),
+    stopping_delta: float = 0.1,
+) -> list[int]:
+    """Keyframe indices of a bimanual demo: velocities ``[T, n]``, binary grippers ``[T, 2]``."""
+    vel = np.asarray(joint_velocities, dtype=float)
+    grip = np.asarray(gripper_open, dtype=bool)
+    steps = len(vel)
+    if grip.shape != (steps, 2) or vel.ndim != 2 or vel.shape[1] != sum(arm_dof):
+        raise ValueError(
+            f"expected velocities [T, {sum(arm_dof)}] and gripper states [T, 2], got {vel.shape}, {grip.shape}"
+        )
+    bounds = np.cumsum([0, *arm_dof])
+    keyframes: list[int] = []
+    buffer = 0
+    for i in range(steps):
+        stopped = buffer <= 0 and i < steps - 2 and i >= 2
+        if stopped:
+            for arm in range(2):
+                same = grip[i - 2, arm] == grip[i - 1, arm] == grip[i, arm] == grip[i + 1, arm]
+                still = np.all(np.abs(vel[i, bounds[arm] : bounds[arm + 1]]) <= stopping_delta)
+                stopped = stopped and bool(same and still)
+        buffer = 4 if stopped else buffer - 1
+        changed = i > 0 and bool(np.any(grip[i] != grip[i - 1]))
+        if i > 0 and (changed or i == steps - 1 or stopped):
+            keyframes.append(i)
+    if len(keyframes) > 1 and keyframes[-1] - 1 == keyframes[-2]:
+        keyframes.pop(-2)
+    return keyframes
