@@ -10,8 +10,8 @@ Conventions (one place for every consumer):
   pixel ``(u, v)`` at depth ``d`` is ``extrinsics @ [d * K^-1 [u, v, 1], 1]`` in the world.
 - ``points``: ``[H, W, 3]`` float32 world coordinates of every pixel (from the three above).
 
-Rendering is offscreen (``MUJOCO_GL=egl``), one :class:`mujoco.Renderer` per image size, created
-only when a frame is asked for.
+Rendering is offscreen (``MUJOCO_GL=egl``), one OpenGL context per image size, created only when a
+frame is asked for.
 """
 
 from __future__ import annotations
@@ -88,12 +88,16 @@ def depth_to_points(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.nd
 
 
 class CameraRig:
-    """Renders named cameras of a MuJoCo model at a given square resolution."""
+    """Renders named cameras of a MuJoCo model at a square resolution, RGB and depth in one pass.
+
+    Uses MuJoCo's low-level renderer (one OpenGL context per rig, ``mjr_readPixels`` for colour and
+    depth together); shadows and reflections are off, which halves the cost of software rendering.
+    """
 
     def __init__(self, model: mujoco.MjModel, size: int = 128):
         self.model = model
         self.size = size
-        self._renderer: mujoco.Renderer | None = None
+        self._ctx = None
         self._ids = {}
         for name in CAMERA_NAMES:
             mj_name = WRIST_CAMERAS.get(name, name)
@@ -102,35 +106,54 @@ class CameraRig:
                 raise KeyError(f"camera {mj_name!r} is not in the model")
             self._ids[name] = cam_id
 
-    def _ensure(self) -> mujoco.Renderer:
-        if self._renderer is None:
-            self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.size)
-            self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.size)
-            self._renderer = mujoco.Renderer(self.model, self.size, self.size)
-            self._option = mujoco.MjvOption()
-            self._option.geomgroup[0] = 0  # robosuite's collision geoms; visual geoms are group 1
-        return self._renderer
+    def _ensure(self) -> None:
+        if self._ctx is not None:
+            return
+        m = self.model
+        m.vis.global_.offwidth = max(m.vis.global_.offwidth, self.size)
+        m.vis.global_.offheight = max(m.vis.global_.offheight, self.size)
+        self._gl = mujoco.GLContext(self.size, self.size)
+        self._gl.make_current()
+        self._scene = mujoco.MjvScene(m, maxgeom=10000)
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        self._ctx = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[0] = 0  # robosuite's collision geoms; visual geoms are group 1
+        self._perturb = mujoco.MjvPerturb()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._viewport = mujoco.MjrRect(0, 0, self.size, self.size)
+        extent = m.stat.extent
+        self._near, self._far = m.vis.map.znear * extent, m.vis.map.zfar * extent
 
     def render(self, data: mujoco.MjData, names=CAMERA_NAMES) -> dict[str, CameraFrame]:
-        renderer = self._ensure()
+        self._ensure()
+        self._gl.make_current()
         frames = {}
+        rgb = np.empty((self.size, self.size, 3), dtype=np.uint8)
+        zbuf = np.empty((self.size, self.size), dtype=np.float32)
         for name in names:
             cam_id = self._ids[name]
-            renderer.update_scene(data, camera=cam_id, scene_option=self._option)
-            renderer.disable_depth_rendering()
-            rgb = renderer.render().copy()
-            renderer.enable_depth_rendering()
-            depth = renderer.render().astype(np.float32).copy()
-            renderer.disable_depth_rendering()
+            self._camera.fixedcamid = cam_id
+            mujoco.mjv_updateScene(
+                self.model, data, self._option, self._perturb, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+            )
+            mujoco.mjr_render(self._viewport, self._scene, self._ctx)
+            mujoco.mjr_readPixels(rgb, zbuf, self._viewport, self._ctx)
+            near, far = self._near, self._far
+            depth = near / (1.0 - zbuf * (1.0 - near / far))  # OpenGL z-buffer -> metres
             frames[name] = CameraFrame(
-                rgb=rgb,
-                depth=depth,
+                rgb=np.flipud(rgb).copy(),
+                depth=np.flipud(depth).astype(np.float32),
                 intrinsics=intrinsics_from_fovy(float(self.model.cam_fovy[cam_id]), self.size, self.size),
                 extrinsics=camera_extrinsics(self.model, data, cam_id),
             )
         return frames
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        if self._ctx is not None:
+            self._ctx.free()
+            self._gl.free()
+            self._ctx = None

@@ -163,6 +163,14 @@ class BimanualTaskEnv(ManipulationEnv):
     def _reset_internal(self):
         super()._reset_internal()
         self.mj_data.qvel[:] = 0
+        m = self.mj_model
+        for idx in self.finger_qpos:  # start fully open (robosuite starts the Panda gripper half-open)
+            for adr in idx:
+                j = int(np.nonzero(m.jnt_qposadr == adr)[0][0])
+                lo, hi = m.jnt_range[j]
+                self.mj_data.qpos[adr] = hi if abs(hi) > abs(lo) else lo
+        for robot in self.robots:  # and commanded open (robosuite's PandaGripper starts its command at 0)
+            robot.gripper["right"].current_action = np.array([1.0, -1.0])
         self._place_objects(self._variation_rng)
         mujoco.mj_forward(self.mj_model, self.mj_data)
         self.succeeded = False

@@ -7,8 +7,8 @@ from the last, like RLBench's linear paths); when that fails, or when a joint se
 policy's predicted joints), one IK solve within joint limits seeded by the joint guess, then the
 current joints, then the start pose, then a few deterministic random restarts, and a straight
 joint-space move. Both arms then move together with the simulator's joint controller
-(minimum-jerk timing, on average at most ``max_joint_speed`` rad/s per joint and
-``max_tool_speed`` m/s per tool tip), settle, and the grippers whose command
+(trapezoidal timing, on average at most ``max_joint_speed`` rad/s per joint and
+``max_tool_speed`` m/s and at most ``max_tool_acceleration`` m/s^2 per tool tip), settle, and the grippers whose command
 changed are actuated. An arm whose target the IK cannot reach stays where it is and is
 reported as an IK failure. The report also counts arm-arm contacts and the smallest joint-limit
 margin along the path. Execution stops as soon as the task succeeds.
@@ -114,9 +114,22 @@ def _along(path: np.ndarray, s: float) -> np.ndarray:
     return path[i] + (x - i) * (path[i + 1] - path[i])
 
 
-def smoothstep(s: np.ndarray) -> np.ndarray:
-    """Minimum-jerk time scaling on [0, 1]."""
-    return 10 * s**3 - 15 * s**4 + 6 * s**5
+RAMP = 0.1  # fraction of a motion spent accelerating (and decelerating)
+
+
+def trapezoid(u: np.ndarray, ramp: float = RAMP) -> np.ndarray:
+    """Trapezoidal time scaling on [0, 1]: constant acceleration for the first and last ``ramp``.
+
+    Unlike a minimum-jerk profile it leaves rest within a control step or two, so PerAct2's keyframe
+    heuristic (which calls an arm stopped below 0.1 rad/s) sees a motion only where it ends.
+    """
+    u = np.asarray(u, dtype=float)
+    v = 1.0 / (1.0 - ramp)
+    return np.where(
+        u < ramp,
+        v * u**2 / (2 * ramp),
+        np.where(u <= 1 - ramp, v * ramp / 2 + v * (u - ramp), 1 - v * (1 - u) ** 2 / (2 * ramp)),
+    )
 
 
 class PoseExecutor:
@@ -127,11 +140,12 @@ class PoseExecutor:
         env: BimanualTaskEnv,
         max_joint_speed: float = 1.0,
         min_steps: int = 5,
-        settle_steps: int = 5,
+        settle_steps: int = 2,
         max_settle_steps: int = 30,
-        gripper_steps: int = 10,
+        gripper_steps: int = 12,
         cartesian_step: float = 0.02,
         max_tool_speed: float = 0.25,
+        max_tool_acceleration: float = 0.75,
         stop_on_success: bool = True,
     ):
         self.env = env
@@ -142,6 +156,7 @@ class PoseExecutor:
         self.gripper_steps = gripper_steps
         self.cartesian_step = cartesian_step
         self.max_tool_speed = max_tool_speed
+        self.max_tool_acceleration = max_tool_acceleration
         self.stop_on_success = stop_on_success
         m = env.mj_model
         self.lower, self.upper = env.joint_lower, env.joint_upper
@@ -167,7 +182,7 @@ class PoseExecutor:
 
     def _settled(self, q1: np.ndarray) -> bool:
         """The arms are nearly at rest (at the target, or held against a contact)."""
-        return bool(np.max(np.abs(self.env.joint_velocities())) < 0.05)
+        return bool(np.max(np.abs(self.env.joint_velocities())) < 0.1)
 
     def _step(self, q: np.ndarray, grip: np.ndarray, report: ExecutionReport) -> bool:
         info = self.env.step_joints(q, grip)
@@ -239,9 +254,14 @@ class PoseExecutor:
             float(np.linalg.norm(np.asarray(c.pos) - self.iks[a].site_pose(qpos, q0[7 * a : 7 * a + 7])[0]))
             for a, c in enumerate(commands)
         )
-        seconds = max(travel / self.max_joint_speed, reach / self.max_tool_speed)
+        ramp = RAMP
+        seconds = max(
+            travel / self.max_joint_speed,
+            reach / self.max_tool_speed,
+            np.sqrt(reach / (ramp * (1 - ramp) * self.max_tool_acceleration)),  # peak tool acceleration
+        )
         n = max(self.min_steps, int(np.ceil(seconds * env.control_freq)))
-        for s in smoothstep(np.arange(1, n + 1) / n):
+        for s in trapezoid(np.arange(1, n + 1) / n):
             q = np.concatenate([_along(p, s) for p in paths])
             if self._step(q, grip_now, report) and self.stop_on_success:
                 return self._finish(report, commands)

@@ -12,7 +12,8 @@ the pan; the right arm takes the top of the pan's handle and holds it.
 
 Success: all five particles inside the pan's region (0.29 x 0.15 m in plan, below 0.05 m).
 
-Deviations from RLBench2: the broom is lighter (0.1 kg, RLBench2 about 0.45) so the fingertip grip on
+Deviations from RLBench2: the handle's top 6 cm carry a 3 cm square grip sleeve (the Panda
+gripper's position servo squeezes a 1.1 cm handle with only a few newtons); the broom is lighter (0.1 kg, RLBench2 about 0.45) so the fingertip grip on
 the handle's top does not turn under the sweep; the pan's floor is the table itself (no lip to climb)
 and it is 0.29 m wide so the 0.26 m head fits between its side walls; the sweep runs along y (the
 left arm's lateral direction), where the left arm can reach the whole 0.45 m stroke.
@@ -33,6 +34,7 @@ from kstar.sim.xml_object import xml_object
 T = scene.TABLE_TOP_Z
 HEAD = np.array([0.13, 0.01875, 0.01875])  # half sizes
 HANDLE_HALF = np.array([0.0055, 0.0055, 0.30])
+GRIP_HALF = np.array([0.015, 0.015, 0.03])  # a 3 cm sleeve on the handle's top, where the hand takes it
 BROOM_AT = np.array([-0.20, -0.40])  # head centre, on the table
 PATCH_X = (-0.295, -0.105)  # 0.19 m across the head
 PATCH_Y = (-0.17, 0.10)  # 0.27 m along the sweep
@@ -43,7 +45,7 @@ PAN_HANDLE_HEIGHT = 0.20
 SWEEP_START_Y = PATCH_Y[0] - 0.02 - HEAD[1]
 SWEEP_END_Y = PAN_Y[1] - HEAD[1] - 0.03
 N_DIRT = 5
-SWEEP_CLEARANCE = 0.0  # head bottom above the table while sweeping
+SWEEP_CLEARANCE = 0.002  # head bottom above the table while sweeping
 DIRT_HALF = 0.005
 DOWN_LEFT = tool_quat((0, 0, -1), (0, 1, 0))
 DOWN_RIGHT = tool_quat((0, 0, -1), (0, -1, 0))
@@ -54,6 +56,9 @@ _BROOM = f"""<body name="object">
   <geom name="handle" type="box" pos="0 0 {HEAD[2] + HANDLE_HALF[2]}"
         size="{HANDLE_HALF[0]} {HANDLE_HALF[1]} {HANDLE_HALF[2]}"
         mass="0.04" rgba="0.45 0.3 0.15 1" friction="1.2 0.005 0.0001" group="0"/>
+  <geom name="grip" type="box" pos="0 0 {HEAD[2] + 2 * HANDLE_HALF[2] - GRIP_HALF[2]}"
+        size="{GRIP_HALF[0]} {GRIP_HALF[1]} {GRIP_HALF[2]}" mass="0.01" rgba="0.2 0.2 0.2 1"
+        friction="1.2 0.005 0.0001" group="0"/>
 </body>"""
 
 
