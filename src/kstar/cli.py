@@ -97,6 +97,78 @@ def _expert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from kstar.data.collect import collect
+
+    cameras = tuple(c for c in args.cameras.split(",") if c) if args.cameras else ()
+    bar = tqdm(total=args.demos, desc=f"collect {args.task}", unit="demo", disable=args.quiet, file=sys.stderr)
+
+    def progress(have: int, total: int) -> None:
+        bar.n = have
+        bar.refresh()
+
+    report = collect(
+        args.task,
+        args.demos,
+        args.out,
+        seed=args.seed,
+        image_size=args.image_size,
+        cameras=cameras,
+        frame_stride=args.frame_stride,
+        workers=args.workers,
+        resume=args.resume,
+        on_progress=progress,
+    )
+    bar.close()
+    out = report.to_dict()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"{args.task}: {out['demos']} demos in {args.out} ({out['new_demos']} new, {out['failures']} expert "
+            f"failures skipped), {out['demos_per_minute']:.1f} demos/min with {args.workers} worker(s)"
+        )
+    return 0
+
+
+def _dataset_info(args: argparse.Namespace) -> int:
+    from kstar.data.store import EpisodeStore
+
+    store = EpisodeStore.open(args.dir)
+    names = store.episode_names()
+    eps = [store.read(n, cameras=False) for n in names]
+    kf = [len(e.keyframes) for e in eps] or [0]
+    info = {
+        "path": str(store.path),
+        "task": store.meta["task"],
+        "robot": store.meta["robot"],
+        "demos": len(eps),
+        "frames": int(sum(e.length for e in eps)),
+        "camera_frames": int(sum(len(e.frame_steps) for e in eps)),
+        "keyframes_per_demo": {"min": int(min(kf)), "mean": float(np.mean(kf)), "max": int(max(kf))},
+        "cameras": store.meta["cameras"],
+        "image_size": store.meta["image_size"],
+        "frame_stride": store.meta["frame_stride"],
+        "bytes": store.nbytes(),
+        "schema_version": store.meta["schema_version"],
+        "seeds": [e.seed for e in eps],
+        "incomplete_episodes": len(store.episode_names(complete_only=False)) - len(names),
+    }
+    if args.json:
+        print(json.dumps(info))
+    else:
+        k = info["keyframes_per_demo"]
+        print(
+            f"{info['path']}: {info['demos']} {info['task']} demos ({info['robot']}), {info['frames']} steps, "
+            f"{info['camera_frames']} camera frames of {len(info['cameras'])} cameras at {info['image_size']} px, "
+            f"keyframes per demo {k['min']}/{k['mean']:.1f}/{k['max']} (min/mean/max), "
+            f"{info['bytes'] / 1e6:.1f} MB, schema {info['schema_version']}"
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -132,6 +204,37 @@ def build_parser() -> argparse.ArgumentParser:
     expert.add_argument("--json", action="store_true", help="print one JSON object")
     expert.add_argument("--quiet", action="store_true", help="no progress bar")
     expert.set_defaults(func=_expert)
+
+    from kstar.sim.cameras import CAMERA_NAMES
+
+    col = sub.add_parser(
+        "collect",
+        help="collect expert demonstrations into an episode store",
+        description="Run the expert on seeds from --seed upward, keep successes, store them (zarr).",
+    )
+    col.add_argument("--task", required=True)
+    col.add_argument("--demos", type=int, required=True, help="number of successful demos wanted")
+    col.add_argument("--out", required=True, help="store directory")
+    col.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    col.add_argument("--image-size", type=int, default=128, help="camera resolution (default 128)")
+    col.add_argument(
+        "--cameras",
+        default=",".join(CAMERA_NAMES),
+        help="comma-separated cameras to render ('' for none; default all six)",
+    )
+    col.add_argument("--frame-stride", type=int, default=10, help="render every k-th step too (default 10)")
+    col.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    col.add_argument("--resume", action="store_true", help="continue an interrupted collection")
+    col.add_argument("--json", action="store_true")
+    col.add_argument("--quiet", action="store_true")
+    col.set_defaults(func=_collect)
+
+    ds = sub.add_parser("dataset", help="inspect episode stores", description="Inspect episode stores.")
+    ds_sub = ds.add_subparsers(dest="dataset_command", required=True, metavar="SUBCOMMAND")
+    dsi = ds_sub.add_parser("info", help="summary of an episode store", description="Summary of an episode store.")
+    dsi.add_argument("dir", metavar="DIR")
+    dsi.add_argument("--json", action="store_true")
+    dsi.set_defaults(func=_dataset_info)
     return parser
 
 

@@ -1,0 +1,199 @@
+"""The training dataset: keyframe-conditioned samples served exactly as the policy config asks.
+
+A sample at step i of a demonstration (see ``docs/interfaces.md`` for every key and shape):
+
+- observation at i: the low-dim state vector (joints, grippers, tool-tip poses, object state;
+  standardised) and, for ``obs_mode="rgbd"``, each camera's RGB and world XYZ point map;
+- ``joint_history [n+1, J]``: joints at the ``n`` previous keyframes before i and at i (the
+  spatial-temporal graph's input), padded at the start with the first step's joints;
+- targets: the next ``m`` keyframes after i (padded with the last keyframe): tool-tip positions
+  (normalised to the workspace box), rotations (6-D), binary gripper states (1 = open) and joints
+  (normalised to their limits).
+
+Samples: every step before the last keyframe (``lowdim``), or every step with camera frames before the
+last keyframe (``rgbd``: keyframes and every k-th step, the PerAct-style samples).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from kstar.data.normalize import Normalizer
+from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
+from kstar.data.store import Episode, EpisodeStore
+from kstar.exceptions import DatasetError
+
+
+def state_vector(joints, gripper_open, tool_poses, object_state) -> np.ndarray:
+    """The low-dim observation ``[J + 2 + 18 + K]``: joints, grippers, tool poses (pos + 6-D), objects."""
+    tool = torch.as_tensor(np.asarray(tool_poses, dtype=np.float64))
+    rot6d = matrix_to_rot6d(quat_to_matrix(tool[..., 3:])).numpy()
+    return np.concatenate(
+        [
+            np.asarray(joints, dtype=np.float64).reshape(-1),
+            np.asarray(gripper_open, dtype=np.float64).reshape(-1),
+            np.concatenate([np.asarray(tool_poses)[..., :3], rot6d], axis=-1).reshape(-1),
+            np.asarray(object_state, dtype=np.float64).reshape(-1),
+        ]
+    ).astype(np.float32)
+
+
+def episode_states(ep: Episode) -> np.ndarray:
+    s = ep.steps
+    return np.stack(
+        [
+            state_vector(s["joint_positions"][i], s["gripper_open"][i], s["tool_poses"][i], s["object_state"][i])
+            for i in range(ep.length)
+        ]
+    )
+
+
+def compute_normalizer(episodes: Sequence[Episode], robot, task: str) -> Normalizer:
+    states = np.concatenate([episode_states(e) for e in episodes])
+    std = states.std(axis=0)
+    std = np.where(std < 1e-4, 1.0, std)  # constant features (e.g. a fixed object) pass through
+    return Normalizer(
+        position_low=robot.workspace_bounds[0].tolist(),
+        position_high=robot.workspace_bounds[1].tolist(),
+        joint_low=robot.lower.tolist(),
+        joint_high=robot.upper.tolist(),
+        state_mean=states.mean(axis=0).tolist(),
+        state_std=std.tolist(),
+        task=task,
+        robot=robot.name,
+        episodes=len(episodes),
+    )
+
+
+def history_indices(keyframes: np.ndarray, step: int, n: int) -> list[int]:
+    """Steps of the ``n`` keyframes before ``step`` (oldest first) and ``step`` itself; 0-padded at the start."""
+    before = [int(k) for k in keyframes if k < step][-n:] if n > 0 else []
+    return [0] * (n - len(before)) + before + [step]
+
+
+def next_keyframes(keyframes: np.ndarray, step: int, m: int) -> list[int]:
+    after = [int(k) for k in keyframes if k > step][:m]
+    if not after:
+        raise ValueError(f"no keyframe after step {step}")
+    return after + [after[-1]] * (m - len(after))
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """What a policy needs from the data (declared by its config; see :mod:`kstar.policy.config`)."""
+
+    history: int = 2
+    chunk: int = 2
+    obs_mode: str = "lowdim"
+    cameras: tuple[str, ...] = ()
+    image_size: int = 128
+
+
+class KeyframeDataset(Dataset):
+    """Samples of one or more episode stores (several stores = multi-task training)."""
+
+    def __init__(
+        self,
+        stores: Sequence[str | Path] | str | Path,
+        spec: DataSpec,
+        robot,
+        episodes: Sequence[int] | None = None,
+        normalizer: Normalizer | None = None,
+        task: str | None = None,
+    ):
+        paths = [stores] if isinstance(stores, str | Path) else list(stores)
+        self.spec = spec
+        self.robot = robot
+        self.stores = [EpisodeStore.open(p, robot=robot.name, task=task if len(paths) == 1 else None) for p in paths]
+        if spec.obs_mode not in ("lowdim", "rgbd"):
+            raise DatasetError(f"obs_mode must be 'lowdim' or 'rgbd', got {spec.obs_mode!r}")
+        if spec.obs_mode == "rgbd":
+            for s in self.stores:
+                missing = [c for c in spec.cameras if c not in s.meta["cameras"]]
+                if missing:
+                    raise DatasetError(f"{s.path} has no camera(s) {', '.join(missing)}; collect with --cameras")
+                if s.meta["image_size"] != spec.image_size:
+                    raise DatasetError(
+                        f"{s.path} holds {s.meta['image_size']} px images, the config asks {spec.image_size}"
+                    )
+        self.episodes: list[Episode] = []
+        self._camera_groups = []
+        for s in self.stores:
+            names = s.episode_names()
+            if not names:
+                raise DatasetError(f"{s.path} holds no complete episode; collect demos first")
+            for n in names:
+                ep = s.read(n, cameras=False)
+                if ep.steps["joint_positions"].shape[1] != robot.n_joints:
+                    raise DatasetError(
+                        f"{s.path}: episode {n} has {ep.steps['joint_positions'].shape[1]} joints, robot "
+                        f"{robot.name} has {robot.n_joints}"
+                    )
+                self.episodes.append(ep)
+                self._camera_groups.append((s, n))
+        if episodes is not None:
+            keep = list(episodes)
+            if max(keep, default=-1) >= len(self.episodes):
+                raise DatasetError(f"episode index {max(keep)} out of range ({len(self.episodes)} episodes)")
+            self.episodes = [self.episodes[i] for i in keep]
+            self._camera_groups = [self._camera_groups[i] for i in keep]
+        self.tasks = sorted({e.task for e in self.episodes})
+        self.normalizer = normalizer or compute_normalizer(self.episodes, robot, ",".join(self.tasks))
+        self._states = [episode_states(e) for e in self.episodes]
+        self.index: list[tuple[int, int]] = []
+        for e_idx, ep in enumerate(self.episodes):
+            if len(ep.keyframes) == 0:
+                continue
+            last = int(ep.keyframes[-1])
+            steps = ep.frame_steps if spec.obs_mode == "rgbd" else np.arange(ep.length)
+            self.index += [(e_idx, int(i)) for i in steps if i < last]
+        self._frame_pos = [{int(s): j for j, s in enumerate(ep.frame_steps)} for ep in self.episodes]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _images(self, e_idx: int, step: int) -> dict[str, torch.Tensor]:
+        store, name = self._camera_groups[e_idx]
+        group = store.root["episodes"][name]["cameras"]
+        j = self._frame_pos[e_idx][step]
+        rgbs, points = [], []
+        from kstar.sim.cameras import depth_to_points
+
+        for cam in self.spec.cameras:
+            c = group[cam]
+            rgb = c["rgb"][j]
+            depth = c["depth"][j].astype(np.float32)
+            pts = depth_to_points(depth, c["intrinsics"][...], c["extrinsics"][j].astype(np.float64))
+            rgbs.append(torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0)
+            points.append(torch.from_numpy(pts).permute(2, 0, 1))
+        pts = torch.stack(points)
+        return {"rgb": torch.stack(rgbs), "points": self.normalizer.positions(pts.movedim(1, -1)).movedim(-1, 1)}
+
+    def __getitem__(self, idx: int) -> dict:
+        e_idx, step = self.index[idx]
+        ep, spec, norm = self.episodes[e_idx], self.spec, self.normalizer
+        s = ep.steps
+        hist = history_indices(ep.keyframes, step, spec.history)
+        nxt = next_keyframes(ep.keyframes, step, spec.chunk)
+        tool = torch.as_tensor(s["tool_poses"][nxt], dtype=torch.float32)  # [m, 2, 7]
+        sample = {
+            "state": norm.state(torch.as_tensor(self._states[e_idx][step])),
+            "joint_history": torch.as_tensor(s["joint_positions"][hist], dtype=torch.float32),
+            "target_pos": norm.positions(tool[..., :3]),
+            "target_rot6d": matrix_to_rot6d(quat_to_matrix(tool[..., 3:])),
+            "target_gripper": torch.as_tensor(s["gripper_open"][nxt], dtype=torch.float32),
+            "target_joints": norm.joints(torch.as_tensor(s["joint_positions"][nxt], dtype=torch.float32)),
+            "instruction": ep.instruction,
+            "task": ep.task,
+            "episode": e_idx,
+            "step": step,
+        }
+        if spec.obs_mode == "rgbd":
+            sample.update(self._images(e_idx, step))
+        return sample
