@@ -13,10 +13,11 @@ the pan; the right arm takes the top of the pan's handle and holds it.
 Success: all five particles inside the pan's region (0.29 x 0.15 m in plan, below 0.05 m).
 
 Deviations from RLBench2: the handle's top 6 cm carry a 3 cm square grip sleeve (the Panda
-gripper's position servo squeezes a 1.1 cm handle with only a few newtons); the broom is lighter (0.1 kg, RLBench2 about 0.45) so the fingertip grip on
-the handle's top does not turn under the sweep; the pan's floor is the table itself (no lip to climb)
-and it is 0.29 m wide so the 0.26 m head fits between its side walls; the sweep runs along y (the
-left arm's lateral direction), where the left arm can reach the whole 0.45 m stroke.
+gripper's position servo squeezes a 1.1 cm handle with only a few newtons); the broom is lighter
+(0.1 kg, RLBench2 about 0.45) so the fingertip grip on the handle's top does not turn under the
+sweep; the pan's floor is the table itself (no lip to climb) and it is 0.29 m wide so the 0.26 m
+head fits between its side walls; the sweep runs along y (the left arm's lateral direction), where
+the left arm can reach the whole 0.45 m stroke.
 """
 
 from __future__ import annotations
