@@ -169,6 +169,68 @@ def _dataset_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from kstar.policy import preset
+    from kstar.sim.tasks import task_class
+    from kstar.train import train
+
+    tasks = [t for t in args.task.split(",") if t]
+    for t in tasks:
+        task_class(t)
+    data = [d for d in args.data.split(",") if d]
+    if len(data) != len(tasks):
+        raise KStarError(f"give one --data store per task: {len(tasks)} task(s), {len(data)} store(s)")
+    overrides = {}
+    if args.batch_size:
+        overrides["batch_size"] = args.batch_size
+    if args.workers is not None:
+        overrides["workers"] = args.workers
+    config = preset(args.config, args.policy, tasks=tuple(sorted(tasks)), **overrides)
+    from kstar.data.store import EpisodeStore
+
+    for t, d in zip(tasks, data, strict=True):
+        EpisodeStore.open(d, task=t, robot=config.robot)
+    report = train(config, data, args.out, steps=args.steps, seed=args.seed, resume=args.resume,
+                   progress=not args.quiet)
+    out = report.to_dict()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"trained {args.policy} ({args.config}) for {out['steps']} steps, final loss {out['final_loss']:.4f}, "
+              f"{out['samples_per_second']:.0f} samples/s; checkpoint in {args.out}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from kstar.evaluate import evaluate
+
+    bar = tqdm(total=args.episodes, desc=f"eval {args.task}", unit="ep", disable=args.quiet, file=sys.stderr)
+    wins = []
+
+    def tick(result) -> None:
+        wins.append(result.success)
+        bar.update(1)
+        bar.set_postfix(success=f"{np.mean(wins):.0%}")
+
+    summary = evaluate(args.checkpoint, args.task, episodes=args.episodes, seed=args.seed, workers=args.workers,
+                       video_dir=args.video, on_episode=tick)
+    bar.close()
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "per_episode"}))
+    else:
+        print(
+            f"{args.task}: {summary['success_rate']:.0%} success over {summary['episodes']} episodes, "
+            f"{summary['decisions_per_episode']:.1f} decisions/episode, IK failures {summary['ik_failure_rate']:.1%} "
+            f"of decisions, arm contacts {summary['arm_contact_rate']:.1%} of decisions, "
+            f"{summary['ms_per_decision']:.1f} ms per decision; results in {summary['results_file']}"
+        )
+        for v in summary["videos"]:
+            print(f"video: {v}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -235,6 +297,35 @@ def build_parser() -> argparse.ArgumentParser:
     dsi.add_argument("dir", metavar="DIR")
     dsi.add_argument("--json", action="store_true")
     dsi.set_defaults(func=_dataset_info)
+
+    from kstar.policy.config import POLICIES, PRESETS
+
+    tr = sub.add_parser("train", help="train a policy", description="Train KStar Diffuser or a baseline.")
+    tr.add_argument("--task", required=True, help="task, or comma-separated tasks for multi-task training")
+    tr.add_argument("--data", required=True, help="episode store(s), one per task, comma-separated")
+    tr.add_argument("--config", choices=tuple(PRESETS), default="lowdim")
+    tr.add_argument("--policy", choices=POLICIES, default="kstar")
+    tr.add_argument("--out", required=True, help="run directory")
+    tr.add_argument("--steps", type=int, help="training steps (default: the config's)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--batch-size", type=int)
+    tr.add_argument("--workers", type=int, help="DataLoader workers")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    tr.add_argument("--json", action="store_true")
+    tr.add_argument("--quiet", action="store_true")
+    tr.set_defaults(func=_train)
+
+    ev = sub.add_parser("eval", help="evaluate a checkpoint in closed loop",
+                        description="Closed-loop evaluation with the kinematic-feasibility figures.")
+    ev.add_argument("--checkpoint", required=True, help="run directory written by `kstar train`")
+    ev.add_argument("--task", required=True)
+    ev.add_argument("--episodes", type=int, default=100)
+    ev.add_argument("--seed", type=int, default=100000, help="first evaluation seed (default 100000)")
+    ev.add_argument("--workers", type=int, default=1)
+    ev.add_argument("--video", metavar="DIR", help="write videos of the first episodes here")
+    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--quiet", action="store_true")
+    ev.set_defaults(func=_eval)
     return parser
 
 

@@ -231,21 +231,20 @@ class PoseExecutor:
         paths: list[np.ndarray] = []
         for arm, cmd in enumerate(commands):
             cur = q0[7 * arm : 7 * arm + 7]
-            path = None if joint_seed is not None else self._cartesian_path(arm, qpos, cur, cmd)
-            if path is not None:
-                res_err = self.iks[arm]._pose_error(path[-1], np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat))
-                report.arms.append(
-                    ArmReport(False, float(np.linalg.norm(res_err[0])), float(np.linalg.norm(res_err[1])))
-                )
+            pos, mat = np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat)
+            cart = self._cartesian_path(arm, qpos, cur, cmd)
+            res = None
+            if joint_seed is not None or cart is None:
+                res = self.iks[arm].solve(qpos, pos, mat, self._seeds(arm, cur, joint_seed, cmd.pos))
+            if cart is not None and (res is None or not res.success or np.max(np.abs(cart[-1] - res.q)) < 0.3):
+                path = cart  # the straight tool path ends where the (seeded) IK does, or IK failed
+            elif res is not None and res.success:
+                path = [cur, res.q]
             else:
-                res = self.iks[arm].solve(
-                    qpos,
-                    np.asarray(cmd.pos, float),
-                    quat_to_matrix(cmd.quat),
-                    self._seeds(arm, cur, joint_seed, cmd.pos),
-                )
-                path = [cur, res.q] if res.success else [cur, cur]
-                report.arms.append(ArmReport(not res.success, res.pos_error, res.rot_error))
+                path = [cur, cur]  # unreachable: this arm stays where it is (RLBench2)
+            e_pos, e_rot = self.iks[arm]._pose_error(path[-1], pos, mat)
+            failed = cart is None and not (res is not None and res.success)
+            report.arms.append(ArmReport(failed, float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot))))
             paths.append(np.asarray(path))
         q1 = np.concatenate([p[-1] for p in paths])
         grip_now = env.gripper_cmd_open.copy()

@@ -1,0 +1,203 @@
+"""Closed-loop evaluation of a trained policy, with the kinematic-feasibility figures (BENCHMARK.md).
+
+Each episode resets the task to an evaluation seed (from 100000 upward, which no demonstration
+uses), then asks the policy for at most 25 decisions. A decision is the first element of the
+predicted chunk: a tool-tip pose and gripper command per arm, executed by the pose executor (IK
+seeded by the policy's predicted joints when the kinematics regularizer is on). Per decision we
+record IK failures (an arm's target unreachable within limits: position error over 1 cm or
+orientation error over 0.05 rad), arm-arm contacts during its execution, the smallest joint-limit
+margin along the path, and the policy's own time. A prediction with NaN is an invalid decision (the
+arms stay), not a crash. W worker processes evaluate the same seeds to the same results as one.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kstar.data.dataset import state_vector
+from kstar.exceptions import CheckpointError
+from kstar.sim.env import BimanualTaskEnv, SimulationUnstable
+from kstar.sim.executor import ArmCommand, PoseExecutor
+
+MAX_DECISIONS = 25
+EVAL_SEED = 100000
+
+
+@dataclass
+class EpisodeEval:
+    seed: int
+    success: bool
+    decisions: int
+    invalid_decisions: int
+    ik_failure_decisions: int
+    ik_failures: int
+    arm_contact_decisions: int
+    arm_contact_steps: int
+    min_joint_margin: float
+    policy_ms: float
+    wall_seconds: float
+    reason: str = ""
+
+
+def observation(policy, env: BimanualTaskEnv, history: list[np.ndarray]) -> dict:
+    """The policy's input batch (B = 1) from the simulator, as the dataset serves it in training."""
+    cfg, norm = policy.config, policy.normalizer
+    s = env.lowdim_state()
+    state = state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"])
+    past = history[-cfg.history :] if cfg.history > 0 else []
+    past = [history[0]] * (cfg.history - len(past)) + past
+    batch = {
+        "state": norm.state(torch.as_tensor(state)).unsqueeze(0),
+        "joint_history": torch.as_tensor(np.stack([*past, s["joint_positions"]]), dtype=torch.float32).unsqueeze(0),
+    }
+    if cfg.obs_mode == "rgbd":
+        frames = env.render(cfg.cameras, size=cfg.image_size)
+        rgb = torch.stack([torch.from_numpy(frames[c].rgb).permute(2, 0, 1).float() / 255 for c in cfg.cameras])
+        pts = torch.stack([torch.from_numpy(frames[c].points) for c in cfg.cameras])  # [C, H, W, 3]
+        batch["rgb"] = rgb.unsqueeze(0)
+        batch["points"] = norm.positions(pts).permute(0, 3, 1, 2).unsqueeze(0)
+    return batch
+
+
+def run_policy_episode(policy, env: BimanualTaskEnv, seed: int, recorder=None,
+                       max_decisions: int = MAX_DECISIONS) -> EpisodeEval:
+    start = time.perf_counter()
+    env.reset(seed)
+    executor = PoseExecutor(env)
+    if recorder is not None:
+        executor.on_step = recorder.capture
+    text = policy.text.encode([env.instruction])
+    gen = torch.Generator().manual_seed(seed)
+    history: list[np.ndarray] = []
+    ev = EpisodeEval(seed, False, 0, 0, 0, 0, 0, 0, float("inf"), 0.0, 0.0)
+    policy_seconds = 0.0
+    try:
+        for _ in range(max_decisions):
+            t0 = time.perf_counter()
+            batch = observation(policy, env, history)
+            pred = policy.model.predict_action(batch, text, generator=gen)
+            policy_seconds += time.perf_counter() - t0
+            history.append(env.joint_positions().astype(np.float32))
+            ev.decisions += 1
+            pos, quat = pred["pos"][0, 0].double().numpy(), pred["quat"][0, 0].double().numpy()
+            joints = pred["joints"][0, 0].double().numpy() if pred["joints"] is not None else None
+            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))) or (
+                joints is not None and not np.all(np.isfinite(joints))
+            ):
+                ev.invalid_decisions += 1
+                continue
+            commands = [ArmCommand(pos[a], quat[a] / np.linalg.norm(quat[a]), bool(pred["gripper_open"][0, 0, a]))
+                        for a in range(2)]
+            report = executor.execute(commands, joint_seed=joints)
+            ev.ik_failures += report.ik_failures
+            ev.ik_failure_decisions += int(report.ik_failures > 0)
+            ev.arm_contact_decisions += int(report.arm_contact)
+            ev.arm_contact_steps += report.contact_steps
+            ev.min_joint_margin = min(ev.min_joint_margin, report.min_joint_margin)
+            if env.succeeded:
+                break
+    except SimulationUnstable as exc:
+        ev.reason = str(exc)
+    ev.success = bool(env.succeeded) and not ev.reason
+    ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
+    ev.wall_seconds = time.perf_counter() - start
+    return ev
+
+
+def _check(policy, task: str) -> None:
+    if policy.tasks and task not in policy.tasks:
+        raise CheckpointError(f"the checkpoint was trained on {', '.join(policy.tasks)}, not {task}; "
+                              "evaluate it on its task or train one for this task")
+    if policy.config.robot != "panda_pair":
+        raise CheckpointError(f"the checkpoint is for robot {policy.config.robot!r}; task {task} uses panda_pair")
+
+
+_w: dict = {}  # per worker process: the loaded policy and environment
+
+
+def _init_worker(run: str, task: str) -> None:
+    from kstar.policy import load_policy
+    from kstar.sim.tasks import make_env
+
+    torch.set_num_threads(1)
+    _w["policy"] = policy = load_policy(run)
+    _w["env"] = make_env(task, image_size=policy.config.image_size)
+
+
+def _episode_in_worker(seed: int) -> EpisodeEval:
+    return run_policy_episode(_w["policy"], _w["env"], seed)
+
+
+def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: int) -> dict:
+    decisions = sum(e.decisions for e in episodes)
+    margins = [e.min_joint_margin for e in episodes if np.isfinite(e.min_joint_margin)]
+    return {
+        "task": task,
+        "episodes": len(episodes),
+        "success_rate": float(np.mean([e.success for e in episodes])),
+        "decisions_per_episode": decisions / len(episodes),
+        "ik_failure_rate": sum(e.ik_failure_decisions for e in episodes) / max(decisions, 1),
+        "ik_failures_per_episode": sum(e.ik_failures for e in episodes) / len(episodes),
+        "arm_contact_rate": sum(e.arm_contact_decisions for e in episodes) / max(decisions, 1),
+        "arm_contact_episode_rate": float(np.mean([e.arm_contact_decisions > 0 for e in episodes])),
+        "invalid_decision_rate": sum(e.invalid_decisions for e in episodes) / max(decisions, 1),
+        "min_joint_margin": float(min(margins)) if margins else float("nan"),
+        "mean_min_joint_margin": float(np.mean(margins)) if margins else float("nan"),
+        "ms_per_decision": float(np.mean([e.policy_ms for e in episodes])),
+        "wall_seconds": seconds,
+        "episodes_per_minute": 60 * len(episodes) / max(seconds, 1e-9),
+        "workers": workers,
+    }
+
+
+def evaluate(run: str | Path, task: str, episodes: int = 100, seed: int = EVAL_SEED, workers: int = 1,
+             video_dir: str | Path | None = None, video_episodes: int = 2, on_episode=None) -> dict:
+    from kstar.policy import load_policy
+    from kstar.sim.tasks import make_env, task_class
+
+    task_class(task)
+    run = Path(run)
+    policy = load_policy(run)
+    _check(policy, task)
+    start = time.perf_counter()
+    results: list[EpisodeEval] = []
+    seeds = list(range(seed, seed + episodes))
+    videos = []
+    if workers == 1 or video_dir is not None:
+        env = make_env(task, image_size=policy.config.image_size)
+        for i, s in enumerate(seeds):
+            recorder = None
+            if video_dir is not None and i < video_episodes:
+                from kstar.sim.video import VideoRecorder
+
+                recorder = VideoRecorder(env)
+            results.append(run_policy_episode(policy, env, s, recorder))
+            if recorder is not None and recorder.frames:
+                tag = "success" if results[-1].success else "failure"
+                videos.append(str(recorder.save(Path(video_dir) / f"{task}_seed{s}_{tag}.mp4")))
+            if on_episode is not None:
+                on_episode(results[-1])
+        env.close()
+    else:
+        with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(str(run), task)) as pool:
+            for r in pool.imap(_episode_in_worker, seeds):
+                results.append(r)
+                if on_episode is not None:
+                    on_episode(r)
+    summary = summarize(task, results, time.perf_counter() - start, workers)
+    summary["checkpoint"] = str(run)
+    summary["policy"] = policy.config.policy
+    summary["seed"] = seed
+    summary["videos"] = videos
+    summary["per_episode"] = [asdict(r) for r in results]
+    out = run / f"eval_{task}_seed{seed}_n{episodes}.json"
+    out.write_text(json.dumps(summary, indent=1))
+    summary["results_file"] = str(out)
+    return summary

@@ -1,0 +1,44 @@
+"""KStar Diffuser: configuration, model parts, the policy, checkpoints."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from kstar.policy.config import POLICIES, PRESETS, PolicyConfig, preset
+from kstar.policy.kstar import KStarPolicy
+
+__all__ = ["POLICIES", "PRESETS", "KStarPolicy", "LoadedPolicy", "PolicyConfig", "load_policy", "preset"]
+
+
+class LoadedPolicy:
+    """A trained policy with what it needs at inference: robot, text features, normaliser."""
+
+    def __init__(self, model: KStarPolicy, info: dict, text):
+        self.model = model.eval()
+        self.info = info
+        self.text = text
+        self.config = model.config
+        self.normalizer = model.normalizer
+        self.robot = model.robot
+
+    @property
+    def tasks(self) -> list[str]:
+        return list(self.info.get("tasks", []))
+
+
+def load_policy(run: str | Path) -> LoadedPolicy:
+    from kstar.exceptions import CheckpointError
+    from kstar.policy.checkpoint import load_export
+    from kstar.policy.text import TextEncoder
+    from kstar.robots import load_robot
+
+    weights, config, normalizer, info = load_export(run)
+    robot = load_robot(config.robot)
+    text = TextEncoder(config.text_encoder)
+    if text.dim != info.get("text_dim"):
+        raise CheckpointError(f"{run} was trained with {info.get('text_dim')}-d text features, this machine gives {text.dim}")
+    model = KStarPolicy(config, robot, normalizer, int(info["state_dim"]), text.dim)
+    missing, unexpected = model.load_state_dict(weights, strict=False)
+    if missing or unexpected:
+        raise CheckpointError(f"{run}: weights do not match the config (missing {missing[:3]}, unexpected {unexpected[:3]})")
+    return LoadedPolicy(model, info, text)

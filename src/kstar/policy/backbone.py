@@ -1,0 +1,80 @@
+"""The backbone (paper Sec. 3.1, appendix B.1): vision or low-dim state, fused with text by FiLM -> H_B.
+
+``VisionBackbone``: a ViT trained from scratch over each camera's RGB + world XYZ point map (6
+channels, ``patch x patch`` patches, one transformer over the tokens of all cameras, with camera and
+position embeddings); the fusion module then upsamples each camera's token map with a transposed
+convolution and modulates it with the text features (FiLM), ``film_layers`` times, and pools to H_B.
+
+``LowdimBackbone``: the same FiLM fusion over an MLP encoding of the low-dim state vector.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class FiLM(nn.Module):
+    """Feature-wise linear modulation (Perez et al. 2018): ``x * (1 + gamma(t)) + beta(t)``."""
+
+    def __init__(self, cond_dim: int, channels: int):
+        super().__init__()
+        self.proj = nn.Linear(cond_dim, 2 * channels)
+        nn.init.zeros_(self.proj.weight)
+        nn.init.zeros_(self.proj.bias)
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        gamma, beta = self.proj(cond).chunk(2, dim=-1)
+        shape = (x.shape[0], -1) + (1,) * (x.ndim - 2)
+        return x * (1 + gamma.reshape(shape)) + beta.reshape(shape)
+
+
+class VisionBackbone(nn.Module):
+    """``rgb, points [B, C, 3, H, W]`` + text ``[B, D_t]`` -> H_B ``[B, out_dim]``."""
+
+    def __init__(self, cameras: int, image_size: int, patch: int, hidden: int, layers: int, heads: int,
+                 mlp: int, film_layers: int, text_dim: int, out_dim: int):
+        super().__init__()
+        if image_size % patch:
+            raise ValueError(f"image size {image_size} is not a multiple of the patch size {patch}")
+        self.grid = image_size // patch
+        self.embed = nn.Conv2d(6, hidden, patch, stride=patch)
+        self.pos = nn.Parameter(torch.zeros(1, 1, self.grid * self.grid, hidden))
+        self.cam = nn.Parameter(torch.zeros(1, cameras, 1, hidden))
+        nn.init.trunc_normal_(self.pos, std=0.02)
+        nn.init.trunc_normal_(self.cam, std=0.02)
+        layer = nn.TransformerEncoderLayer(hidden, heads, mlp, dropout=0.0, batch_first=True, norm_first=True)
+        self.vit = nn.TransformerEncoder(layer, layers)
+        self.ups = nn.ModuleList(nn.ConvTranspose2d(hidden, hidden, 2, stride=2) for _ in range(film_layers))
+        self.films = nn.ModuleList(FiLM(text_dim, hidden) for _ in range(film_layers))
+        self.out = nn.Linear(cameras * hidden, out_dim)
+        self.hidden = hidden
+
+    def forward(self, rgb: torch.Tensor, points: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        b, c = rgb.shape[:2]
+        x = torch.cat([rgb, points], dim=2).flatten(0, 1)  # [B*C, 6, H, W]
+        tok = self.embed(x).flatten(2).transpose(1, 2).reshape(b, c, -1, self.hidden)  # [B, C, P, D]
+        tok = (tok + self.pos + self.cam).reshape(b, -1, self.hidden)
+        tok = self.vit(tok).reshape(b * c, self.grid, self.grid, self.hidden).permute(0, 3, 1, 2)
+        cond = text.repeat_interleave(c, dim=0)
+        for up, film in zip(self.ups, self.films, strict=True):
+            tok = torch.relu(film(up(tok), cond))
+        pooled = tok.mean(dim=(2, 3)).reshape(b, c * self.hidden)
+        return self.out(pooled)
+
+
+class LowdimBackbone(nn.Module):
+    """``state [B, S]`` + text ``[B, D_t]`` -> H_B ``[B, out_dim]``."""
+
+    def __init__(self, state_dim: int, hidden: int, film_layers: int, text_dim: int, out_dim: int):
+        super().__init__()
+        self.inp = nn.Sequential(nn.Linear(state_dim, hidden), nn.Mish())
+        self.layers = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(film_layers))
+        self.films = nn.ModuleList(FiLM(text_dim, hidden) for _ in range(film_layers))
+        self.out = nn.Linear(hidden, out_dim)
+
+    def forward(self, state: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        h = self.inp(state)
+        for layer, film in zip(self.layers, self.films, strict=True):
+            h = h + torch.nn.functional.mish(film(layer(h), text))
+        return self.out(h)

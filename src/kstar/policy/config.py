@@ -1,0 +1,122 @@
+"""Policy configuration: one dataclass for KStar Diffuser, its ablations and the DP-EE baseline.
+
+The switches (paper Sec. 4.3): ``use_graph`` (the spatial-temporal graph + GCN) and
+``use_regularizer`` (the kinematics regularizer). Both on: KStar Diffuser; graph only: the paper's
+ST-only ablation; both off: DP-EE (a diffusion policy over next-best end-effector poses).
+The config also declares what the data must serve (:meth:`PolicyConfig.data_spec`): history ``n``,
+chunk ``m``, observation mode, cameras and image size.
+
+Presets: ``paper`` (the paper's sizes, for a GPU), ``cpu`` (images, small enough for this machine),
+``lowdim`` (object state + proprioception instead of images; graph, regularizer and head unchanged).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+from kstar.data.dataset import DataSpec
+from kstar.exceptions import KStarError
+
+POLICIES = ("kstar", "dp-ee", "st-only")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    policy: str = "kstar"
+    use_graph: bool = True
+    use_regularizer: bool = True
+    lam: float = 0.9  # L = lam * L_EE + (1 - lam) * L_joint (paper Eq. 9)
+    history: int = 2  # n previous decision points in the graph (T = n + 1)
+    chunk: int = 2  # m next keyframes predicted
+    obs_mode: str = "lowdim"  # "lowdim" or "rgbd"
+    cameras: tuple[str, ...] = ("front", "overhead", "over_shoulder_left", "over_shoulder_right", "wrist_left",
+                                "wrist_right")
+    image_size: int = 128
+    # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
+    patch: int = 16
+    vit_hidden: int = 64
+    vit_layers: int = 6
+    vit_heads: int = 8
+    vit_mlp: int = 64
+    film_layers: int = 3
+    backbone_dim: int = 256  # H_B width
+    lowdim_hidden: int = 256
+    # graph (appendix B.2)
+    gcn_hidden: int = 128
+    gcn_layers: int = 4
+    temporal: str = "all_pairs"
+    # diffusion head
+    train_timesteps: int = 100
+    inference_steps: int = 1
+    head_hidden: int = 512
+    head_layers: int = 3
+    # text
+    text_encoder: str = "auto"  # "clip" when local weights exist, else "minilm"
+    text_dim: int = 384
+    # optimisation (appendix B.3)
+    lr: float = 2e-4
+    weight_decay: float = 1e-6
+    warmup_steps: int = 5000
+    steps: int = 150_000
+    batch_size: int = 64
+    ema_decay: float = 0.999
+    checkpoint_every: int = 5000
+    # data
+    robot: str = "panda_pair"
+    tasks: tuple[str, ...] = ()
+    workers: int = 2
+    extra: dict = field(default_factory=dict)
+
+    def data_spec(self) -> DataSpec:
+        return DataSpec(
+            history=self.history, chunk=self.chunk, obs_mode=self.obs_mode,
+            cameras=tuple(self.cameras) if self.obs_mode == "rgbd" else (), image_size=self.image_size,
+        )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def from_dict(cls, raw: dict) -> PolicyConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(raw) - known
+        if unknown:
+            raise KStarError(f"unknown policy config keys: {', '.join(sorted(unknown))}")
+        raw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+        return cls(**raw)
+
+    @classmethod
+    def load(cls, path: str | Path) -> PolicyConfig:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
+    if policy not in POLICIES:
+        raise KStarError(f"unknown policy {policy!r}; policies: {', '.join(POLICIES)}")
+    switches = {"kstar": (True, True), "st-only": (True, False), "dp-ee": (False, False)}[policy]
+    return replace(cfg, policy=policy, use_graph=switches[0], use_regularizer=switches[1])
+
+
+PRESETS = {
+    "paper": PolicyConfig(obs_mode="rgbd", image_size=256),
+    "cpu": PolicyConfig(
+        obs_mode="rgbd", cameras=("front", "wrist_left", "wrist_right"), image_size=96, vit_layers=4,
+        backbone_dim=128, head_hidden=256, steps=4000, warmup_steps=200, batch_size=32, checkpoint_every=500,
+    ),
+    "lowdim": PolicyConfig(
+        obs_mode="lowdim", steps=20000, warmup_steps=500, batch_size=64, checkpoint_every=2000, lr=1e-3,
+        head_hidden=512, ema_decay=0.995,
+    ),
+}
+
+
+def preset(name: str, policy: str = "kstar", **overrides) -> PolicyConfig:
+    """A named configuration with the policy's switches applied (and any field overridden)."""
+    if name not in PRESETS:
+        raise KStarError(f"unknown config {name!r}; configs: {', '.join(PRESETS)}")
+    return replace(_with_policy(PRESETS[name], policy), **overrides)

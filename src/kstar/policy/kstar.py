@@ -1,0 +1,127 @@
+"""KStar Diffuser (and, with its switches off, the ST-only ablation and the DP-EE baseline).
+
+Interfaces (one place; ``docs/interfaces.md`` repeats them with units):
+
+``batch`` (from :class:`~kstar.data.dataset.KeyframeDataset`, B samples):
+    state [B, S] standardised low-dim observation; joint_history [B, n+1, J] radians (oldest first);
+    instruction: list[str]; rgb, points [B, C, 3, H, W] (``rgbd`` only);
+    targets (training): target_pos [B, m, 2, 3] normalised, target_rot6d [B, m, 2, 6],
+    target_gripper [B, m, 2] (1 = open), target_joints [B, m, J] normalised.
+
+:meth:`KStarPolicy.loss` returns ``{"loss", "loss_ee", "loss_joint"}``.
+:meth:`KStarPolicy.predict_action` returns ``{"pos" [B, m, 2, 3] world metres, "quat" [B, m, 2, 4]
+wxyz, "gripper_open" [B, m, 2] bool, "joints" [B, m, J] radians or None}``; element 0 of the chunk is
+the next decision, executed by the pose executor (its joints seed the IK when the regularizer is on).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from kstar.data.normalize import Normalizer
+from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
+from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
+from kstar.policy.backbone import LowdimBackbone, VisionBackbone
+from kstar.policy.config import PolicyConfig
+from kstar.policy.diffusion import Denoiser, make_schedulers
+from kstar.policy.kinematics import KinematicsRegularizer
+from kstar.robots import BimanualRobot
+
+ACTION_PER_ARM = 10  # position 3 + rotation 6 + gripper 1
+
+
+class KStarPolicy(nn.Module):
+    def __init__(self, config: PolicyConfig, robot: BimanualRobot, normalizer: Normalizer, state_dim: int,
+                 text_dim: int):
+        super().__init__()
+        self.config = config
+        self.robot = robot
+        self.normalizer = normalizer
+        self.state_dim = state_dim
+        self.text_dim = text_dim
+        c = config
+        if c.obs_mode == "rgbd":
+            self.backbone = VisionBackbone(len(c.cameras), c.image_size, c.patch, c.vit_hidden, c.vit_layers,
+                                           c.vit_heads, c.vit_mlp, c.film_layers, text_dim, c.backbone_dim)
+        else:
+            self.backbone = LowdimBackbone(state_dim, c.lowdim_hidden, c.film_layers, text_dim, c.backbone_dim)
+        cond_dim = c.backbone_dim
+        if c.use_graph:
+            graph = SpatialTemporalGraph(robot, history=c.history + 1, temporal=c.temporal)
+            self.graph = RobotGraphEncoder(graph, hidden=c.gcn_hidden, layers=c.gcn_layers)
+            self.graph_proj = nn.Sequential(nn.Linear(graph.num_nodes * c.gcn_hidden, c.backbone_dim), nn.Mish())
+            cond_dim += c.backbone_dim
+        if c.use_regularizer:
+            self.regularizer = KinematicsRegularizer(robot, cond_dim, c.chunk, hidden=c.backbone_dim)
+            cond_dim += self.regularizer.reference_dim
+        self.action_dim = c.chunk * 2 * ACTION_PER_ARM
+        self.denoiser = Denoiser(self.action_dim, cond_dim, c.head_hidden, c.head_layers)
+        self.train_scheduler, self.sample_scheduler = make_schedulers(c.train_timesteps)
+
+    # ------------------------------------------------------------------ conditioning C = [H_B, H_G, H_R]
+    def condition(self, batch: dict, text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        if self.config.obs_mode == "rgbd":
+            h_b = self.backbone(batch["rgb"], batch["points"], text)
+        else:
+            h_b = self.backbone(batch["state"], text)
+        parts = [h_b]
+        if self.config.use_graph:
+            h_g = self.graph(batch["joint_history"])  # [B, T*J, gcn_hidden]
+            parts.append(self.graph_proj(h_g.flatten(1)))
+        joints_norm = joints = None
+        if self.config.use_regularizer:
+            joints_norm, joints, h_r = self.regularizer(torch.cat(parts, dim=-1), self.normalizer)
+            parts.append(h_r)
+        return torch.cat(parts, dim=-1), joints_norm, joints
+
+    def _target_action(self, batch: dict) -> torch.Tensor:
+        grip = batch["target_gripper"].unsqueeze(-1) * 2 - 1
+        a0 = torch.cat([batch["target_pos"], batch["target_rot6d"], grip], dim=-1)  # [B, m, 2, 10]
+        return a0.flatten(1)
+
+    def forward(self, batch: dict, text: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The training losses (so that DDP wrappers see a forward call); see :meth:`loss`."""
+        return self.loss(batch, text)
+
+    def loss(self, batch: dict, text: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``lam * L_EE + (1 - lam) * L_joint`` (paper Eq. 9); L_EE alone without the regularizer."""
+        cond, joints_norm, _ = self.condition(batch, text)
+        a0 = self._target_action(batch)
+        noise = torch.randn_like(a0)
+        t = torch.randint(0, self.config.train_timesteps, (a0.shape[0],), device=a0.device)
+        noisy = self.train_scheduler.add_noise(a0, noise, t)
+        pred = self.denoiser(noisy, t, cond)
+        loss_ee = nn.functional.mse_loss(pred, a0)
+        out = {"loss_ee": loss_ee}
+        if joints_norm is not None:
+            loss_joint = nn.functional.mse_loss(joints_norm, batch["target_joints"])
+            out["loss_joint"] = loss_joint
+            out["loss"] = self.config.lam * loss_ee + (1 - self.config.lam) * loss_joint
+        else:
+            out["loss_joint"] = torch.zeros((), device=a0.device)
+            out["loss"] = loss_ee
+        return out
+
+    @torch.no_grad()
+    def predict_action(self, batch: dict, text: torch.Tensor, steps: int | None = None,
+                       generator: torch.Generator | None = None) -> dict:
+        steps = steps or self.config.inference_steps
+        cond, _, joints = self.condition(batch, text)
+        b = cond.shape[0]
+        x = torch.randn(b, self.action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+        sched = self.sample_scheduler
+        sched.set_timesteps(steps)
+        for t in sched.timesteps:
+            tt = torch.full((b,), int(t), device=cond.device, dtype=torch.long)
+            x0 = self.denoiser(x, tt, cond)
+            x = sched.step(x0, int(t), x, generator=generator).prev_sample
+        a = x.clamp(-1, 1).reshape(b, self.config.chunk, 2, ACTION_PER_ARM)
+        rot = rot6d_to_matrix(a[..., 3:9])
+        return {
+            "pos": self.normalizer.unpositions(a[..., :3]),
+            "quat": torch.as_tensor(matrix_to_quat(rot.double().cpu().numpy()), dtype=torch.float32),
+            "rot6d": matrix_to_rot6d(rot),
+            "gripper_open": a[..., 9] > 0,
+            "joints": joints,
+        }

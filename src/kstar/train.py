@@ -1,0 +1,230 @@
+"""One training loop for every policy: AdamW, warm-up + cosine, EMA, checkpoints, exact resume.
+
+``train(config, data, out)`` trains on one or more episode stores (several = multi-task, conditioned
+on the instruction). Every ``checkpoint_every`` steps and at the end it exports the EMA policy to
+``out`` (``model.safetensors`` + ``config.json`` + ``stats.json`` + ``run.json``) and the training
+state to ``out/train_state``; ``resume=True`` continues from that state exactly (same data order,
+same noise). A loss that turns NaN stops training with a clear error and leaves the last good
+checkpoint in place. Scalars go to TensorBoard (``out/logs``) and ``out/metrics.jsonl``. Under
+``accelerate launch`` the same loop runs data-parallel (DDP), each process on its shard of the data.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import random
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kstar import __version__
+from kstar.data.dataset import KeyframeDataset
+from kstar.exceptions import DatasetError, KStarError
+from kstar.policy.checkpoint import export_policy, load_train_state, save_train_state
+from kstar.policy.config import PolicyConfig
+from kstar.policy.kstar import KStarPolicy
+from kstar.policy.text import TextEncoder
+from kstar.robots import load_robot
+
+
+LOG_EVERY = 10  # steps between TensorBoard / metrics.jsonl records
+
+
+class TrainingDiverged(KStarError):
+    """The loss became NaN or infinite."""
+
+
+@dataclass
+class TrainReport:
+    out: str
+    steps: int
+    final_loss: float
+    seconds: float
+    samples_per_second: float
+    resumed_from: int
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+class EpochSampler(torch.utils.data.Sampler):
+    """A fixed permutation per (seed, epoch), sharded by rank; ``skip`` drops already-seen batches."""
+
+    def __init__(self, n: int, batch: int, seed: int, rank: int = 0, world: int = 1):
+        self.n, self.batch, self.seed, self.rank, self.world = n, batch, seed, rank, world
+        self.epoch, self.skip = 0, 0
+
+    def batches_per_epoch(self) -> int:
+        return max(1, (self.n // self.world) // self.batch)
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
+        perm = torch.randperm(self.n, generator=g)[self.rank :: self.world]
+        per = self.batches_per_epoch() * self.batch
+        if len(perm) < per:  # tiny datasets: repeat to fill one epoch
+            perm = perm.repeat(math.ceil(per / max(len(perm), 1)))
+        yield from perm[self.skip * self.batch : per].tolist()
+
+    def __len__(self) -> int:
+        return (self.batches_per_epoch() - self.skip) * self.batch
+
+
+def _lr_lambda(warmup: int, total: int):
+    def f(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1, total - warmup))
+        return 0.5 * (1 + math.cos(math.pi * progress))
+
+    return f
+
+
+def build_policy(config: PolicyConfig, dataset: KeyframeDataset, text_dim: int) -> KStarPolicy:
+    state_dim = len(dataset.normalizer.state_mean)
+    return KStarPolicy(config, dataset.robot, dataset.normalizer, state_dim, text_dim)
+
+
+def _to(batch: dict, device) -> dict:
+    return {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+
+
+def train(
+    config: PolicyConfig,
+    data: Sequence[str | Path] | str | Path,
+    out: str | Path,
+    steps: int | None = None,
+    seed: int = 0,
+    resume: bool = False,
+    episodes: Sequence[int] | None = None,
+    on_step: Callable[[int, dict], None] | None = None,
+    progress: bool = True,
+) -> TrainReport:
+    from accelerate import Accelerator
+    from tqdm import tqdm
+
+    out = Path(out)
+    paths = [data] if isinstance(data, str | Path) else list(data)
+    steps = int(steps or config.steps)
+    accel = Accelerator(cpu=not torch.cuda.is_available())
+    robot = load_robot(config.robot)
+    dataset = KeyframeDataset(paths, config.data_spec(), robot, episodes=episodes)
+    if config.tasks and sorted(config.tasks) != dataset.tasks:
+        raise DatasetError(f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}")
+    config = dataclasses.replace(config, tasks=tuple(dataset.tasks), steps=steps)
+    state = load_train_state(out) if resume else None
+    if resume and state is None and (out / "config.json").exists():
+        raise KStarError(f"{out} has no training state to resume; start a new run with another --out")
+    if not resume and (out / "train_state").exists():
+        raise KStarError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    if state is not None:
+        saved = PolicyConfig.load(out / "config.json")
+        if saved.policy != config.policy or saved.obs_mode != config.obs_mode:
+            raise KStarError(f"{out} was a {saved.policy}/{saved.obs_mode} run; resume it with the same config")
+        config = dataclasses.replace(saved, steps=steps)
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    text = TextEncoder(config.text_encoder)
+    model = build_policy(config, dataset, text.dim)
+    ema = copy.deepcopy(model).requires_grad_(False)
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(config.warmup_steps, steps))
+    start_step = 0
+    if state is not None:
+        m, e, o, trainer = state
+        model.load_state_dict(m)
+        ema.load_state_dict(e)
+        opt.load_state_dict(o)
+        start_step = int(trainer["step"])
+        sched.last_epoch = start_step - 1
+        sched.step()
+        torch.set_rng_state(torch.tensor(trainer["torch_rng"], dtype=torch.uint8))
+    model, opt = accel.prepare(model, opt)
+    device = accel.device
+    ema.to(device)
+    sampler = EpochSampler(len(dataset), config.batch_size, seed, accel.process_index, accel.num_processes)
+    bpe = sampler.batches_per_epoch()
+    sampler.epoch, sampler.skip = divmod(start_step, bpe)
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=config.batch_size, sampler=sampler, num_workers=config.workers, drop_last=True,
+        persistent_workers=False,
+    )
+    info = {
+        "tasks": dataset.tasks, "data": [str(p) for p in paths], "seed": seed, "robot": robot.name,
+        "state_dim": len(dataset.normalizer.state_mean), "text_dim": text.dim, "text_encoder": text.kind,
+        "instructions": sorted({e.instruction for e in dataset.episodes}), "episodes": len(dataset.episodes),
+        "samples": len(dataset), "kstar_version": __version__,
+    }
+    if accel.is_main_process:
+        out.mkdir(parents=True, exist_ok=True)
+        config.save(out / "config.json")
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "logs"))
+    unwrapped = accel.unwrap_model(model)
+    ema_params = list(ema.parameters())
+
+    def checkpoint(step: int) -> None:
+        if not accel.is_main_process:
+            return
+        export_policy(out, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
+        save_train_state(out, unwrapped.state_dict(), ema.state_dict(), opt.state_dict(),
+                         {"step": step, "torch_rng": torch.get_rng_state().tolist()})
+
+    bar = tqdm(total=steps, initial=start_step, desc=f"train {config.policy}", unit="step",
+               disable=not (progress and accel.is_main_process))
+    step, last_loss, t0 = start_step, float("nan"), time.perf_counter()
+    metrics = (out / "metrics.jsonl").open("a") if accel.is_main_process else None
+    while step < steps:
+        for batch in loader:
+            batch = _to(batch, device)
+            feats = text.encode(list(batch["instruction"])).to(device)
+            losses = model(batch, feats)
+            loss = losses["loss"]
+            if not torch.isfinite(loss):
+                raise TrainingDiverged(
+                    f"the loss became {loss.item()} at step {step + 1}; the last good checkpoint in {out} is kept "
+                    "(lower the learning rate or check the data for NaNs)"
+                )
+            opt.zero_grad(set_to_none=True)
+            accel.backward(loss)
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            step += 1
+            decay = min(config.ema_decay, (1 + step) / (10 + step))
+            with torch.no_grad():
+                torch._foreach_lerp_(ema_params, list(unwrapped.parameters()), 1 - decay)
+            last_loss = float(loss.item())
+            if accel.is_main_process:
+                scalars = {k: float(v.item()) for k, v in losses.items()} | {"lr": sched.get_last_lr()[0]}
+                if step % LOG_EVERY == 0 or step == steps:
+                    for k, v in scalars.items():
+                        writer.add_scalar(f"train/{k}", v, step)
+                    metrics.write(json.dumps({"step": step, **scalars}) + "\n")
+                bar.update(1)
+                bar.set_postfix(loss=f"{last_loss:.4f}")
+                if on_step is not None:
+                    on_step(step, scalars)
+            if step % config.checkpoint_every == 0 or step == steps:
+                checkpoint(step)
+            if step >= steps:
+                break
+        sampler.epoch += 1
+        sampler.skip = 0
+    bar.close()
+    seconds = time.perf_counter() - t0
+    if accel.is_main_process:
+        metrics.close()
+        writer.close()
+    done = step - start_step
+    return TrainReport(out=str(out), steps=step, final_loss=last_loss, seconds=seconds,
+                       samples_per_second=done * config.batch_size * accel.num_processes / max(seconds, 1e-9),
+                       resumed_from=start_step)
