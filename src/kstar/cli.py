@@ -190,14 +190,30 @@ def _train(args: argparse.Namespace) -> int:
 
     for t, d in zip(tasks, data, strict=True):
         EpisodeStore.open(d, task=t, robot=config.robot)
-    report = train(config, data, args.out, steps=args.steps, seed=args.seed, resume=args.resume,
-                   progress=not args.quiet)
+    episodes = None
+    if args.holdout:
+        total = sum(len(EpisodeStore.open(d)) for d in data)
+        if args.holdout >= total:
+            raise KStarError(f"--holdout {args.holdout} leaves no training demos out of {total}")
+        episodes = list(range(total - args.holdout))
+    report = train(
+        config,
+        data,
+        args.out,
+        steps=args.steps,
+        seed=args.seed,
+        resume=args.resume,
+        episodes=episodes,
+        progress=not args.quiet,
+    )
     out = report.to_dict()
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"trained {args.policy} ({args.config}) for {out['steps']} steps, final loss {out['final_loss']:.4f}, "
-              f"{out['samples_per_second']:.0f} samples/s; checkpoint in {args.out}")
+        print(
+            f"trained {args.policy} ({args.config}) for {out['steps']} steps, final loss {out['final_loss']:.4f}, "
+            f"{out['samples_per_second']:.0f} samples/s; checkpoint in {args.out}"
+        )
     return 0
 
 
@@ -214,8 +230,15 @@ def _eval(args: argparse.Namespace) -> int:
         bar.update(1)
         bar.set_postfix(success=f"{np.mean(wins):.0%}")
 
-    summary = evaluate(args.checkpoint, args.task, episodes=args.episodes, seed=args.seed, workers=args.workers,
-                       video_dir=args.video, on_episode=tick)
+    summary = evaluate(
+        args.checkpoint,
+        args.task,
+        episodes=args.episodes,
+        seed=args.seed,
+        workers=args.workers,
+        video_dir=args.video,
+        on_episode=tick,
+    )
     bar.close()
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "per_episode"}))
@@ -311,12 +334,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--batch-size", type=int)
     tr.add_argument("--workers", type=int, help="DataLoader workers")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    tr.add_argument("--holdout", type=int, default=0, help="keep the last K demos out of training")
     tr.add_argument("--json", action="store_true")
     tr.add_argument("--quiet", action="store_true")
     tr.set_defaults(func=_train)
 
-    ev = sub.add_parser("eval", help="evaluate a checkpoint in closed loop",
-                        description="Closed-loop evaluation with the kinematic-feasibility figures.")
+    ev = sub.add_parser(
+        "eval",
+        help="evaluate a checkpoint in closed loop",
+        description="Closed-loop evaluation with the kinematic-feasibility figures.",
+    )
     ev.add_argument("--checkpoint", required=True, help="run directory written by `kstar train`")
     ev.add_argument("--task", required=True)
     ev.add_argument("--episodes", type=int, default=100)

@@ -52,7 +52,8 @@ def observation(policy, env: BimanualTaskEnv, history: list[np.ndarray]) -> dict
     s = env.lowdim_state()
     state = state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"])
     past = history[-cfg.history :] if cfg.history > 0 else []
-    past = [history[0]] * (cfg.history - len(past)) + past
+    first = history[0] if history else s["joint_positions"]  # the episode's first joints, as in training
+    past = [first] * (cfg.history - len(past)) + past
     batch = {
         "state": norm.state(torch.as_tensor(state)).unsqueeze(0),
         "joint_history": torch.as_tensor(np.stack([*past, s["joint_positions"]]), dtype=torch.float32).unsqueeze(0),
@@ -66,8 +67,9 @@ def observation(policy, env: BimanualTaskEnv, history: list[np.ndarray]) -> dict
     return batch
 
 
-def run_policy_episode(policy, env: BimanualTaskEnv, seed: int, recorder=None,
-                       max_decisions: int = MAX_DECISIONS) -> EpisodeEval:
+def run_policy_episode(
+    policy, env: BimanualTaskEnv, seed: int, recorder=None, max_decisions: int = MAX_DECISIONS
+) -> EpisodeEval:
     start = time.perf_counter()
     env.reset(seed)
     executor = PoseExecutor(env)
@@ -93,8 +95,10 @@ def run_policy_episode(policy, env: BimanualTaskEnv, seed: int, recorder=None,
             ):
                 ev.invalid_decisions += 1
                 continue
-            commands = [ArmCommand(pos[a], quat[a] / np.linalg.norm(quat[a]), bool(pred["gripper_open"][0, 0, a]))
-                        for a in range(2)]
+            commands = [
+                ArmCommand(pos[a], quat[a] / np.linalg.norm(quat[a]), bool(pred["gripper_open"][0, 0, a]))
+                for a in range(2)
+            ]
             report = executor.execute(commands, joint_seed=joints)
             ev.ik_failures += report.ik_failures
             ev.ik_failure_decisions += int(report.ik_failures > 0)
@@ -111,12 +115,19 @@ def run_policy_episode(policy, env: BimanualTaskEnv, seed: int, recorder=None,
     return ev
 
 
-def _check(policy, task: str) -> None:
-    if policy.tasks and task not in policy.tasks:
-        raise CheckpointError(f"the checkpoint was trained on {', '.join(policy.tasks)}, not {task}; "
-                              "evaluate it on its task or train one for this task")
-    if policy.config.robot != "panda_pair":
-        raise CheckpointError(f"the checkpoint is for robot {policy.config.robot!r}; task {task} uses panda_pair")
+def _check(run: Path, task: str) -> None:
+    """Refuse a checkpoint of another task or robot before loading anything heavy."""
+    from kstar.policy.checkpoint import load_export
+
+    _, config, _, info = load_export(run)
+    tasks = info.get("tasks") or list(config.tasks)
+    if tasks and task not in tasks:
+        raise CheckpointError(
+            f"the checkpoint was trained on {', '.join(tasks)}, not {task}; "
+            "evaluate it on its task or train one for this task"
+        )
+    if config.robot != "panda_pair":
+        raise CheckpointError(f"the checkpoint is for robot {config.robot!r}; task {task} uses panda_pair")
 
 
 _w: dict = {}  # per worker process: the loaded policy and environment
@@ -157,15 +168,23 @@ def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: i
     }
 
 
-def evaluate(run: str | Path, task: str, episodes: int = 100, seed: int = EVAL_SEED, workers: int = 1,
-             video_dir: str | Path | None = None, video_episodes: int = 2, on_episode=None) -> dict:
+def evaluate(
+    run: str | Path,
+    task: str,
+    episodes: int = 100,
+    seed: int = EVAL_SEED,
+    workers: int = 1,
+    video_dir: str | Path | None = None,
+    video_episodes: int = 2,
+    on_episode=None,
+) -> dict:
     from kstar.policy import load_policy
     from kstar.sim.tasks import make_env, task_class
 
     task_class(task)
     run = Path(run)
+    _check(run, task)
     policy = load_policy(run)
-    _check(policy, task)
     start = time.perf_counter()
     results: list[EpisodeEval] = []
     seeds = list(range(seed, seed + episodes))

@@ -33,7 +33,6 @@ from kstar.policy.kstar import KStarPolicy
 from kstar.policy.text import TextEncoder
 from kstar.robots import load_robot
 
-
 LOG_EVERY = 10  # steps between TensorBoard / metrics.jsonl records
 
 
@@ -116,7 +115,9 @@ def train(
     robot = load_robot(config.robot)
     dataset = KeyframeDataset(paths, config.data_spec(), robot, episodes=episodes)
     if config.tasks and sorted(config.tasks) != dataset.tasks:
-        raise DatasetError(f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}")
+        raise DatasetError(
+            f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}"
+        )
     config = dataclasses.replace(config, tasks=tuple(dataset.tasks), steps=steps)
     state = load_train_state(out) if resume else None
     if resume and state is None and (out / "config.json").exists():
@@ -153,14 +154,27 @@ def train(
     bpe = sampler.batches_per_epoch()
     sampler.epoch, sampler.skip = divmod(start_step, bpe)
     loader = torch.utils.data.DataLoader(
-        dataset, batch_size=config.batch_size, sampler=sampler, num_workers=config.workers, drop_last=True,
+        dataset,
+        batch_size=config.batch_size,
+        sampler=sampler,
+        num_workers=config.workers,
+        drop_last=True,
         persistent_workers=False,
+        generator=torch.Generator().manual_seed(seed),  # keeps the global RNG exact
     )
     info = {
-        "tasks": dataset.tasks, "data": [str(p) for p in paths], "seed": seed, "robot": robot.name,
-        "state_dim": len(dataset.normalizer.state_mean), "text_dim": text.dim, "text_encoder": text.kind,
-        "instructions": sorted({e.instruction for e in dataset.episodes}), "episodes": len(dataset.episodes),
-        "samples": len(dataset), "kstar_version": __version__,
+        "tasks": dataset.tasks,
+        "data": [str(p) for p in paths],
+        "seed": seed,
+        "robot": robot.name,
+        "state_dim": len(dataset.normalizer.state_mean),
+        "text_dim": text.dim,
+        "text_encoder": text.kind,
+        "instructions": sorted({e.instruction for e in dataset.episodes}),
+        "episodes": len(dataset.episodes),
+        "samples": len(dataset),
+        "kstar_version": __version__,
+        "train_episodes": list(episodes) if episodes is not None else None,
     }
     if accel.is_main_process:
         out.mkdir(parents=True, exist_ok=True)
@@ -175,11 +189,21 @@ def train(
         if not accel.is_main_process:
             return
         export_policy(out, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
-        save_train_state(out, unwrapped.state_dict(), ema.state_dict(), opt.state_dict(),
-                         {"step": step, "torch_rng": torch.get_rng_state().tolist()})
+        save_train_state(
+            out,
+            unwrapped.state_dict(),
+            ema.state_dict(),
+            opt.state_dict(),
+            {"step": step, "torch_rng": torch.get_rng_state().tolist()},
+        )
 
-    bar = tqdm(total=steps, initial=start_step, desc=f"train {config.policy}", unit="step",
-               disable=not (progress and accel.is_main_process))
+    bar = tqdm(
+        total=steps,
+        initial=start_step,
+        desc=f"train {config.policy}",
+        unit="step",
+        disable=not (progress and accel.is_main_process),
+    )
     step, last_loss, t0 = start_step, float("nan"), time.perf_counter()
     metrics = (out / "metrics.jsonl").open("a") if accel.is_main_process else None
     while step < steps:
@@ -209,6 +233,7 @@ def train(
                     for k, v in scalars.items():
                         writer.add_scalar(f"train/{k}", v, step)
                     metrics.write(json.dumps({"step": step, **scalars}) + "\n")
+                    metrics.flush()
                 bar.update(1)
                 bar.set_postfix(loss=f"{last_loss:.4f}")
                 if on_step is not None:
@@ -225,6 +250,11 @@ def train(
         metrics.close()
         writer.close()
     done = step - start_step
-    return TrainReport(out=str(out), steps=step, final_loss=last_loss, seconds=seconds,
-                       samples_per_second=done * config.batch_size * accel.num_processes / max(seconds, 1e-9),
-                       resumed_from=start_step)
+    return TrainReport(
+        out=str(out),
+        steps=step,
+        final_loss=last_loss,
+        seconds=seconds,
+        samples_per_second=done * config.batch_size * accel.num_processes / max(seconds, 1e-9),
+        resumed_from=start_step,
+    )

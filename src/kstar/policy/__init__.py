@@ -36,9 +36,13 @@ def load_policy(run: str | Path) -> LoadedPolicy:
     robot = load_robot(config.robot)
     text = TextEncoder(config.text_encoder)
     if text.dim != info.get("text_dim"):
-        raise CheckpointError(f"{run} was trained with {info.get('text_dim')}-d text features, this machine gives {text.dim}")
+        raise CheckpointError(
+            f"{run} was trained with {info.get('text_dim')}-d text features, this machine gives {text.dim}"
+        )
     model = KStarPolicy(config, robot, normalizer, int(info["state_dim"]), text.dim)
     missing, unexpected = model.load_state_dict(weights, strict=False)
     if missing or unexpected:
-        raise CheckpointError(f"{run}: weights do not match the config (missing {missing[:3]}, unexpected {unexpected[:3]})")
+        raise CheckpointError(
+            f"{run}: weights do not match the config (missing {missing[:3]}, unexpected {unexpected[:3]})"
+        )
     return LoadedPolicy(model, info, text)

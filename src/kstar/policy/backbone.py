@@ -20,7 +20,7 @@ class FiLM(nn.Module):
     def __init__(self, cond_dim: int, channels: int):
         super().__init__()
         self.proj = nn.Linear(cond_dim, 2 * channels)
-        nn.init.zeros_(self.proj.weight)
+        nn.init.normal_(self.proj.weight, std=0.01)  # near the identity, yet with gradient to the condition
         nn.init.zeros_(self.proj.bias)
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
@@ -32,8 +32,19 @@ class FiLM(nn.Module):
 class VisionBackbone(nn.Module):
     """``rgb, points [B, C, 3, H, W]`` + text ``[B, D_t]`` -> H_B ``[B, out_dim]``."""
 
-    def __init__(self, cameras: int, image_size: int, patch: int, hidden: int, layers: int, heads: int,
-                 mlp: int, film_layers: int, text_dim: int, out_dim: int):
+    def __init__(
+        self,
+        cameras: int,
+        image_size: int,
+        patch: int,
+        hidden: int,
+        layers: int,
+        heads: int,
+        mlp: int,
+        film_layers: int,
+        text_dim: int,
+        out_dim: int,
+    ):
         super().__init__()
         if image_size % patch:
             raise ValueError(f"image size {image_size} is not a multiple of the patch size {patch}")

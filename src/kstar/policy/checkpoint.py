@@ -53,7 +53,9 @@ def load_export(run: str | Path) -> tuple[dict, PolicyConfig, Normalizer, dict]:
     try:
         weights = load_file(str(run / "model.safetensors"))
     except Exception as exc:
-        raise CheckpointError(f"{run / 'model.safetensors'} is corrupt ({type(exc).__name__}); re-train or restore it") from exc
+        raise CheckpointError(
+            f"{run / 'model.safetensors'} is corrupt ({type(exc).__name__}); re-train or restore it"
+        ) from exc
     try:
         config = PolicyConfig.load(run / "config.json")
         info = json.loads((run / "run.json").read_text())

@@ -31,8 +31,14 @@ class PolicyConfig:
     history: int = 2  # n previous decision points in the graph (T = n + 1)
     chunk: int = 2  # m next keyframes predicted
     obs_mode: str = "lowdim"  # "lowdim" or "rgbd"
-    cameras: tuple[str, ...] = ("front", "overhead", "over_shoulder_left", "over_shoulder_right", "wrist_left",
-                                "wrist_right")
+    cameras: tuple[str, ...] = (
+        "front",
+        "overhead",
+        "over_shoulder_left",
+        "over_shoulder_right",
+        "wrist_left",
+        "wrist_right",
+    )
     image_size: int = 128
     # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
     patch: int = 16
@@ -71,8 +77,11 @@ class PolicyConfig:
 
     def data_spec(self) -> DataSpec:
         return DataSpec(
-            history=self.history, chunk=self.chunk, obs_mode=self.obs_mode,
-            cameras=tuple(self.cameras) if self.obs_mode == "rgbd" else (), image_size=self.image_size,
+            history=self.history,
+            chunk=self.chunk,
+            obs_mode=self.obs_mode,
+            cameras=tuple(self.cameras) if self.obs_mode == "rgbd" else (),
+            image_size=self.image_size,
         )
 
     def to_dict(self) -> dict:
@@ -105,12 +114,26 @@ def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
 PRESETS = {
     "paper": PolicyConfig(obs_mode="rgbd", image_size=256),
     "cpu": PolicyConfig(
-        obs_mode="rgbd", cameras=("front", "wrist_left", "wrist_right"), image_size=96, vit_layers=4,
-        backbone_dim=128, head_hidden=256, steps=4000, warmup_steps=200, batch_size=32, checkpoint_every=500,
+        obs_mode="rgbd",
+        cameras=("front", "wrist_left", "wrist_right"),
+        image_size=96,
+        vit_layers=4,
+        backbone_dim=128,
+        head_hidden=256,
+        steps=4000,
+        warmup_steps=200,
+        batch_size=32,
+        checkpoint_every=500,
     ),
     "lowdim": PolicyConfig(
-        obs_mode="lowdim", steps=20000, warmup_steps=500, batch_size=64, checkpoint_every=2000, lr=1e-3,
-        head_hidden=512, ema_decay=0.995,
+        obs_mode="lowdim",
+        steps=20000,
+        warmup_steps=500,
+        batch_size=64,
+        checkpoint_every=2000,
+        lr=1e-3,
+        head_hidden=512,
+        ema_decay=0.995,
     ),
 }
 

@@ -60,7 +60,10 @@ def make_schedulers(train_timesteps: int):
     from diffusers import DDIMScheduler, DDPMScheduler
 
     common = dict(
-        num_train_timesteps=train_timesteps, beta_schedule="squaredcos_cap_v2", prediction_type="sample",
-        clip_sample=True, clip_sample_range=1.0,
+        num_train_timesteps=train_timesteps,
+        beta_schedule="squaredcos_cap_v2",
+        prediction_type="sample",
+        clip_sample=True,
+        clip_sample_range=1.0,
     )
     return DDPMScheduler(**common), DDIMScheduler(**common, timestep_spacing="trailing", set_alpha_to_one=True)

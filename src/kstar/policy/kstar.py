@@ -32,8 +32,9 @@ ACTION_PER_ARM = 10  # position 3 + rotation 6 + gripper 1
 
 
 class KStarPolicy(nn.Module):
-    def __init__(self, config: PolicyConfig, robot: BimanualRobot, normalizer: Normalizer, state_dim: int,
-                 text_dim: int):
+    def __init__(
+        self, config: PolicyConfig, robot: BimanualRobot, normalizer: Normalizer, state_dim: int, text_dim: int
+    ):
         super().__init__()
         self.config = config
         self.robot = robot
@@ -42,8 +43,18 @@ class KStarPolicy(nn.Module):
         self.text_dim = text_dim
         c = config
         if c.obs_mode == "rgbd":
-            self.backbone = VisionBackbone(len(c.cameras), c.image_size, c.patch, c.vit_hidden, c.vit_layers,
-                                           c.vit_heads, c.vit_mlp, c.film_layers, text_dim, c.backbone_dim)
+            self.backbone = VisionBackbone(
+                len(c.cameras),
+                c.image_size,
+                c.patch,
+                c.vit_hidden,
+                c.vit_layers,
+                c.vit_heads,
+                c.vit_mlp,
+                c.film_layers,
+                text_dim,
+                c.backbone_dim,
+            )
         else:
             self.backbone = LowdimBackbone(state_dim, c.lowdim_hidden, c.film_layers, text_dim, c.backbone_dim)
         cond_dim = c.backbone_dim
@@ -60,7 +71,9 @@ class KStarPolicy(nn.Module):
         self.train_scheduler, self.sample_scheduler = make_schedulers(c.train_timesteps)
 
     # ------------------------------------------------------------------ conditioning C = [H_B, H_G, H_R]
-    def condition(self, batch: dict, text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    def condition(
+        self, batch: dict, text: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         if self.config.obs_mode == "rgbd":
             h_b = self.backbone(batch["rgb"], batch["points"], text)
         else:
@@ -104,8 +117,9 @@ class KStarPolicy(nn.Module):
         return out
 
     @torch.no_grad()
-    def predict_action(self, batch: dict, text: torch.Tensor, steps: int | None = None,
-                       generator: torch.Generator | None = None) -> dict:
+    def predict_action(
+        self, batch: dict, text: torch.Tensor, steps: int | None = None, generator: torch.Generator | None = None
+    ) -> dict:
         steps = steps or self.config.inference_steps
         cond, _, joints = self.condition(batch, text)
         b = cond.shape[0]

@@ -48,11 +48,18 @@ class TextEncoder:
             raise KStarError("CLIP text weights not found: set KSTAR_CLIP_PATH to a local clip-vit-base-patch32 copy")
         elif name in ("auto", "minilm"):
             os.environ.setdefault("HF_HUB_OFFLINE", "1")
+            os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+            import transformers
             from sentence_transformers import SentenceTransformer
+
+            transformers.logging.set_verbosity_error()
+            transformers.logging.disable_progress_bar()
 
             self.kind = "minilm"
             self._model = SentenceTransformer(str(_minilm_path()), device="cpu")
-            get_dim = getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
+            get_dim = (
+                getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
+            )
             self.dim = int(get_dim())
         else:
             raise KStarError(f"unknown text encoder {name!r}; use auto, clip or minilm")

@@ -1,0 +1,185 @@
+"""The policy, its training loop, checkpoints and closed-loop evaluation."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from kstar.data.collect import collect
+from kstar.data.dataset import KeyframeDataset
+from kstar.exceptions import CheckpointError, DatasetError
+from kstar.policy import load_policy, preset
+from kstar.policy.text import TextEncoder
+from kstar.train import TrainingDiverged, build_policy, train
+
+TINY = dict(
+    backbone_dim=64,
+    lowdim_hidden=64,
+    gcn_hidden=32,
+    gcn_layers=2,
+    head_hidden=128,
+    head_layers=2,
+    batch_size=16,
+    workers=0,
+    warmup_steps=10,
+    lr=1e-3,
+    checkpoint_every=1000,
+    ema_decay=0.9,
+)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pol") / "lift"
+    collect("lift_ball", 2, out, seed=0, cameras=())
+    return out
+
+
+@pytest.fixture(scope="module")
+def text():
+    return TextEncoder()
+
+
+def _batch(ds, n=16):
+    loader = torch.utils.data.DataLoader(ds, batch_size=n, shuffle=False)
+    return next(iter(loader))
+
+
+def test_tiny_kstar_overfits_a_tiny_dataset(store, tmp_path):
+    losses = []
+    cfg = preset("lowdim", "kstar", **TINY)
+    train(cfg, store, tmp_path / "run", steps=400, on_step=lambda s, m: losses.append(m["loss"]), progress=False)
+    first, last = np.mean(losses[:10]), np.mean(losses[-20:])
+    assert last < first / 10, f"loss {first:.4f} -> {last:.4f}"
+
+
+def test_ee_loss_reaches_the_projection_through_fk(store, panda_pair, text):
+    torch.manual_seed(0)
+    cfg = preset("lowdim", "kstar", **TINY)
+    ds = KeyframeDataset(store, cfg.data_spec(), panda_pair)
+    model = build_policy(cfg, ds, text.dim)
+    batch = _batch(ds)
+    feats = text.encode(list(batch["instruction"]))
+    model.loss(batch, feats)["loss_ee"].backward()
+    grad = model.regularizer.proj[0].weight.grad
+    assert grad is not None and grad.abs().sum() > 0  # L_EE alone: only the path through H_R = DFK(joints)
+    ablated = build_policy(preset("lowdim", "dp-ee", **TINY), ds, text.dim)
+    assert not hasattr(ablated, "regularizer") and not hasattr(ablated, "graph")
+    st_only = build_policy(preset("lowdim", "st-only", **TINY), ds, text.dim)
+    assert hasattr(st_only, "graph") and not hasattr(st_only, "regularizer")
+
+
+def test_checkpoint_round_trip_and_exact_resume(store, tmp_path, text):
+    cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 5})
+    train(cfg, store, tmp_path / "a", steps=10, progress=False)
+
+    def interrupt(step, _metrics):  # killed after the checkpoint of step 5, in the middle of step 7
+        if step == 7:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, store, tmp_path / "b", steps=10, on_step=interrupt, progress=False)
+    train(cfg, store, tmp_path / "b", steps=10, resume=True, progress=False)
+    pa, pb = load_policy(tmp_path / "a"), load_policy(tmp_path / "b")
+    for (na, wa), (nb, wb) in zip(pa.model.state_dict().items(), pb.model.state_dict().items(), strict=True):
+        assert na == nb
+        torch.testing.assert_close(wa, wb, msg=f"resumed weights differ at {na}")
+    ds = KeyframeDataset(store, pa.config.data_spec(), pa.robot, normalizer=pa.normalizer)
+    batch = _batch(ds, 4)
+    feats = text.encode(list(batch["instruction"]))
+    again = load_policy(tmp_path / "a")
+    out1 = pa.model.predict_action(batch, feats, generator=torch.Generator().manual_seed(1))
+    out2 = again.model.predict_action(batch, feats, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(out1["pos"], out2["pos"])
+    assert out1["pos"].shape == (4, 2, 2, 3) and out1["quat"].shape == (4, 2, 2, 4)
+    assert out1["joints"].shape == (4, 2, 14) and out1["gripper_open"].dtype == torch.bool
+    assert not list((tmp_path / "a").glob("*.pt")) and not list((tmp_path / "a").glob("*.pkl"))
+
+
+def test_data_of_another_task_and_missing_statistics(store, tmp_path):
+    cfg = preset("lowdim", "kstar", tasks=("push_box",), **TINY)
+    with pytest.raises(DatasetError, match="push_box"):
+        train(cfg, store, tmp_path / "x", steps=2, progress=False)
+    run = tmp_path / "ok"
+    train(preset("lowdim", "kstar", **TINY), store, run, steps=2, progress=False)
+    (run / "stats.json").unlink()
+    with pytest.raises(CheckpointError, match="lacks stats.json"):
+        load_policy(run)
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(store, tmp_path):
+    run = tmp_path / "nan"
+    cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 2})
+
+    def corrupt(step, _metrics):  # a weight turns NaN after step 3, as a bad update would leave it
+        if step == 3:
+            with torch.no_grad():
+                next(p for p in model_params[0]).fill_(float("nan"))
+
+    model_params = []
+    import kstar.train as train_module
+
+    original = train_module.build_policy
+
+    def capture(*args, **kwargs):
+        model = original(*args, **kwargs)
+        model_params.append(list(model.parameters()))
+        return model
+
+    train_module.build_policy = capture
+    try:
+        with pytest.raises(TrainingDiverged, match="last good checkpoint"):
+            train(cfg, store, run, steps=10, on_step=corrupt, progress=False)
+    finally:
+        train_module.build_policy = original
+    policy = load_policy(run)
+    assert json.loads((run / "run.json").read_text())["step"] == 2
+    assert all(torch.isfinite(p).all() for p in policy.model.parameters())
+
+
+@pytest.fixture(scope="module")
+def trained(store, tmp_path_factory):
+    run = tmp_path_factory.mktemp("trained") / "run"
+    train(preset("lowdim", "kstar", **TINY), store, run, steps=30, progress=False)
+    return run
+
+
+def test_eval_reports_feasibility_and_workers_agree(trained):
+    from kstar.evaluate import evaluate
+
+    one = evaluate(trained, "lift_ball", episodes=2, workers=1)
+    two = evaluate(trained, "lift_ball", episodes=2, workers=2)
+    for key in ("success_rate", "episodes", "ik_failure_rate", "arm_contact_rate", "ms_per_decision"):
+        assert key in one
+    assert one["episodes"] == 2 and 1 <= one["decisions_per_episode"] <= 25
+    for a, b in zip(one["per_episode"], two["per_episode"], strict=True):  # same up to float summation order
+        for key in ("seed", "success", "decisions", "ik_failures", "arm_contact_decisions", "invalid_decisions"):
+            assert a[key] == b[key]
+        assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-6)
+
+
+def test_eval_refuses_bad_checkpoints(trained, tmp_path):
+    def run(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "kstar.cli", "eval", *args, "--episodes", "1", "--quiet"],
+            capture_output=True,
+            text=True,
+        )
+
+    proc = run("--checkpoint", str(trained), "--task", "push_box")
+    assert proc.returncode == 2 and "trained on lift_ball, not push_box" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    proc = run("--checkpoint", str(tmp_path / "none"), "--task", "lift_ball")
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(trained, broken)
+    (broken / "model.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_policy(broken)
