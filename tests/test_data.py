@@ -199,7 +199,9 @@ def test_dataset_serves_what_the_spec_asks(store_dir, panda_pair, tmp_path):
     ep = ds.episodes[sample["episode"]]
     k = next_keyframes(ep.keyframes, sample["step"], 1)[0]
     pos = ds.normalizer.unpositions(sample["target_pos"][0])
-    np.testing.assert_allclose(pos.numpy(), ep.steps["tool_poses"][k][:, :3], atol=1e-5)
+    np.testing.assert_allclose(pos.numpy(), ep.steps["commanded_tool_poses"][k][:, :3], atol=1e-5)
+    # away from contact, commanded and measured tool poses agree
+    assert np.abs(ep.steps["commanded_tool_poses"][0] - ep.steps["tool_poses"][0]).max() < 1e-4
     loader = DataLoader(ds, batch_size=8, shuffle=True, num_workers=2)
     batch = next(iter(loader))
     assert batch["state"].shape[0] == 8 and torch.isfinite(batch["state"]).all()

@@ -254,6 +254,29 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _quickstart(args: argparse.Namespace) -> int:
+    from kstar.quickstart import quickstart
+
+    report = quickstart(
+        args.out,
+        demos=args.demos,
+        steps=args.steps,
+        episodes=args.episodes,
+        progress=not args.quiet,
+        log=(lambda m: None) if args.json else print,
+    )
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(
+            f"\nsuccess rate {report['success_rate']:.0%} over {report['eval_episodes']} episodes "
+            f"({report['minutes']['total']:.1f} min in all)"
+        )
+        print(f"report: {report['report']}")
+        print(f"video:  {report['video']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -353,6 +376,21 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
+
+    from kstar.quickstart import DEFAULTS
+
+    qs = sub.add_parser(
+        "quickstart",
+        help="collect, train, evaluate and report on lift_ball",
+        description="The main job on embedded defaults: demos -> train -> evaluate -> report.",
+    )
+    qs.add_argument("--out", default="outputs/quickstart")
+    qs.add_argument("--demos", type=int, default=DEFAULTS["demos"])
+    qs.add_argument("--steps", type=int, default=DEFAULTS["steps"])
+    qs.add_argument("--episodes", type=int, default=DEFAULTS["episodes"])
+    qs.add_argument("--json", action="store_true")
+    qs.add_argument("--quiet", action="store_true")
+    qs.set_defaults(func=_quickstart)
     return parser
 
 

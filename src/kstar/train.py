@@ -75,6 +75,23 @@ class EpochSampler(torch.utils.data.Sampler):
         return (self.batches_per_epoch() - self.skip) * self.batch
 
 
+class InMemoryLoader:
+    """Batches of a dataset collated once into tensors (for low-dim samples), in the sampler's order."""
+
+    def __init__(self, dataset, sampler: EpochSampler, batch: int):
+        from torch.utils.data import default_collate
+
+        self.all = default_collate([dataset[i] for i in range(len(dataset))])
+        self.sampler, self.batch = sampler, batch
+
+    def __iter__(self):
+        order = list(iter(self.sampler))
+        for start in range(0, len(order) - self.batch + 1, self.batch):
+            idx = order[start : start + self.batch]
+            t = torch.as_tensor(idx)
+            yield {k: (v[t] if torch.is_tensor(v) else [v[i] for i in idx]) for k, v in self.all.items()}
+
+
 def _lr_lambda(warmup: int, total: int):
     def f(step: int) -> float:
         if step < warmup:

@@ -52,6 +52,8 @@ class EpisodeRecorder:
         self.rows["gripper_open"].append(state["gripper_open"].astype(bool))
         self.rows["gripper_command"].append(env.gripper_cmd_open.astype(bool))
         self.rows["tool_poses"].append(state["tool_poses"].astype(np.float32))
+        self.rows["commanded_joints"].append(env.q_target.astype(np.float32))
+        self.rows["commanded_tool_poses"].append(env.commanded_tool_poses().astype(np.float32))
         self.rows["object_state"].append(state["object_state"].astype(np.float32))
         self.rows["sim_state"].append(env.sim_state())
 

@@ -6,9 +6,10 @@ A sample at step i of a demonstration (see ``docs/interfaces.md`` for every key 
   standardised) and, for ``obs_mode="rgbd"``, each camera's RGB and world XYZ point map;
 - ``joint_history [n+1, J]``: joints at the ``n`` previous keyframes before i and at i (the
   spatial-temporal graph's input), padded at the start with the first step's joints;
-- targets: the next ``m`` keyframes after i (padded with the last keyframe): tool-tip positions
-  (normalised to the workspace box), rotations (6-D), binary gripper states (1 = open) and joints
-  (normalised to their limits).
+- targets: the next ``m`` keyframes after i (padded with the last keyframe): the commanded tool-tip
+  positions (normalised to the workspace box), rotations (6-D), binary gripper states (1 = open)
+  and commanded joints (normalised to their limits). Commanded, not measured: where an arm presses
+  against an object the measured pose stops at the contact, and a policy copying it would not press.
 
 Samples: every step before the last keyframe (``lowdim``), or every step with camera frames before the
 last keyframe (``rgbd``: keyframes and every k-th step, the PerAct-style samples).
@@ -181,14 +182,16 @@ class KeyframeDataset(Dataset):
         s = ep.steps
         hist = history_indices(ep.keyframes, step, spec.history)
         nxt = next_keyframes(ep.keyframes, step, spec.chunk)
-        tool = torch.as_tensor(s["tool_poses"][nxt], dtype=torch.float32)  # [m, 2, 7]
+        # targets are what the expert commanded at those keyframes: where an arm presses against an
+        # object (the squeezed ball) the measured pose stops short of the commanded one
+        tool = torch.as_tensor(s["commanded_tool_poses"][nxt], dtype=torch.float32)  # [m, 2, 7]
         sample = {
             "state": norm.state(torch.as_tensor(self._states[e_idx][step])),
             "joint_history": torch.as_tensor(s["joint_positions"][hist], dtype=torch.float32),
             "target_pos": norm.positions(tool[..., :3]),
             "target_rot6d": matrix_to_rot6d(quat_to_matrix(tool[..., 3:])),
             "target_gripper": torch.as_tensor(s["gripper_open"][nxt], dtype=torch.float32),
-            "target_joints": norm.joints(torch.as_tensor(s["joint_positions"][nxt], dtype=torch.float32)),
+            "target_joints": norm.joints(torch.as_tensor(s["commanded_joints"][nxt], dtype=torch.float32)),
             "instruction": ep.instruction,
             "task": ep.task,
             "episode": e_idx,

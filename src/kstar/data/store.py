@@ -30,6 +30,8 @@ STEP_ARRAYS = (
     "gripper_open",
     "gripper_command",
     "tool_poses",
+    "commanded_joints",
+    "commanded_tool_poses",
     "object_state",
     "sim_state",
 )

@@ -245,6 +245,20 @@ class BimanualTaskEnv(ManipulationEnv):
         d = self.mj_data
         return np.stack([pose7(d.site_xpos[s], d.site_xmat[s]) for s in self.grip_sites])
 
+    def commanded_tool_poses(self) -> np.ndarray:
+        """Tool-tip poses ``[2, 7]`` of the commanded joint targets (where the arms are told to be).
+
+        Differs from :meth:`tool_poses` when an arm presses against something (a squeezed ball).
+        """
+        if not hasattr(self, "_fk_data"):
+            self._fk_data = mujoco.MjData(self.mj_model)
+        d = self._fk_data
+        d.qpos[:] = self.mj_data.qpos
+        for arm, idx in enumerate(self.arm_qpos):
+            d.qpos[idx] = self.q_target[7 * arm : 7 * arm + 7]
+        mujoco.mj_kinematics(self.mj_model, d)
+        return np.stack([pose7(d.site_xpos[s], d.site_xmat[s]) for s in self.grip_sites])
+
     def object_poses(self) -> dict[str, np.ndarray]:
         d = self.mj_data
         return {n: np.concatenate([d.xpos[b], d.xquat[b]]) for n, b in self.object_bodies.items()}

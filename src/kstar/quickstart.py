@@ -1,0 +1,96 @@
+"""``kstar quickstart``: the main job on embedded defaults, end to end on a laptop CPU.
+
+Collects a small ``lift_ball`` dataset (low-dim, no rendering), trains KStar Diffuser with the
+``lowdim`` configuration for a few minutes, evaluates it in closed loop on unseen seeds with the
+kinematic-feasibility figures, records a video of one episode, and writes ``report.md`` + ``report.json``.
+Every stage reuses what an earlier (interrupted) run left: the store is resumed, training resumed.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from kstar.data.store import EpisodeStore
+
+DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20}
+
+
+def quickstart(
+    out: str | Path = "outputs/quickstart",
+    demos: int = DEFAULTS["demos"],
+    steps: int = DEFAULTS["steps"],
+    episodes: int = DEFAULTS["episodes"],
+    progress: bool = True,
+    log=print,
+) -> dict:
+    from kstar.data.collect import collect
+    from kstar.evaluate import evaluate
+    from kstar.policy import preset
+    from kstar.train import train
+
+    out = Path(out)
+    task = DEFAULTS["task"]
+    data, run = out / "data" / task, out / "runs" / f"{task}_kstar_lowdim"
+    t0 = time.perf_counter()
+    have = len(EpisodeStore.open(data)) if (data / "zarr.json").exists() else 0
+    if have < demos:
+        log(f"[1/3] collecting {demos} {task} demonstrations into {data}")
+        collect(task, demos, data, cameras=(), resume=(data / "zarr.json").exists())
+    else:
+        log(f"[1/3] {data} already holds {have} demonstrations")
+    t1 = time.perf_counter()
+    config = preset("lowdim", "kstar", tasks=(task,), checkpoint_every=500)
+    done = json.loads((run / "run.json").read_text()).get("step", 0) if (run / "run.json").exists() else 0
+    if done < steps:
+        log(f"[2/3] training KStar (lowdim) for {steps} steps into {run}")
+        train(config, data, run, steps=steps, resume=(run / "train_state").exists(), progress=progress)
+    else:
+        log(f"[2/3] {run} is already trained ({done} steps)")
+    t2 = time.perf_counter()
+    log(f"[3/3] evaluating on {episodes} unseen seeds (from 100000), with a video")
+    summary = evaluate(run, task, episodes=episodes, video_dir=out / "videos", video_episodes=1)
+    t3 = time.perf_counter()
+    report = {
+        "task": task,
+        "demos": demos,
+        "train_steps": steps,
+        "eval_episodes": episodes,
+        "success_rate": summary["success_rate"],
+        "ik_failure_rate": summary["ik_failure_rate"],
+        "arm_contact_rate": summary["arm_contact_rate"],
+        "ms_per_decision": summary["ms_per_decision"],
+        "decisions_per_episode": summary["decisions_per_episode"],
+        "minutes": {
+            "collect": (t1 - t0) / 60,
+            "train": (t2 - t1) / 60,
+            "eval": (t3 - t2) / 60,
+            "total": (t3 - t0) / 60,
+        },
+        "checkpoint": str(run),
+        "video": summary["videos"][0] if summary["videos"] else None,
+        "results_file": summary["results_file"],
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=1))
+    lines = [
+        f"# kstar quickstart: {task}",
+        "",
+        f"KStar Diffuser (lowdim config) trained on {demos} scripted demonstrations for {steps} steps,",
+        f"evaluated in closed loop on {episodes} unseen seeds (100000 upward), at most 25 decisions each.",
+        "",
+        "| metric | value |",
+        "|---|---|",
+        f"| success rate | {report['success_rate']:.0%} |",
+        f"| decisions per episode | {report['decisions_per_episode']:.1f} |",
+        f"| IK failures per decision | {report['ik_failure_rate']:.1%} |",
+        f"| arm-arm contacts per decision | {report['arm_contact_rate']:.1%} |",
+        f"| policy ms per decision | {report['ms_per_decision']:.1f} |",
+        f"| minutes: collect / train / eval | {report['minutes']['collect']:.1f} / {report['minutes']['train']:.1f} / "
+        f"{report['minutes']['eval']:.1f} |",
+        "",
+        f"Checkpoint: `{run}`. Video: `{report['video']}`. Per-episode results: `{summary['results_file']}`.",
+    ]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    report["report"] = str(out / "report.md")
+    return report
