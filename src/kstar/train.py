@@ -170,15 +170,14 @@ def train(
     sampler = EpochSampler(len(dataset), config.batch_size, seed, accel.process_index, accel.num_processes)
     bpe = sampler.batches_per_epoch()
     sampler.epoch, sampler.skip = divmod(start_step, bpe)
-    loader = torch.utils.data.DataLoader(
-        dataset,
-        batch_size=config.batch_size,
-        sampler=sampler,
-        num_workers=config.workers,
-        drop_last=True,
-        persistent_workers=False,
-        generator=torch.Generator().manual_seed(seed),  # keeps the global RNG exact
-    )
+    if config.obs_mode == "lowdim":  # small samples: collate the whole dataset once, then index it
+        loader = InMemoryLoader(dataset, sampler, config.batch_size)
+    else:
+        loader = torch.utils.data.DataLoader(
+            dataset, batch_size=config.batch_size, sampler=sampler, num_workers=config.workers,
+            drop_last=True, persistent_workers=False,
+            generator=torch.Generator().manual_seed(seed),  # keeps the global RNG exact
+        )
     info = {
         "tasks": dataset.tasks,
         "data": [str(p) for p in paths],
