@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test lint bench clean
+.PHONY: setup test lint bench quickstart clean
 
 setup: $(VENV)/.installed
 
@@ -22,6 +22,9 @@ test: setup
 lint: setup
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+
+quickstart: setup
+	$(BIN)/kstar quickstart
 
 bench: setup
 	$(BIN)/python benchmarks/bench_graph.py

@@ -15,7 +15,7 @@ from kstar.sim.executor import ArmCommand, InvalidTarget, PoseExecutor
 from kstar.sim.expert import run_expert_episode
 from kstar.sim.tasks import UnknownTaskError, make_env, task_class
 
-TASKS = ("push_box", "lift_ball", "handover_item_easy")
+TASKS = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +90,34 @@ def test_handover_success_needs_right_grip_and_left_release(envs):
     # after the right arm closes the left still holds (near miss); after the left opens: success
     assert checks[4] is False and checks[5] is True and checks[6] is True
     _put(env, "item", [0.0, -0.3, scene.TABLE_TOP_Z + 0.3])  # in the air, in no gripper
+    assert not env.success()
+
+
+def test_pick_laptop_success_needs_a_real_lift(envs):
+    env = envs["pick_laptop"]
+    env.reset(3)
+    laptop = env.object_poses()["laptop"]
+    assert not env.success()
+    env.set_free_pose(env.laptop, laptop[:3] + [0, 0, 0.02], laptop[3:])  # lifted 2 cm, lid with it
+    mujoco.mj_forward(env.mj_model, env.mj_data)
+    assert env.success()
+    env.set_free_pose(env.laptop, laptop[:3] + [0, 0, 0.008], laptop[3:])  # 8 mm: a near miss
+    mujoco.mj_forward(env.mj_model, env.mj_data)
+    assert not env.success()
+
+
+def test_sweep_success_needs_all_five_particles_in_the_pan(envs):
+    from kstar.sim.tasks.sweep_dustpan import DIRT_HALF, PAN_X, PAN_Y
+
+    env = envs["sweep_dustpan"]
+    env.reset(3)
+    inside = [(PAN_X[0] + 0.03 + 0.05 * i, np.mean(PAN_Y), scene.TABLE_TOP_Z + DIRT_HALF) for i in range(5)]
+    for obj, p in zip(env.dirt, inside, strict=True):
+        env.set_free_pose(obj, p)
+    mujoco.mj_forward(env.mj_model, env.mj_data)
+    assert env.success()
+    env.set_free_pose(env.dirt[4], (inside[4][0], PAN_Y[0] - 0.01, inside[4][2]))  # one just outside
+    mujoco.mj_forward(env.mj_model, env.mj_data)
     assert not env.success()
 
 

@@ -2,8 +2,8 @@
 
 ``train(config, data, out)`` trains on one or more episode stores (several = multi-task, conditioned
 on the instruction). Every ``checkpoint_every`` steps and at the end it exports the EMA policy to
-``out`` (``model.safetensors`` + ``config.json`` + ``stats.json`` + ``run.json``) and the training
-state to ``out/train_state``; ``resume=True`` continues from that state exactly (same data order,
+``out`` (``model.safetensors`` + ``config.json`` + ``stats.json`` + ``run.json``, also kept as
+``out/checkpoints/step_N/``) and the training state to ``out/train_state``; ``resume=True`` continues from that state exactly (same data order,
 same noise). A loss that turns NaN stops training with a clear error and leaves the last good
 checkpoint in place. Scalars go to TensorBoard (``out/logs``) and ``out/metrics.jsonl``. Under
 ``accelerate launch`` the same loop runs data-parallel (DDP), each process on its shard of the data.
@@ -205,6 +205,9 @@ def train(
         if not accel.is_main_process:
             return
         export_policy(out, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
+        # every checkpoint also stays as its own exported policy, for choosing one or plotting a curve
+        export_policy(out / "checkpoints" / f"step_{step:07d}", ema.state_dict(), config, dataset.normalizer,
+                      {**info, "step": step})
         save_train_state(
             out,
             unwrapped.state_dict(),
