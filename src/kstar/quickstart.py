@@ -14,7 +14,7 @@ from pathlib import Path
 
 from kstar.data.store import EpisodeStore
 
-DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 4000, "episodes": 20}
+DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20}
 
 
 def quickstart(

@@ -1,12 +1,13 @@
-"""One training loop for every policy: AdamW, warm-up + cosine, EMA, checkpoints, exact resume.
+"""One training loop for every policy: AdamW, warm-up + cosine (or constant), EMA, checkpoints, resume.
 
 ``train(config, data, out)`` trains on one or more episode stores (several = multi-task, conditioned
 on the instruction). Every ``checkpoint_every`` steps and at the end it exports the EMA policy to
 ``out`` (``model.safetensors`` + ``config.json`` + ``stats.json`` + ``run.json``, also kept as
-``out/checkpoints/step_N/``) and the training state to ``out/train_state``; ``resume=True`` continues from that state exactly (same data order,
-same noise). A loss that turns NaN stops training with a clear error and leaves the last good
-checkpoint in place. Scalars go to TensorBoard (``out/logs``) and ``out/metrics.jsonl``. Under
-``accelerate launch`` the same loop runs data-parallel (DDP), each process on its shard of the data.
+``out/checkpoints/step_N/``) and the training state to ``out/train_state``. ``resume=True``
+continues from that state exactly (same data order, same noise). A loss that turns NaN stops
+training with a clear error and leaves the last good checkpoint in place. Scalars go to
+TensorBoard (``out/logs``) and ``out/metrics.jsonl``. Under ``accelerate launch`` the same loop
+runs data-parallel (DDP), each process on its shard of the data.
 """
 
 from __future__ import annotations
@@ -92,10 +93,15 @@ class InMemoryLoader:
             yield {k: (v[t] if torch.is_tensor(v) else [v[i] for i in idx]) for k, v in self.all.items()}
 
 
-def _lr_lambda(warmup: int, total: int):
+def _lr_lambda(warmup: int, total: int, schedule: str = "cosine"):
+    if schedule not in ("cosine", "constant"):
+        raise KStarError(f"unknown learning-rate schedule {schedule!r}; use cosine or constant")
+
     def f(step: int) -> float:
         if step < warmup:
             return (step + 1) / warmup
+        if schedule == "constant":
+            return 1.0
         progress = min(1.0, (step - warmup) / max(1, total - warmup))
         return 0.5 * (1 + math.cos(math.pi * progress))
 
@@ -153,7 +159,7 @@ def train(
     model = build_policy(config, dataset, text.dim)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(config.warmup_steps, steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(config.warmup_steps, steps, config.lr_schedule))
     start_step = 0
     if state is not None:
         m, e, o, trainer = state
@@ -174,8 +180,12 @@ def train(
         loader = InMemoryLoader(dataset, sampler, config.batch_size)
     else:
         loader = torch.utils.data.DataLoader(
-            dataset, batch_size=config.batch_size, sampler=sampler, num_workers=config.workers,
-            drop_last=True, persistent_workers=False,
+            dataset,
+            batch_size=config.batch_size,
+            sampler=sampler,
+            num_workers=config.workers,
+            drop_last=True,
+            persistent_workers=False,
             generator=torch.Generator().manual_seed(seed),  # keeps the global RNG exact
         )
     info = {
@@ -206,8 +216,13 @@ def train(
             return
         export_policy(out, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
         # every checkpoint also stays as its own exported policy, for choosing one or plotting a curve
-        export_policy(out / "checkpoints" / f"step_{step:07d}", ema.state_dict(), config, dataset.normalizer,
-                      {**info, "step": step})
+        export_policy(
+            out / "checkpoints" / f"step_{step:07d}",
+            ema.state_dict(),
+            config,
+            dataset.normalizer,
+            {**info, "step": step},
+        )
         save_train_state(
             out,
             unwrapped.state_dict(),

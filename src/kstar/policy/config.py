@@ -65,6 +65,7 @@ class PolicyConfig:
     lr: float = 2e-4
     weight_decay: float = 1e-6
     warmup_steps: int = 5000
+    lr_schedule: str = "cosine"  # "cosine" (paper) or "constant" after the warm-up
     steps: int = 150_000
     batch_size: int = 64
     ema_decay: float = 0.999
