@@ -2,16 +2,16 @@
 
 A decision is, per arm, a target tool-tip pose (position + ``wxyz`` quaternion) and a gripper
 command (open or closed). :meth:`PoseExecutor.execute` validates both targets and plans each arm's
-joint-space path: first along the straight tool path (IK of poses every 2 cm, each warm-started
-from the last, like RLBench's linear paths); when that fails, or when a joint seed is given (a
-policy's predicted joints), one IK solve within joint limits seeded by the joint guess, then the
-current joints, then the start pose, then a few deterministic random restarts, and a straight
-joint-space move. Both arms then move together with the simulator's joint controller
-(trapezoidal timing, on average at most ``max_joint_speed`` rad/s per joint and
-``max_tool_speed`` m/s and at most ``max_tool_acceleration`` m/s^2 per tool tip), settle, and the grippers whose command
-changed are actuated. An arm whose target the IK cannot reach stays where it is and is
-reported as an IK failure. The report also counts arm-arm contacts and the smallest joint-limit
-margin along the path. Execution stops as soon as the task succeeds.
+joint-space path from the commanded joints: along the straight tool path (IK of poses every 2 cm,
+each warm-started from the last, like RLBench's linear paths) when that works; otherwise, or when a
+joint seed is given (a policy's predicted joints) and the straight path ends elsewhere, one IK solve
+within joint limits seeded by the joint guess, then the current joints, then the start pose, then a
+few deterministic random restarts, and a straight joint-space move. Both arms then move together
+with the simulator's joint controller (trapezoidal timing, on average at most ``max_joint_speed``
+rad/s per joint and ``max_tool_speed`` m/s and at most ``max_tool_acceleration`` m/s^2 per tool
+tip), settle, and the grippers whose command changed are actuated. An arm whose target the IK
+cannot reach stays where it is and is reported as an IK failure. The report also counts arm-arm
+contacts and the smallest joint-limit margin along the path. Execution stops as soon as the task succeeds.
 """
 
 from __future__ import annotations
