@@ -55,8 +55,11 @@ def episode_states(ep: Episode) -> np.ndarray:
     )
 
 
-def compute_normalizer(episodes: Sequence[Episode], robot, task: str) -> Normalizer:
-    states = np.concatenate([episode_states(e) for e in episodes])
+def compute_normalizer(
+    episodes: Sequence[Episode], robot, task: str, states: Sequence[np.ndarray] | None = None
+) -> Normalizer:
+    """Statistics of ``episodes``; ``states`` (their :func:`episode_states`) when already computed."""
+    states = np.concatenate(states if states is not None else [episode_states(e) for e in episodes])
     std = states.std(axis=0)
     std = np.where(std < 1e-4, 1.0, std)  # constant features (e.g. a fixed object) pass through
     return Normalizer(
@@ -145,8 +148,8 @@ class KeyframeDataset(Dataset):
             self.episodes = [self.episodes[i] for i in keep]
             self._camera_groups = [self._camera_groups[i] for i in keep]
         self.tasks = sorted({e.task for e in self.episodes})
-        self.normalizer = normalizer or compute_normalizer(self.episodes, robot, ",".join(self.tasks))
         self._states = [episode_states(e) for e in self.episodes]
+        self.normalizer = normalizer or compute_normalizer(self.episodes, robot, ",".join(self.tasks), self._states)
         self.index: list[tuple[int, int]] = []
         for e_idx, ep in enumerate(self.episodes):
             if len(ep.keyframes) == 0:
