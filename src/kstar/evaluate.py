@@ -117,9 +117,9 @@ def run_policy_episode(
 
 def _check(run: Path, task: str) -> None:
     """Refuse a checkpoint of another task or robot before loading anything heavy."""
-    from kstar.policy.checkpoint import load_export
+    from kstar.policy.checkpoint import read_run
 
-    _, config, _, info = load_export(run)
+    config, info = read_run(run)
     tasks = info.get("tasks") or list(config.tasks)
     if tasks and task not in tasks:
         raise CheckpointError(

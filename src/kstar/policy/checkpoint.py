@@ -43,7 +43,8 @@ def export_policy(run: Path, state_dict: dict, config: PolicyConfig, normalizer:
     _atomic_json(run / "run.json", info)
 
 
-def load_export(run: str | Path) -> tuple[dict, PolicyConfig, Normalizer, dict]:
+def read_run(run: str | Path) -> tuple[PolicyConfig, dict]:
+    """A run's config and ``run.json`` without its weights (for checks before loading anything heavy)."""
     run = Path(run)
     if not run.is_dir():
         raise CheckpointError(f"checkpoint {run} does not exist; pass a run directory written by `kstar train`")
@@ -51,16 +52,20 @@ def load_export(run: str | Path) -> tuple[dict, PolicyConfig, Normalizer, dict]:
         if not (run / name).is_file():
             raise CheckpointError(f"checkpoint {run} lacks {name}; the run did not finish a checkpoint")
     try:
+        return PolicyConfig.load(run / "config.json"), json.loads((run / "run.json").read_text())
+    except (json.JSONDecodeError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {run}: config.json or run.json is unreadable ({exc})") from exc
+
+
+def load_export(run: str | Path) -> tuple[dict, PolicyConfig, Normalizer, dict]:
+    run = Path(run)
+    config, info = read_run(run)
+    try:
         weights = load_file(str(run / "model.safetensors"))
     except Exception as exc:
         raise CheckpointError(
             f"{run / 'model.safetensors'} is corrupt ({type(exc).__name__}); re-train or restore it"
         ) from exc
-    try:
-        config = PolicyConfig.load(run / "config.json")
-        info = json.loads((run / "run.json").read_text())
-    except (json.JSONDecodeError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {run}: config.json or run.json is unreadable ({exc})") from exc
     return weights, config, Normalizer.load(run / "stats.json"), info
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from kstar.data.dataset import DataSpec
 from kstar.exceptions import KStarError
+from kstar.sim.cameras import CAMERA_NAMES
 
 POLICIES = ("kstar", "dp-ee", "st-only")
 
@@ -31,14 +32,7 @@ class PolicyConfig:
     history: int = 2  # n previous decision points in the graph (T = n + 1)
     chunk: int = 2  # m next keyframes predicted
     obs_mode: str = "lowdim"  # "lowdim" or "rgbd"
-    cameras: tuple[str, ...] = (
-        "front",
-        "overhead",
-        "over_shoulder_left",
-        "over_shoulder_right",
-        "wrist_left",
-        "wrist_right",
-    )
+    cameras: tuple[str, ...] = CAMERA_NAMES
     image_size: int = 128
     # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
     patch: int = 16

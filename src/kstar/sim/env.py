@@ -22,7 +22,7 @@ import numpy as np
 
 from kstar import scene
 from kstar.exceptions import KStarError
-from kstar.sim.cameras import FIXED_CAMERAS, CameraFrame, CameraRig, look_at_quat
+from kstar.sim.cameras import CAMERA_NAMES, FIXED_CAMERAS, CameraFrame, CameraRig, look_at_quat
 from kstar.sim.panda_model import _euler_xyz
 from kstar.sim.robosuite_import import import_robosuite
 
@@ -291,8 +291,6 @@ class BimanualTaskEnv(ManipulationEnv):
 
     def render(self, cameras=None, size: int | None = None) -> dict[str, CameraFrame]:
         """Render cameras (default all six) at ``size`` (default ``image_size``) px: RGB-D + calibration."""
-        from kstar.sim.cameras import CAMERA_NAMES
-
         size = size or self.image_size
         if self._rig is None or self._rig.size != size:
             if self._rig is not None:
