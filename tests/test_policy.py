@@ -183,3 +183,124 @@ def test_eval_refuses_bad_checkpoints(trained, tmp_path):
     (broken / "model.safetensors").write_bytes(b"not a safetensors file")
     with pytest.raises(CheckpointError, match="corrupt"):
         load_policy(broken)
+
+
+def test_dense_dataset_serves_the_commanded_joint_trajectory(store, panda_pair):
+    from kstar.data.dataset import make_dataset
+    from kstar.data.dense import DenseJointDataset
+    from kstar.data.store import EpisodeStore
+
+    cfg = preset("lowdim", "dp-j")
+    ds = make_dataset(store, cfg.data_spec(), panda_pair)
+    assert isinstance(ds, DenseJointDataset)
+    ep = EpisodeStore.open(store).read(EpisodeStore.open(store).episode_names()[0], cameras=False)
+    assert len([i for i in ds.index if i[0] == 0]) == ep.length - 1  # every step but the last
+    for step in (0, 5, ep.length - 3):
+        sample = ds[[i for i, (e, s) in enumerate(ds.index) if e == 0 and s == step][0]]
+        assert sample["state_history"].shape == (2, len(ds.normalizer.state_mean))
+        assert sample["target_joints"].shape == (16, 14) and sample["target_gripper"].shape == (16, 2)
+        want = [min(step + k, ep.length - 1) for k in range(1, 17)]
+        joints = ds.normalizer.unjoints(sample["target_joints"]).numpy()
+        np.testing.assert_allclose(joints, ep.steps["commanded_joints"][want], atol=1e-5)
+        np.testing.assert_array_equal(sample["target_gripper"].numpy(), ep.steps["gripper_command"][want])
+    first = ds[0]["state_history"]
+    torch.testing.assert_close(first[0], first[1])  # start-padded with step 0
+
+
+def test_tiny_dp_j_overfits_and_round_trips(store, tmp_path, text):
+    losses = []
+    cfg = preset("lowdim", "dp-j", **TINY)
+    run = tmp_path / "dpj"
+    train(cfg, store, run, steps=300, on_step=lambda s, m: losses.append(m["loss"]), progress=False)
+    first, last = np.mean(losses[:10]), np.mean(losses[-20:])
+    assert last < first / 10, f"loss {first:.4f} -> {last:.4f}"
+    policy = load_policy(run)
+    from kstar.data.dataset import make_dataset
+
+    ds = make_dataset(store, policy.config.data_spec(), policy.robot, normalizer=policy.normalizer)
+    batch = _batch(ds, 4)
+    feats = text.encode(list(batch["instruction"]))
+    a = policy.model.predict_action(batch, feats, generator=torch.Generator().manual_seed(0))
+    b = load_policy(run).model.predict_action(batch, feats, generator=torch.Generator().manual_seed(0))
+    assert a["joints"].shape == (4, 16, 14) and a["gripper_open"].shape == (4, 16, 2)
+    torch.testing.assert_close(a["joints"], b["joints"])
+    lo, hi = torch.as_tensor(policy.robot.lower), torch.as_tensor(policy.robot.upper)
+    assert bool(((a["joints"] >= lo.float() - 1e-5) & (a["joints"] <= hi.float() + 1e-5)).all())
+
+
+def test_dp_j_evaluates_in_receding_horizon(store, tmp_path):
+    from kstar.evaluate import dense_budget, evaluate
+
+    run = tmp_path / "dpj_eval"
+    train(preset("lowdim", "dp-j", **TINY), store, run, steps=20, progress=False)
+    summary = evaluate(run, "lift_ball", episodes=1)
+    policy = load_policy(run)
+    ep = summary["per_episode"][0]
+    assert summary["policy"] == "dp-j" and summary["ik_failure_rate"] == 0.0
+    assert 1 <= ep["decisions"] <= dense_budget(policy)
+    assert dense_budget(policy) * policy.config.action_horizon >= 1.5 * policy.info["max_demo_steps"]
+
+
+def test_validation_exports_the_best_checkpoint(store, tmp_path):
+    run = tmp_path / "val"
+    cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 10})
+    report = train(cfg, store, run, steps=20, progress=False, validate=1)
+    records = [json.loads(line) for line in (run / "validation.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [10, 20] and all(r["episodes"] == 1 for r in records)
+    best = max(records, key=lambda r: (r["success_rate"], -r["decisions_per_episode"], r["step"]))
+    info = json.loads((run / "run.json").read_text())
+    assert info["step"] == best["step"] == report.selected_step
+    assert info["selected_by"]["validation"]["success_rate"] == best["success_rate"]
+    chosen = (run / "checkpoints" / f"step_{best['step']:07d}" / "model.safetensors").read_bytes()
+    from safetensors.torch import load_file
+
+    a, b = (
+        load_file(str(run / "model.safetensors")),
+        load_file(str(run / "checkpoints" / f"step_{best['step']:07d}" / "model.safetensors")),
+    )
+    assert chosen and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_two_accelerate_processes_train_on_gloo(store, tmp_path):
+    """DDP through accelerate: two CPU processes (gloo) train a few steps with a finite loss."""
+    import os
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = tmp_path / "ddp"
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+        "-m", "kstar.cli", "train", "--task", "lift_ball", "--data", str(store), "--config", "lowdim",
+        "--out", str(run), "--steps", "6", "--batch-size", "8", "--quiet", "--json",
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    reports = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    assert len(reports) == 2 and all(np.isfinite(r["final_loss"]) and r["steps"] == 6 for r in reports)
+    assert json.loads((run / "run.json").read_text())["world_size"] == 2
+    metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert metrics and all(np.isfinite(m["loss"]) for m in metrics)
+
+
+def test_benchmark_runs_resumes_and_reports(tmp_path):
+    from kstar.benchmark import BenchmarkPlan, run_benchmark
+
+    plan = BenchmarkPlan(
+        tasks=("lift_ball",), demos=(2,), policies=("kstar", "dp-ee"), seeds=1, steps=10, checkpoint_every=10,
+        validate=1, episodes=1, workers=1,
+    )  # fmt: skip
+    out = tmp_path / "bench"
+    summary = run_benchmark(plan, out, progress=False, log=lambda m: None)
+    assert len(summary["cells"]) == 2 and {c["policy"] for c in summary["cells"]} == {"kstar", "dp-ee"}
+    report = (out / "report.md").read_text()
+    assert "| kstar |" in report and "[98.7]" not in report  # the paper's figures are for 20/100 demos
+    assert "IK failures / decision" in report and (out / "plots" / "training_curves.png").stat().st_size > 1000
+    weights = out / "runs" / "lift_ball" / "kstar" / "d2_s0" / "model.safetensors"
+    before = weights.stat().st_mtime_ns
+    again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # everything done: nothing re-run
+    assert weights.stat().st_mtime_ns == before and len(again["cells"]) == 2
+    proc = subprocess.run(
+        [sys.executable, "-m", "kstar.cli", "benchmark", "--tasks", "lift_ball", "--policies", "kstar,dp-x",
+         "--out", str(tmp_path / "b2")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "unknown policy 'dp-x'" in proc.stderr

@@ -205,6 +205,7 @@ def _train(args: argparse.Namespace) -> int:
         resume=args.resume,
         episodes=episodes,
         progress=not args.quiet,
+        validate=args.validate,
     )
     out = report.to_dict()
     if args.json:
@@ -214,6 +215,11 @@ def _train(args: argparse.Namespace) -> int:
             f"trained {args.policy} ({args.config}) for {out['steps']} steps, final loss {out['final_loss']:.4f}, "
             f"{out['samples_per_second']:.0f} samples/s; checkpoint in {args.out}"
         )
+        if out["selected_step"] is not None:
+            print(
+                f"selected step {out['selected_step']}: {out['validation_success']:.0%} validation success "
+                f"on {args.validate} seed(s) per task"
+            )
     return 0
 
 
@@ -254,6 +260,38 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _csv(text: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    from kstar.benchmark import BenchmarkPlan, run_benchmark
+
+    try:
+        demos = tuple(int(d) for d in _csv(args.demos))
+    except ValueError:
+        raise KStarError(f"--demos takes comma-separated integers such as 20,100, got {args.demos!r}") from None
+    plan = BenchmarkPlan(
+        tasks=_csv(args.tasks),
+        demos=demos,
+        policies=_csv(args.policies),
+        seeds=args.seeds,
+        config=args.config,
+        steps=args.steps,
+        checkpoint_every=args.checkpoint_every,
+        validate=args.validate,
+        episodes=args.episodes,
+        eval_seed=args.seed,
+        workers=args.workers,
+    )
+    summary = run_benchmark(plan, args.out, progress=not args.quiet, log=(lambda m: None) if args.json else print)
+    if args.json:
+        print(json.dumps({"report": summary["report"], "cells": len(summary["cells"]), "tables": summary["tables"]}))
+    else:
+        print(f"report: {summary['report']} ({len(summary['cells'])} cells)")
+    return 0
+
+
 def _quickstart(args: argparse.Namespace) -> int:
     from kstar.quickstart import quickstart
 
@@ -262,6 +300,7 @@ def _quickstart(args: argparse.Namespace) -> int:
         demos=args.demos,
         steps=args.steps,
         episodes=args.episodes,
+        validate=args.validate,
         progress=not args.quiet,
         log=(lambda m: None) if args.json else print,
     )
@@ -358,6 +397,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--workers", type=int, help="DataLoader workers")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     tr.add_argument("--holdout", type=int, default=0, help="keep the last K demos out of training")
+    tr.add_argument(
+        "--validate",
+        type=int,
+        default=0,
+        metavar="K",
+        help="roll out every checkpoint on K validation seeds (50000 upward) and export the best (default 0: the last)",
+    )
     tr.add_argument("--json", action="store_true")
     tr.add_argument("--quiet", action="store_true")
     tr.set_defaults(func=_train)
@@ -377,6 +423,29 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
 
+    from kstar.sim.tasks import TASK_NAMES
+
+    bm = sub.add_parser(
+        "benchmark",
+        help="collect, train and evaluate over tasks, demos, policies and seeds, then report",
+        description="The BENCHMARK.md protocol: resumable; rerun the same command to continue it.",
+    )
+    bm.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated tasks (default: all five)")
+    bm.add_argument("--demos", default="20,100", help="demonstration counts (default 20,100)")
+    bm.add_argument("--policies", default=",".join(POLICIES), help=f"comma-separated, of {', '.join(POLICIES)}")
+    bm.add_argument("--seeds", type=int, default=3, help="training seeds per cell (default 3)")
+    bm.add_argument("--config", choices=tuple(PRESETS), default="lowdim")
+    bm.add_argument("--steps", type=int, help="training steps per cell (default: the config's)")
+    bm.add_argument("--checkpoint-every", type=int, help="steps between (validated) checkpoints")
+    bm.add_argument("--validate", type=int, default=10, help="validation episodes per checkpoint (default 10)")
+    bm.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (default 100)")
+    bm.add_argument("--seed", type=int, default=100000, help="first evaluation seed (default 100000)")
+    bm.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
+    bm.add_argument("--out", required=True, help="benchmark directory")
+    bm.add_argument("--json", action="store_true")
+    bm.add_argument("--quiet", action="store_true")
+    bm.set_defaults(func=_benchmark)
+
     from kstar.quickstart import DEFAULTS
 
     qs = sub.add_parser(
@@ -387,7 +456,10 @@ def build_parser() -> argparse.ArgumentParser:
     qs.add_argument("--out", default="outputs/quickstart")
     qs.add_argument("--demos", type=int, default=DEFAULTS["demos"])
     qs.add_argument("--steps", type=int, default=DEFAULTS["steps"])
-    qs.add_argument("--episodes", type=int, default=DEFAULTS["episodes"])
+    qs.add_argument("--episodes", type=int, default=DEFAULTS["episodes"], help="evaluation episodes")
+    qs.add_argument(
+        "--validate", type=int, default=DEFAULTS["validate"], help="validation episodes per checkpoint (0: the last)"
+    )
     qs.add_argument("--json", action="store_true")
     qs.add_argument("--quiet", action="store_true")
     qs.set_defaults(func=_quickstart)

@@ -8,6 +8,11 @@ record IK failures (an arm's target unreachable within limits: position error ov
 orientation error over 0.05 rad), arm-arm contacts during its execution, the smallest joint-limit
 margin along the path, and the policy's own time. A prediction with NaN is an invalid decision (the
 arms stay), not a crash. W worker processes evaluate the same seeds to the same results as one.
+
+DP-J (joint trajectories) decides in receding horizon instead: each decision predicts ``pred_horizon``
+joint targets and executes the first ``action_horizon`` at the control rate. Its budget is in control
+steps, not decisions: 1.5x the longest training demonstration (recorded in ``run.json``), so it gets
+at least the time the expert needed; it has no IK, so its IK-failure figures are 0 by construction.
 """
 
 from __future__ import annotations
@@ -67,9 +72,75 @@ def observation(policy, env: BimanualTaskEnv, history: list[np.ndarray]) -> dict
     return batch
 
 
+def dense_observation(policy, env: BimanualTaskEnv, states: list[np.ndarray]) -> dict:
+    """DP-J's input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded)."""
+    cfg, norm = policy.config, policy.normalizer
+    s = env.lowdim_state()
+    states.append(state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"]))
+    hist = states[-cfg.obs_horizon :]
+    hist = [hist[0]] * (cfg.obs_horizon - len(hist)) + hist
+    batch = {"state_history": norm.state(torch.as_tensor(np.stack(hist))).unsqueeze(0)}
+    if cfg.obs_mode == "rgbd":
+        batch.update({k: v for k, v in observation(policy, env, []).items() if k in ("rgb", "points")})
+    return batch
+
+
+def dense_budget(policy) -> int:
+    """DP-J's decisions per episode: 1.5x the longest training demonstration, in executed chunks."""
+    steps = int(policy.info.get("max_demo_steps") or MAX_DECISIONS * policy.config.action_horizon)
+    return int(np.ceil(1.5 * steps / policy.config.action_horizon))
+
+
+def run_joint_trajectory_episode(policy, env: BimanualTaskEnv, seed: int, recorder=None) -> EpisodeEval:
+    start = time.perf_counter()
+    env.reset(seed)
+    text = policy.text.encode([env.instruction])
+    gen = torch.Generator().manual_seed(seed)
+    lo, hi = np.asarray(policy.robot.lower), np.asarray(policy.robot.upper)
+    states: list[np.ndarray] = []
+    ev = EpisodeEval(seed, False, 0, 0, 0, 0, 0, 0, float("inf"), 0.0, 0.0)
+    policy_seconds = 0.0
+    try:
+        for _ in range(dense_budget(policy)):
+            t0 = time.perf_counter()
+            pred = policy.model.predict_action(dense_observation(policy, env, states), text, generator=gen)
+            policy_seconds += time.perf_counter() - t0
+            ev.decisions += 1
+            joints = pred["joints"][0].double().numpy()
+            grip = pred["gripper_open"][0].numpy()
+            if not np.all(np.isfinite(joints)):
+                ev.invalid_decisions += 1
+                env.step_joints(env.q_target, env.gripper_cmd_open)
+                continue
+            contact = 0
+            for k in range(policy.config.action_horizon):
+                info = env.step_joints(joints[k], grip[k])
+                if recorder is not None:
+                    recorder.capture(info)
+                contact += int(info.arm_contact)
+                q = env.joint_positions()
+                ev.min_joint_margin = min(ev.min_joint_margin, float(np.min(np.minimum(q - lo, hi - q))))
+                if k < policy.config.action_horizon - 1:
+                    dense_observation(policy, env, states)  # keep the control-rate state history
+                if env.succeeded:
+                    break
+            ev.arm_contact_decisions += int(contact > 0)
+            ev.arm_contact_steps += contact
+            if env.succeeded:
+                break
+    except SimulationUnstable as exc:
+        ev.reason = str(exc)
+    ev.success = bool(env.succeeded) and not ev.reason
+    ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
+    ev.wall_seconds = time.perf_counter() - start
+    return ev
+
+
 def run_policy_episode(
     policy, env: BimanualTaskEnv, seed: int, recorder=None, max_decisions: int = MAX_DECISIONS
 ) -> EpisodeEval:
+    if policy.config.action_space == "joint_trajectory":
+        return run_joint_trajectory_episode(policy, env, seed, recorder)
     start = time.perf_counter()
     env.reset(seed)
     executor = PoseExecutor(env)

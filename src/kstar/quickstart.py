@@ -13,8 +13,9 @@ import time
 from pathlib import Path
 
 from kstar.data.store import EpisodeStore
+from kstar.policy.checkpoint import read_run, trained_steps
 
-DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20}
+DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20, "validate": 20}
 
 
 def quickstart(
@@ -22,6 +23,7 @@ def quickstart(
     demos: int = DEFAULTS["demos"],
     steps: int = DEFAULTS["steps"],
     episodes: int = DEFAULTS["episodes"],
+    validate: int = DEFAULTS["validate"],
     progress: bool = True,
     log=print,
 ) -> dict:
@@ -42,16 +44,28 @@ def quickstart(
         log(f"[1/3] {data} already holds {have} demonstrations")
     t1 = time.perf_counter()
     config = preset("lowdim", "kstar", tasks=(task,), checkpoint_every=500)
-    done = json.loads((run / "run.json").read_text()).get("step", 0) if (run / "run.json").exists() else 0
+    done = trained_steps(run)
     if done < steps:
-        log(f"[2/3] training KStar (lowdim) for {steps} steps into {run}")
-        train(config, data, run, steps=steps, resume=(run / "train_state").exists(), progress=progress)
+        log(
+            f"[2/3] training KStar (lowdim) for {steps} steps into {run}, keeping the checkpoint with the best "
+            f"closed-loop success on {validate} validation seeds"
+        )
+        train(
+            config,
+            data,
+            run,
+            steps=steps,
+            resume=(run / "train_state").exists(),
+            progress=progress,
+            validate=validate,
+        )
     else:
         log(f"[2/3] {run} is already trained ({done} steps)")
     t2 = time.perf_counter()
     log(f"[3/3] evaluating on {episodes} unseen seeds (from 100000), with a video")
     summary = evaluate(run, task, episodes=episodes, video_dir=out / "videos", video_episodes=1)
     t3 = time.perf_counter()
+    _, info = read_run(run)
     report = {
         "task": task,
         "demos": demos,
@@ -69,6 +83,8 @@ def quickstart(
             "total": (t3 - t0) / 60,
         },
         "checkpoint": str(run),
+        "selected_step": info["step"],
+        "validation": info.get("selected_by", {}).get("validation"),
         "video": summary["videos"][0] if summary["videos"] else None,
         "results_file": summary["results_file"],
     }
@@ -78,6 +94,13 @@ def quickstart(
         "",
         f"KStar Diffuser (lowdim config) trained on {demos} scripted demonstrations for {steps} steps,",
         f"evaluated in closed loop on {episodes} unseen seeds (100000 upward), at most 25 decisions each.",
+        f"Checkpoint of step {report['selected_step']}"
+        + (
+            f", chosen by {report['validation']['success_rate']:.0%} success on {report['validation']['episodes']} "
+            "validation seeds (50000 upward)."
+            if report["validation"]
+            else " (the last)."
+        ),
         "",
         "| metric | value |",
         "|---|---|",

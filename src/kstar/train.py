@@ -3,7 +3,9 @@
 ``train(config, data, out)`` trains on one or more episode stores (several = multi-task, conditioned
 on the instruction). Every ``checkpoint_every`` steps and at the end it exports the EMA policy to
 ``out`` (``model.safetensors`` + ``config.json`` + ``stats.json`` + ``run.json``, also kept as
-``out/checkpoints/step_N/``) and the training state to ``out/train_state``. ``resume=True``
+``out/checkpoints/step_N/``) and the training state to ``out/train_state``. With ``validate=K`` each
+checkpoint is also rolled out on K validation seeds per task and the top level holds the best one
+(:class:`Validator`) instead of the latest. ``resume=True``
 continues from that state exactly (same data order, same noise). A loss that turns NaN stops
 training with a clear error and leaves the last good checkpoint in place. Scalars go to
 TensorBoard (``out/logs``) and ``out/metrics.jsonl``. Under ``accelerate launch`` the same loop
@@ -26,11 +28,11 @@ import numpy as np
 import torch
 
 from kstar import __version__
-from kstar.data.dataset import KeyframeDataset
+from kstar.data.dataset import KeyframeDataset, make_dataset
 from kstar.exceptions import DatasetError, KStarError
-from kstar.policy.checkpoint import export_policy, load_train_state, save_train_state
+from kstar.policy import build_model
+from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
-from kstar.policy.kstar import KStarPolicy
 from kstar.policy.text import TextEncoder
 from kstar.robots import load_robot
 
@@ -41,6 +43,61 @@ class TrainingDiverged(KStarError):
     """The loss became NaN or infinite."""
 
 
+VALIDATION_SEED = 50_000  # closed-loop validation seeds: above any demo seed, below the evaluation seeds
+
+
+class Validator:
+    """Closed-loop success of each exported checkpoint on validation seeds; keeps the best one.
+
+    The low-level loss says little about closed-loop success (a ``lowdim`` lift_ball policy went from
+    100% to 36% while its loss kept falling), so, as diffusion_policy does with its rollout score, a run
+    validated this way exports the checkpoint with the highest validation success at its top level
+    (ties: fewer decisions per episode, then the later step). Records go to ``validation.jsonl``.
+    """
+
+    def __init__(self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED):
+        self.out, self.tasks, self.episodes, self.seed = out, list(tasks), episodes, seed
+        self.path = out / "validation.jsonl"
+        self.records: list[dict] = []
+        if self.path.exists():
+            self.records = [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()]
+        self._envs: dict = {}
+
+    def best(self) -> dict | None:
+        if not self.records:
+            return None
+        return max(self.records, key=lambda r: (r["success_rate"], -r["decisions_per_episode"], r["step"]))
+
+    def __call__(self, step: int, export: Path) -> dict:
+        from kstar.evaluate import run_policy_episode
+        from kstar.policy import load_policy
+        from kstar.sim.tasks import make_env
+
+        policy = load_policy(export)
+        results = []
+        for task in self.tasks:
+            if task not in self._envs:
+                self._envs[task] = make_env(task, image_size=policy.config.image_size)
+            env = self._envs[task]
+            results += [run_policy_episode(policy, env, s) for s in range(self.seed, self.seed + self.episodes)]
+        record = {
+            "step": step,
+            "success_rate": float(np.mean([r.success for r in results])),
+            "decisions_per_episode": float(np.mean([r.decisions for r in results])),
+            "episodes": len(results),
+            "seed": self.seed,
+        }
+        self.records = [r for r in self.records if r["step"] != step] + [record]
+        with self.path.open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        return record
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
 @dataclass
 class TrainReport:
     out: str
@@ -49,6 +106,9 @@ class TrainReport:
     seconds: float
     samples_per_second: float
     resumed_from: int
+    validation_seconds: float = 0.0
+    selected_step: int | None = None
+    validation_success: float | None = None
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -108,9 +168,9 @@ def _lr_lambda(warmup: int, total: int, schedule: str = "cosine"):
     return f
 
 
-def build_policy(config: PolicyConfig, dataset: KeyframeDataset, text_dim: int) -> KStarPolicy:
+def build_policy(config: PolicyConfig, dataset: KeyframeDataset, text_dim: int) -> torch.nn.Module:
     state_dim = len(dataset.normalizer.state_mean)
-    return KStarPolicy(config, dataset.robot, dataset.normalizer, state_dim, text_dim)
+    return build_model(config, dataset.robot, dataset.normalizer, state_dim, text_dim)
 
 
 def _to(batch: dict, device) -> dict:
@@ -127,6 +187,8 @@ def train(
     episodes: Sequence[int] | None = None,
     on_step: Callable[[int, dict], None] | None = None,
     progress: bool = True,
+    validate: int = 0,
+    validate_seed: int = VALIDATION_SEED,
 ) -> TrainReport:
     from accelerate import Accelerator
     from tqdm import tqdm
@@ -136,7 +198,7 @@ def train(
     steps = int(steps or config.steps)
     accel = Accelerator(cpu=not torch.cuda.is_available())
     robot = load_robot(config.robot)
-    dataset = KeyframeDataset(paths, config.data_spec(), robot, episodes=episodes)
+    dataset = make_dataset(paths, config.data_spec(), robot, episodes=episodes)
     if config.tasks and sorted(config.tasks) != dataset.tasks:
         raise DatasetError(
             f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}"
@@ -201,6 +263,8 @@ def train(
         "samples": len(dataset),
         "kstar_version": __version__,
         "train_episodes": list(episodes) if episodes is not None else None,
+        "max_demo_steps": int(max(e.length for e in dataset.episodes)),
+        "world_size": accel.num_processes,
     }
     if accel.is_main_process:
         out.mkdir(parents=True, exist_ok=True)
@@ -210,19 +274,32 @@ def train(
         writer = SummaryWriter(str(out / "logs"))
     unwrapped = accel.unwrap_model(model)
     ema_params = list(ema.parameters())
+    validator = Validator(out, dataset.tasks, validate, validate_seed) if validate > 0 else None
+    timing = {"validation": 0.0}
 
     def checkpoint(step: int) -> None:
         if not accel.is_main_process:
             return
-        export_policy(out, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
-        # every checkpoint also stays as its own exported policy, for choosing one or plotting a curve
-        export_policy(
-            out / "checkpoints" / f"step_{step:07d}",
-            ema.state_dict(),
-            config,
-            dataset.normalizer,
-            {**info, "step": step},
-        )
+        # every checkpoint stays as its own exported policy, for choosing one or plotting a curve
+        step_dir = out / "checkpoints" / f"step_{step:07d}"
+        export_policy(step_dir, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
+        if validator is None:
+            export_policy(out, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
+        else:
+            v0 = time.perf_counter()
+            record = validator(step, step_dir)
+            timing["validation"] += time.perf_counter() - v0
+            writer.add_scalar("validation/success_rate", record["success_rate"], step)
+            writer.add_scalar("validation/decisions_per_episode", record["decisions_per_episode"], step)
+            bar.write(
+                f"step {step}: validation success {record['success_rate']:.0%} over {record['episodes']} episodes"
+            )
+            best = validator.best()
+            if best["step"] == step or not (out / "model.safetensors").exists():
+                selected = {**info, "step": best["step"], "selected_by": {"validation": best}}
+                best_dir = out / "checkpoints" / f"step_{best['step']:07d}"
+                weights, _, _, _ = load_export(best_dir)
+                export_policy(out, weights, config, dataset.normalizer, selected)
         save_train_state(
             out,
             unwrapped.state_dict(),
@@ -280,15 +357,21 @@ def train(
         sampler.skip = 0
     bar.close()
     seconds = time.perf_counter() - t0
+    if validator is not None:
+        validator.close()
     if accel.is_main_process:
         metrics.close()
         writer.close()
     done = step - start_step
+    best = validator.best() if validator is not None else None
     return TrainReport(
         out=str(out),
         steps=step,
         final_loss=last_loss,
         seconds=seconds,
-        samples_per_second=done * config.batch_size * accel.num_processes / max(seconds, 1e-9),
+        samples_per_second=done * config.batch_size * accel.num_processes / max(seconds - timing["validation"], 1e-9),
         resumed_from=start_step,
+        validation_seconds=timing["validation"],
+        selected_step=best["step"] if best else None,
+        validation_success=best["success_rate"] if best else None,
     )

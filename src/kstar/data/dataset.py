@@ -97,6 +97,9 @@ class DataSpec:
     obs_mode: str = "lowdim"
     cameras: tuple[str, ...] = ()
     image_size: int = 128
+    action_space: str = "keyframe_pose"  # or "joint_trajectory" (DP-J: dense steps, see kstar.data.dense)
+    obs_horizon: int = 2  # joint_trajectory only: observed steps To
+    pred_horizon: int = 16  # joint_trajectory only: predicted steps Tp
 
 
 class KeyframeDataset(Dataset):
@@ -203,3 +206,20 @@ class KeyframeDataset(Dataset):
         if spec.obs_mode == "rgbd":
             sample.update(self._images(e_idx, step))
         return sample
+
+
+def make_dataset(
+    stores: Sequence[str | Path] | str | Path,
+    spec: DataSpec,
+    robot,
+    episodes: Sequence[int] | None = None,
+    normalizer: Normalizer | None = None,
+) -> Dataset:
+    """The dataset a policy's :class:`DataSpec` asks for: keyframe targets, or dense joint trajectories."""
+    if spec.action_space == "joint_trajectory":
+        from kstar.data.dense import DenseJointDataset
+
+        return DenseJointDataset(stores, spec, robot, episodes=episodes, normalizer=normalizer)
+    if spec.action_space != "keyframe_pose":
+        raise DatasetError(f"unknown action space {spec.action_space!r}; use keyframe_pose or joint_trajectory")
+    return KeyframeDataset(stores, spec, robot, episodes=episodes, normalizer=normalizer)

@@ -5,15 +5,32 @@ from __future__ import annotations
 from pathlib import Path
 
 from kstar.policy.config import POLICIES, PRESETS, PolicyConfig, preset
+from kstar.policy.dp_joint import JointTrajectoryPolicy
 from kstar.policy.kstar import KStarPolicy
 
-__all__ = ["POLICIES", "PRESETS", "KStarPolicy", "LoadedPolicy", "PolicyConfig", "load_policy", "preset"]
+__all__ = [
+    "POLICIES",
+    "PRESETS",
+    "JointTrajectoryPolicy",
+    "KStarPolicy",
+    "LoadedPolicy",
+    "PolicyConfig",
+    "build_model",
+    "load_policy",
+    "preset",
+]
+
+
+def build_model(config: PolicyConfig, robot, normalizer, state_dim: int, text_dim: int):
+    """The policy network a config describes: KStar / ST-only / DP-EE, or DP-J for joint trajectories."""
+    cls = JointTrajectoryPolicy if config.action_space == "joint_trajectory" else KStarPolicy
+    return cls(config, robot, normalizer, state_dim, text_dim)
 
 
 class LoadedPolicy:
     """A trained policy with what it needs at inference: robot, text features, normaliser."""
 
-    def __init__(self, model: KStarPolicy, info: dict, text):
+    def __init__(self, model: KStarPolicy | JointTrajectoryPolicy, info: dict, text):
         self.model = model.eval()
         self.info = info
         self.text = text
@@ -39,7 +56,7 @@ def load_policy(run: str | Path) -> LoadedPolicy:
         raise CheckpointError(
             f"{run} was trained with {info.get('text_dim')}-d text features, this machine gives {text.dim}"
         )
-    model = KStarPolicy(config, robot, normalizer, int(info["state_dim"]), text.dim)
+    model = build_model(config, robot, normalizer, int(info["state_dim"]), text.dim)
     missing, unexpected = model.load_state_dict(weights, strict=False)
     if missing or unexpected:
         raise CheckpointError(

@@ -106,6 +106,14 @@ def save_train_state(run: Path, model: dict, ema: dict, optimizer: dict, trainer
     shutil.rmtree(old, ignore_errors=True)
 
 
+def trained_steps(run: str | Path) -> int:
+    """Steps the run's training state has done (0 when it has none); the export may be an earlier step."""
+    for d in (Path(run) / "train_state", Path(run) / "train_state.old"):
+        if (d / "trainer.json").is_file():
+            return int(json.loads((d / "trainer.json").read_text())["step"])
+    return 0
+
+
 def load_train_state(run: Path) -> tuple[dict, dict, dict, dict] | None:
     for d in (run / "train_state", run / "train_state.old"):
         if (d / "trainer.json").is_file():

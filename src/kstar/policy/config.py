@@ -2,7 +2,10 @@
 
 The switches (paper Sec. 4.3): ``use_graph`` (the spatial-temporal graph + GCN) and
 ``use_regularizer`` (the kinematics regularizer). Both on: KStar Diffuser; graph only: the paper's
-ST-only ablation; both off: DP-EE (a diffusion policy over next-best end-effector poses).
+ST-only ablation; both off: DP-EE (a diffusion policy over next-best end-effector poses). ``dp-j`` is
+the DP-J baseline (:mod:`kstar.policy.dp_joint`): ``action_space="joint_trajectory"``, a diffusion
+policy over dense joint positions with observation horizon ``obs_horizon`` (2), prediction horizon
+``pred_horizon`` (16) and ``action_horizon`` (8) executed steps, as in Chi et al.
 The config also declares what the data must serve (:meth:`PolicyConfig.data_spec`): history ``n``,
 chunk ``m``, observation mode, cameras and image size.
 
@@ -20,7 +23,7 @@ from kstar.data.dataset import DataSpec
 from kstar.exceptions import KStarError
 from kstar.sim.cameras import CAMERA_NAMES
 
-POLICIES = ("kstar", "dp-ee", "st-only")
+POLICIES = ("kstar", "dp-ee", "st-only", "dp-j")
 
 
 @dataclass(frozen=True)
@@ -31,6 +34,10 @@ class PolicyConfig:
     lam: float = 0.9  # L = lam * L_EE + (1 - lam) * L_joint (paper Eq. 9)
     history: int = 2  # n previous decision points in the graph (T = n + 1)
     chunk: int = 2  # m next keyframes predicted
+    action_space: str = "keyframe_pose"  # "keyframe_pose" (KStar, ablations, DP-EE) or "joint_trajectory" (DP-J)
+    obs_horizon: int = 2  # DP-J: observed control steps To
+    pred_horizon: int = 16  # DP-J: predicted control steps Tp
+    action_horizon: int = 8  # DP-J: executed control steps Ta per decision
     obs_mode: str = "lowdim"  # "lowdim" or "rgbd"
     cameras: tuple[str, ...] = CAMERA_NAMES
     image_size: int = 128
@@ -77,6 +84,9 @@ class PolicyConfig:
             obs_mode=self.obs_mode,
             cameras=tuple(self.cameras) if self.obs_mode == "rgbd" else (),
             image_size=self.image_size,
+            action_space=self.action_space,
+            obs_horizon=self.obs_horizon,
+            pred_horizon=self.pred_horizon,
         )
 
     def to_dict(self) -> dict:
@@ -102,8 +112,10 @@ class PolicyConfig:
 def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
     if policy not in POLICIES:
         raise KStarError(f"unknown policy {policy!r}; policies: {', '.join(POLICIES)}")
-    switches = {"kstar": (True, True), "st-only": (True, False), "dp-ee": (False, False)}[policy]
-    return replace(cfg, policy=policy, use_graph=switches[0], use_regularizer=switches[1])
+    switches = {"kstar": (True, True), "st-only": (True, False), "dp-ee": (False, False), "dp-j": (False, False)}
+    graph, regularizer = switches[policy]
+    space = "joint_trajectory" if policy == "dp-j" else "keyframe_pose"
+    return replace(cfg, policy=policy, use_graph=graph, use_regularizer=regularizer, action_space=space)
 
 
 PRESETS = {
@@ -122,10 +134,10 @@ PRESETS = {
     ),
     "lowdim": PolicyConfig(
         obs_mode="lowdim",
-        steps=20000,
+        steps=4000,
         warmup_steps=500,
         batch_size=64,
-        checkpoint_every=2000,
+        checkpoint_every=1000,
         lr=1e-3,
         head_hidden=512,
         ema_decay=0.995,

@@ -1,0 +1,334 @@
+"""``kstar benchmark``: collection, training and evaluation over tasks x demos x policies x seeds, and
+the report of ``BENCHMARK.md`` (success mean +/- std beside the paper's Table 1, kinematic feasibility,
+plots).
+
+Layout of ``OUT`` (every stage skips what an earlier, interrupted run finished, so rerunning the same
+command resumes it)::
+
+    OUT/plan.json                               the resolved plan of the last invocation
+    OUT/data/TASK_OBS/                          one episode store per task (the most demos asked for;
+                                                a cell with fewer demos trains on the first N)
+    OUT/runs/TASK/POLICY/dDEMOS_sSEED/          a `kstar train` run (validated checkpoint selection)
+        eval_TASK_seedS_nE.json                 its closed-loop evaluation (`kstar eval`)
+    OUT/report.md, OUT/report.json, OUT/plots/  the report, rebuilt from whatever cells are done
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from kstar.exceptions import KStarError
+
+# The paper's Table 1 (RLBench2, success %, mean over 3 seeds), for the report's side-by-side columns.
+PAPER_TABLE1 = {
+    100: {
+        "kstar": {"push_box": 83.0, "lift_ball": 98.7, "handover_item_easy": 27.0, "pick_laptop": 43.7,
+                  "sweep_dustpan": 89.0, "overall": 68.2},
+        "dp-ee": {"push_box": 61.0, "lift_ball": 59.7, "handover_item_easy": 2.0, "pick_laptop": 10.3,
+                  "sweep_dustpan": 69.7, "overall": 40.5},
+        "dp-j": {"push_box": 62.7, "lift_ball": 43.3, "handover_item_easy": 0.0, "pick_laptop": 1.3,
+                 "sweep_dustpan": 0.0, "overall": 21.5},
+    },
+    20: {
+        "kstar": {"push_box": 79.3, "lift_ball": 87.0, "handover_item_easy": 23.7, "pick_laptop": 17.0,
+                  "sweep_dustpan": 83.0, "overall": 58.0},
+        "dp-ee": {"push_box": 34.7, "lift_ball": 34.3, "handover_item_easy": 0.7, "pick_laptop": 1.3,
+                  "sweep_dustpan": 14.0, "overall": 17.0},
+        "dp-j": {"push_box": 30.0, "lift_ball": 19.7, "handover_item_easy": 0.0, "pick_laptop": 0.0,
+                 "sweep_dustpan": 0.0, "overall": 10.0},
+    },
+}  # fmt: skip
+# The paper's ablation on handover_item_easy (Table 4): ST-only 18.3, DP-EE-like 16.3.
+PAPER_ABLATION = {"kstar": 27.0, "st-only": 18.3, "dp-ee": 16.3}
+
+FEASIBILITY = (
+    ("ik_failure_rate", "IK failures / decision", "pct"),
+    ("ik_failures_per_episode", "IK failures / episode", "num"),
+    ("arm_contact_rate", "arm-arm contacts / decision", "pct"),
+    ("arm_contact_episode_rate", "episodes with arm-arm contact", "pct"),
+    ("invalid_decision_rate", "invalid (NaN) decisions", "pct"),
+    ("mean_min_joint_margin", "mean smallest joint-limit margin (rad)", "num"),
+    ("decisions_per_episode", "decisions / episode", "num"),
+    ("ms_per_decision", "policy ms / decision", "num"),
+)
+
+
+@dataclass
+class BenchmarkPlan:
+    tasks: tuple[str, ...]
+    demos: tuple[int, ...] = (20, 100)
+    policies: tuple[str, ...] = ("kstar", "dp-ee", "st-only", "dp-j")
+    seeds: int = 3
+    config: str = "lowdim"
+    steps: int | None = None
+    checkpoint_every: int | None = None
+    validate: int = 10
+    episodes: int = 100
+    eval_seed: int = 100_000
+    workers: int = 2
+    extra: dict = field(default_factory=dict)
+
+    def cells(self) -> list[tuple[str, int, str, int]]:
+        return [(t, d, p, s) for t in self.tasks for d in self.demos for p in self.policies for s in range(self.seeds)]
+
+
+def check_plan(plan: BenchmarkPlan) -> None:
+    from kstar.policy.config import POLICIES, PRESETS
+    from kstar.sim.tasks import task_class
+
+    for t in plan.tasks:
+        task_class(t)
+    bad = [p for p in plan.policies if p not in POLICIES]
+    if bad:
+        raise KStarError(f"unknown policy {bad[0]!r}; policies: {', '.join(POLICIES)}")
+    if plan.config not in PRESETS:
+        raise KStarError(f"unknown config {plan.config!r}; configs: {', '.join(PRESETS)}")
+    if not plan.demos or min(plan.demos) < 1 or plan.seeds < 1 or plan.episodes < 1:
+        raise KStarError("--demos, --seeds and --episodes must be positive")
+
+
+def _store(out: Path, task: str, config) -> Path:
+    obs = "lowdim" if config.obs_mode == "lowdim" else f"rgbd{config.image_size}"
+    return out / "data" / f"{task}_{obs}"
+
+
+def cell_dir(out: Path, task: str, demos: int, policy: str, seed: int) -> Path:
+    return out / "runs" / task / policy / f"d{demos}_s{seed}"
+
+
+def _eval_file(run: Path, plan: BenchmarkPlan, task: str) -> Path:
+    return run / f"eval_{task}_seed{plan.eval_seed}_n{plan.episodes}.json"
+
+
+def run_benchmark(
+    plan: BenchmarkPlan, out: str | Path, progress: bool = True, log: Callable[[str], None] = print
+) -> dict:
+    from kstar.data.collect import collect
+    from kstar.data.store import EpisodeStore
+    from kstar.evaluate import evaluate
+    from kstar.policy import preset
+    from kstar.policy.checkpoint import trained_steps
+    from kstar.train import train
+
+    check_plan(plan)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plan.json").write_text(json.dumps(asdict(plan), indent=1))
+    want = max(plan.demos)
+    for task in plan.tasks:
+        cfg = preset(plan.config, "kstar")
+        store = _store(out, task, cfg)
+        exists = (store / "zarr.json").exists()
+        have = len(EpisodeStore.open(store)) if exists else 0
+        if have < want:
+            log(f"collect {task}: {want} demos into {store} (have {have})")
+            cams = tuple(cfg.cameras) if cfg.obs_mode == "rgbd" else ()
+            collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=plan.workers, resume=exists)
+    cells = plan.cells()
+    for i, (task, demos, policy, seed) in enumerate(cells, 1):
+        overrides = {"tasks": (task,)}
+        if plan.checkpoint_every:
+            overrides["checkpoint_every"] = plan.checkpoint_every
+        cfg = preset(plan.config, policy, **overrides)
+        steps = plan.steps or cfg.steps
+        run = cell_dir(out, task, demos, policy, seed)
+        tag = f"[{i}/{len(cells)}] {task} {policy} {demos} demos seed {seed}"
+        if trained_steps(run) < steps:
+            log(f"{tag}: training {steps} steps in {run}")
+            train(
+                cfg,
+                _store(out, task, cfg),
+                run,
+                steps=steps,
+                seed=seed,
+                resume=(run / "train_state").exists(),
+                episodes=range(demos),
+                progress=progress,
+                validate=plan.validate,
+            )
+        if not _eval_file(run, plan, task).exists():
+            log(f"{tag}: evaluating {plan.episodes} episodes")
+            s = evaluate(run, task, episodes=plan.episodes, seed=plan.eval_seed, workers=plan.workers)
+            log(f"{tag}: {s['success_rate']:.0%} success")
+        write_report(out, plan)
+    return write_report(out, plan)
+
+
+def _load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
+    rows = []
+    for task, demos, policy, seed in plan.cells():
+        run = cell_dir(out, task, demos, policy, seed)
+        f = _eval_file(run, plan, task)
+        if not f.exists():
+            continue
+        ev = json.loads(f.read_text())
+        info = json.loads((run / "run.json").read_text())
+        rows.append(
+            {
+                "task": task,
+                "demos": demos,
+                "policy": policy,
+                "seed": seed,
+                "run": str(run),
+                "selected_step": info.get("step"),
+                "validation": info.get("selected_by", {}).get("validation"),
+                **{k: v for k, v in ev.items() if k not in ("per_episode", "videos", "checkpoint", "task", "policy")},
+            }
+        )
+    return rows
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float, int]:
+    a = np.asarray(values, dtype=float)
+    return float(a.mean()), float(a.std(ddof=0)), len(a)
+
+
+def _fmt(values: Sequence[float], scale: float = 100.0, digits: int = 1) -> str:
+    if not values:
+        return "-"
+    m, s, n = _mean_std(values)
+    return f"{m * scale:.{digits}f} ± {s * scale:.{digits}f}" + (f" (n={n})" if n > 1 else "")
+
+
+def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
+    out = Path(out)
+    rows = _load_cells(out, plan)
+    summary: dict = {"plan": asdict(plan), "cells": rows, "tables": {}}
+    lines = [
+        "# kstar benchmark report",
+        "",
+        f"Config `{plan.config}`; policies {', '.join(plan.policies)}; {plan.seeds} training seed(s) per cell; "
+        f"{plan.episodes} evaluation episodes per cell on seeds {plan.eval_seed} upward (no demonstration used "
+        f"them), at most 25 decisions each. Checkpoints chosen by closed-loop success on {plan.validate} "
+        "validation seeds (50000 upward) per task. Success in %, mean ± std over training seeds; the paper's "
+        "Table 1 (RLBench2, images) in brackets. Cells done: "
+        f"{len(rows)} of {len(plan.cells())}.",
+        "",
+    ]
+    for demos in plan.demos:
+        lines += [f"## Success rate, {demos} demonstrations", ""]
+        lines += ["| policy | " + " | ".join(plan.tasks) + " | overall |", "|---" * (len(plan.tasks) + 2) + "|"]
+        table = {}
+        for policy in plan.policies:
+            cells, per_seed = [], {}
+            for task in plan.tasks:
+                vals = [
+                    r["success_rate"] for r in rows if (r["task"], r["demos"], r["policy"]) == (task, demos, policy)
+                ]
+                for r in rows:
+                    if (r["task"], r["demos"], r["policy"]) == (task, demos, policy):
+                        per_seed.setdefault(r["seed"], []).append(r["success_rate"])
+                paper = PAPER_TABLE1.get(demos, {}).get(policy, {}).get(task)
+                cells.append(_fmt(vals) + (f" [{paper:.1f}]" if paper is not None else ""))
+                table[f"{policy}/{task}"] = _mean_std(vals)[:2] if vals else None
+            overall = [np.mean(v) for v in per_seed.values() if len(v) == len(plan.tasks)]
+            paper = PAPER_TABLE1.get(demos, {}).get(policy, {}).get("overall")
+            cells.append(_fmt(overall) + (f" [{paper:.1f}]" if paper is not None else ""))
+            table[f"{policy}/overall"] = _mean_std(overall)[:2] if overall else None
+            lines.append(f"| {policy} | " + " | ".join(cells) + " |")
+        summary["tables"][str(demos)] = table
+        lines.append("")
+    lines += [
+        "## Kinematic feasibility (per decision during evaluation, mean over cells)",
+        "",
+        "IK failure: a predicted pose unreachable within joint limits (over 1 cm or 0.05 rad after the solver). "
+        "Arm-arm contact: any contact between the two robots while executing a decision.",
+        "",
+    ]
+    for demos in plan.demos:
+        lines += [f"### {demos} demonstrations", ""]
+        lines += ["| policy | task | " + " | ".join(h for _, h, _ in FEASIBILITY) + " |"]
+        lines += ["|---|---" + "|---" * len(FEASIBILITY) + "|"]
+        for policy in plan.policies:
+            for task in [*plan.tasks, "all"]:
+                sel = [r for r in rows if r["demos"] == demos and r["policy"] == policy and task in ("all", r["task"])]
+                if not sel:
+                    continue
+                vals = []
+                for key, _, kind in FEASIBILITY:
+                    v = [r[key] for r in sel if np.isfinite(r.get(key, np.nan))]
+                    vals.append(_fmt(v) if kind == "pct" else _fmt(v, scale=1.0, digits=2))
+                name = f"**{task}**" if task == "all" else task
+                lines.append(f"| {policy} | {name} | " + " | ".join(vals) + " |")
+        lines.append("")
+    lines += ["## Cells", "", "| task | demos | policy | seed | success | selected step (validation) | episodes/min |"]
+    lines += ["|---|---|---|---|---|---|---|"]
+    for r in rows:
+        v = r["validation"]
+        sel = f"{r['selected_step']}" + (f" ({v['success_rate']:.0%} of {v['episodes']})" if v else "")
+        lines.append(
+            f"| {r['task']} | {r['demos']} | {r['policy']} | {r['seed']} | {r['success_rate']:.0%} | {sel} | "
+            f"{r['episodes_per_minute']:.1f} |"
+        )
+    plots = _plots(out, plan, rows)
+    if plots:
+        lines += ["", "## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    (out / "report.json").write_text(json.dumps(summary, indent=1))
+    summary["report"] = str(out / "report.md")
+    return summary
+
+
+def _plots(out: Path, plan: BenchmarkPlan, rows: list[dict]) -> list[Path]:
+    if not rows:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    (out / "plots").mkdir(exist_ok=True)
+    made = []
+    if len(plan.demos) > 1:
+        fig, axes = plt.subplots(1, len(plan.tasks), figsize=(3.2 * len(plan.tasks), 3), squeeze=False)
+        for ax, task in zip(axes[0], plan.tasks, strict=True):
+            for policy in plan.policies:
+                xs, ms, ss = [], [], []
+                for d in plan.demos:
+                    v = [r["success_rate"] for r in rows if (r["task"], r["demos"], r["policy"]) == (task, d, policy)]
+                    if v:
+                        xs.append(d)
+                        ms.append(100 * np.mean(v))
+                        ss.append(100 * np.std(v))
+                if xs:
+                    ax.errorbar(xs, ms, yerr=ss, marker="o", capsize=3, label=policy)
+            ax.set_title(task, fontsize=9)
+            ax.set_xlabel("demonstrations")
+            ax.set_ylim(-5, 105)
+        axes[0][0].set_ylabel("success %")
+        axes[0][-1].legend(fontsize=7)
+        fig.tight_layout()
+        made.append(out / "plots" / "success_vs_demos.png")
+        fig.savefig(made[-1], dpi=110)
+        plt.close(fig)
+    fig, axes = plt.subplots(2, len(plan.tasks), figsize=(3.2 * len(plan.tasks), 5.5), squeeze=False)
+    for col, task in enumerate(plan.tasks):
+        for r in rows:
+            if r["task"] != task or r["demos"] != max(plan.demos):
+                continue
+            label = f"{r['policy']} s{r['seed']}"
+            metrics = Path(r["run"]) / "metrics.jsonl"
+            if metrics.exists():
+                recs = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+                axes[0][col].semilogy([m["step"] for m in recs], [m["loss"] for m in recs], lw=0.8, label=label)
+            val = Path(r["run"]) / "validation.jsonl"
+            if val.exists():
+                recs = [json.loads(line) for line in val.read_text().splitlines() if line.strip()]
+                recs = sorted({m["step"]: m for m in recs}.values(), key=lambda m: m["step"])
+                axes[1][col].plot([m["step"] for m in recs], [100 * m["success_rate"] for m in recs], "o-", label=label)
+        axes[0][col].set_title(f"{task} ({max(plan.demos)} demos)", fontsize=9)
+        axes[1][col].set_xlabel("training step")
+        axes[1][col].set_ylim(-5, 105)
+    axes[0][0].set_ylabel("training loss")
+    axes[1][0].set_ylabel("validation success %")
+    axes[0][-1].legend(fontsize=6)
+    fig.tight_layout()
+    made.append(out / "plots" / "training_curves.png")
+    fig.savefig(made[-1], dpi=110)
+    plt.close(fig)
+    return made

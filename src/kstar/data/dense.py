@@ -1,0 +1,72 @@
+"""Dense joint-trajectory samples for the DP-J baseline (Chi et al. 2023, "Diffusion Policy").
+
+Where :class:`~kstar.data.dataset.KeyframeDataset` serves the next keyframes, this serves the
+demonstration at the full control rate (20 Hz): a sample at step i holds
+
+- ``state_history [To, S]``: the standardised low-dim state at steps i-To+1 .. i (start-padded with
+  step 0), and for ``rgbd`` the cameras at step i (frames exist only at keyframes and every k-th step,
+  so ``rgbd`` samples are those steps);
+- ``target_joints [Tp, J]``: the commanded joint positions for steps i+1 .. i+Tp (the absolute
+  joint-position controller's targets, i.e. the actions the expert issued from state i on; padded with
+  the last one), normalised to the joint limits;
+- ``target_gripper [Tp, 2]``: the gripper commands over the same steps (1 = open).
+
+``To``, ``Tp`` come from the policy config (:class:`~kstar.data.dataset.DataSpec`); Chi et al. use
+2 and 16 and execute the first 8.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kstar.data.dataset import DataSpec, KeyframeDataset
+from kstar.data.normalize import Normalizer
+
+
+def dense_indices(step: int, length: int, obs_horizon: int, pred_horizon: int) -> tuple[list[int], list[int]]:
+    """Observed steps (oldest first, clamped at 0) and predicted action steps (clamped at the end)."""
+    obs = [max(0, step - k) for k in range(obs_horizon - 1, -1, -1)]
+    act = [min(length - 1, step + k) for k in range(1, pred_horizon + 1)]
+    return obs, act
+
+
+class DenseJointDataset(KeyframeDataset):
+    """Every control step of the demonstrations (``lowdim``) or every step with camera frames (``rgbd``)."""
+
+    def __init__(
+        self,
+        stores: Sequence[str | Path] | str | Path,
+        spec: DataSpec,
+        robot,
+        episodes: Sequence[int] | None = None,
+        normalizer: Normalizer | None = None,
+    ):
+        super().__init__(stores, spec, robot, episodes=episodes, normalizer=normalizer)
+        self.index = []
+        for e_idx, ep in enumerate(self.episodes):
+            steps = ep.frame_steps if spec.obs_mode == "rgbd" else np.arange(ep.length)
+            self.index += [(e_idx, int(i)) for i in steps if i < ep.length - 1]
+
+    def __getitem__(self, idx: int) -> dict:
+        e_idx, step = self.index[idx]
+        ep, spec, norm = self.episodes[e_idx], self.spec, self.normalizer
+        s = ep.steps
+        obs, act = dense_indices(step, ep.length, spec.obs_horizon, spec.pred_horizon)
+        states = torch.as_tensor(self._states[e_idx][obs])
+        sample = {
+            "state_history": norm.state(states),
+            "state": norm.state(states[-1]),
+            "target_joints": norm.joints(torch.as_tensor(s["commanded_joints"][act], dtype=torch.float32)),
+            "target_gripper": torch.as_tensor(s["gripper_command"][act], dtype=torch.float32),
+            "instruction": ep.instruction,
+            "task": ep.task,
+            "episode": e_idx,
+            "step": step,
+        }
+        if spec.obs_mode == "rgbd":
+            sample.update(self._images(e_idx, step))
+        return sample

@@ -1,0 +1,101 @@
+"""The DP-J baseline: a diffusion policy over dense joint-position trajectories (Chi et al. 2023).
+
+The paper's Table 1 compares KStar with "DP-J", Diffusion Policy predicting joint positions at the
+control rate. Here it shares everything it can with :class:`~kstar.policy.kstar.KStarPolicy` (the same
+backbone, text features, denoiser and DDPM/DDIM schedulers, the same training loop) so the comparison
+is of the action space, not of the code:
+
+``batch`` (from :class:`~kstar.data.dense.DenseJointDataset`): state_history [B, To, S] standardised;
+instruction; rgb, points [B, C, 3, H, W] at the current step (``rgbd`` only); targets (training):
+target_joints [B, Tp, J] normalised to the limits, target_gripper [B, Tp, 2] (1 = open).
+
+:meth:`JointTrajectoryPolicy.predict_action` returns ``{"joints" [B, Tp, J] radians within the limits,
+"gripper_open" [B, Tp, 2] bool}``; the evaluation executes the first ``action_horizon`` (8) steps with
+the joint-position controller and then decides again (receding horizon).
+
+Deviation from Chi et al.: the denoiser is our FiLM-conditioned MLP over the flattened ``Tp x (J + 2)``
+trajectory, not their 1-D temporal U-Net; observation features are the ``To`` states concatenated.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from kstar.data.normalize import Normalizer
+from kstar.policy.backbone import LowdimBackbone, VisionBackbone
+from kstar.policy.config import PolicyConfig
+from kstar.policy.diffusion import Denoiser, make_schedulers
+from kstar.robots import BimanualRobot
+
+
+class JointTrajectoryPolicy(nn.Module):
+    def __init__(
+        self, config: PolicyConfig, robot: BimanualRobot, normalizer: Normalizer, state_dim: int, text_dim: int
+    ):
+        super().__init__()
+        c = config
+        self.config, self.robot, self.normalizer = config, robot, normalizer
+        self.state_dim, self.text_dim = state_dim, text_dim
+        self.lowdim = LowdimBackbone(
+            state_dim * c.obs_horizon, c.lowdim_hidden, c.film_layers, text_dim, c.backbone_dim
+        )
+        cond_dim = c.backbone_dim
+        if c.obs_mode == "rgbd":
+            self.vision = VisionBackbone(
+                len(c.cameras),
+                c.image_size,
+                c.patch,
+                c.vit_hidden,
+                c.vit_layers,
+                c.vit_heads,
+                c.vit_mlp,
+                c.film_layers,
+                text_dim,
+                c.backbone_dim,
+            )
+            cond_dim += c.backbone_dim
+        self.per_step = robot.n_joints + 2
+        self.action_dim = c.pred_horizon * self.per_step
+        self.denoiser = Denoiser(self.action_dim, cond_dim, c.head_hidden, c.head_layers)
+        self.train_scheduler, self.sample_scheduler = make_schedulers(c.train_timesteps)
+
+    def condition(self, batch: dict, text: torch.Tensor) -> torch.Tensor:
+        parts = [self.lowdim(batch["state_history"].flatten(1), text)]
+        if self.config.obs_mode == "rgbd":
+            parts.append(self.vision(batch["rgb"], batch["points"], text))
+        return torch.cat(parts, dim=-1)
+
+    def _target_action(self, batch: dict) -> torch.Tensor:
+        grip = batch["target_gripper"] * 2 - 1
+        return torch.cat([batch["target_joints"], grip], dim=-1).flatten(1)  # [B, Tp * (J + 2)]
+
+    def forward(self, batch: dict, text: torch.Tensor) -> dict[str, torch.Tensor]:
+        return self.loss(batch, text)
+
+    def loss(self, batch: dict, text: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The denoising loss on the dense joint + gripper trajectory (``a_0`` prediction)."""
+        cond = self.condition(batch, text)
+        a0 = self._target_action(batch)
+        noise = torch.randn_like(a0)
+        t = torch.randint(0, self.config.train_timesteps, (a0.shape[0],), device=a0.device)
+        pred = self.denoiser(self.train_scheduler.add_noise(a0, noise, t), t, cond)
+        loss = nn.functional.mse_loss(pred, a0)
+        return {"loss": loss, "loss_action": loss}
+
+    @torch.no_grad()
+    def predict_action(
+        self, batch: dict, text: torch.Tensor, steps: int | None = None, generator: torch.Generator | None = None
+    ) -> dict:
+        steps = steps or self.config.inference_steps
+        cond = self.condition(batch, text)
+        b = cond.shape[0]
+        x = torch.randn(b, self.action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+        sched = self.sample_scheduler
+        sched.set_timesteps(steps)
+        for t in sched.timesteps:
+            tt = torch.full((b,), int(t), device=cond.device, dtype=torch.long)
+            x = sched.step(self.denoiser(x, tt, cond), int(t), x, generator=generator).prev_sample
+        a = x.clamp(-1, 1).reshape(b, self.config.pred_horizon, self.per_step)
+        j = self.robot.n_joints
+        return {"joints": self.normalizer.unjoints(a[..., :j]), "gripper_open": a[..., j:] > 0}
