@@ -1,7 +1,8 @@
 """Collection figures per task: keyframes per demo (vs TASKS.md), demos per minute per core at a given
-image size with all six cameras, store size per demo, and DataLoader samples per second.
+image size with all six cameras (wall clock, and per CPU-minute of this process: a per-core figure that
+stays honest when other jobs share the machine), store size per demo, and DataLoader samples per second.
 
-    python benchmarks/collection.py [--tasks ...] [--demos 3] [--size 128] [--json]
+    python benchmarks/collection.py [--tasks ...] [--demos 3] [--size 128] [--mesh-ratio R] [--json]
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ def main() -> None:
     parser.add_argument("--tasks", default=",".join(EXPECTED))
     parser.add_argument("--demos", type=int, default=3)
     parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--mesh-ratio", type=float, default=None, help="visual mesh ratio (default: kstar's)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     robot = load_robot("panda_pair")
@@ -42,9 +44,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for task in args.tasks.split(","):
             out = Path(tmp) / task
-            start = time.perf_counter()
-            collect(task, args.demos, out, image_size=args.size, cameras=CAMERA_NAMES)
+            start, cpu0 = time.perf_counter(), time.process_time()
+            kw = {} if args.mesh_ratio is None else {"visual_mesh_ratio": args.mesh_ratio}
+            collect(task, args.demos, out, image_size=args.size, cameras=CAMERA_NAMES, **kw)
             seconds = time.perf_counter() - start
+            cpu_seconds = time.process_time() - cpu0  # all threads of this process (llvmpipe renders in threads)
             store = EpisodeStore.open(out)
             eps = [store.read(n, cameras=False) for n in store.episode_names()]
             kf = [len(e.keyframes) for e in eps]
@@ -56,7 +60,8 @@ def main() -> None:
             rows[task] = {
                 "keyframes_per_demo": {"min": min(kf), "mean": float(np.mean(kf)), "max": max(kf)},
                 "tasks_md": EXPECTED[task],
-                "demos_per_minute_per_core": 60 * args.demos / seconds,
+                "demos_per_minute_wall": 60 * args.demos / seconds,
+                "demos_per_cpu_minute": 60 * args.demos / cpu_seconds,
                 "camera_frames_per_demo": float(np.mean([len(e.frame_steps) for e in eps])),
                 "mb_per_demo": store.nbytes() / 1e6 / args.demos,
                 "dataloader_samples_per_second": n / (time.perf_counter() - t0),
@@ -65,14 +70,15 @@ def main() -> None:
         print(json.dumps({"size": args.size, "demos": args.demos, "tasks": rows}))
         return
     print(
-        f"| task | keyframes min/mean/max | TASKS.md | demos/min/core @{args.size}px | frames/demo | MB/demo | "
-        "loader samples/s |"
+        f"| task | keyframes min/mean/max | TASKS.md | demos/min (wall) @{args.size}px | demos per CPU-minute | "
+        "frames/demo | MB/demo | loader samples/s |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for t, r in rows.items():
         k = r["keyframes_per_demo"]
         print(
-            f"| {t} | {k['min']}/{k['mean']:.1f}/{k['max']} | {r['tasks_md']} | {r['demos_per_minute_per_core']:.1f} | "
+            f"| {t} | {k['min']}/{k['mean']:.1f}/{k['max']} | {r['tasks_md']} | {r['demos_per_minute_wall']:.1f} | "
+            f"{r['demos_per_cpu_minute']:.1f} | "
             f"{r['camera_frames_per_demo']:.0f} | {r['mb_per_demo']:.1f} | {r['dataloader_samples_per_second']:.0f} |"
         )
 

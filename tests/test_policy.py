@@ -284,13 +284,15 @@ def test_two_accelerate_processes_train_on_gloo(store, tmp_path):
 def test_benchmark_runs_resumes_and_reports(tmp_path):
     from kstar.benchmark import BenchmarkPlan, run_benchmark
 
+    tiny = {k: v for k, v in TINY.items() if k != "checkpoint_every"}
     plan = BenchmarkPlan(
-        tasks=("lift_ball",), demos=(2,), policies=("kstar", "dp-ee"), seeds=1, steps=10, checkpoint_every=10,
-        validate=1, episodes=1, workers=1,
+        tasks=("lift_ball",), demos=(2,), policies=("kstar", "dp-ee"), seeds=1, steps=300, checkpoint_every=150,
+        validate=1, episodes=1, workers=1, overrides=tiny,
     )  # fmt: skip
     out = tmp_path / "bench"
     summary = run_benchmark(plan, out, progress=False, log=lambda m: None)
     assert len(summary["cells"]) == 2 and {c["policy"] for c in summary["cells"]} == {"kstar", "dp-ee"}
+    assert all(c["seed"] == 0 and c["eval_seed"] == 100000 and c["demos"] == 2 for c in summary["cells"])
     report = (out / "report.md").read_text()
     assert "| kstar |" in report and "[98.7]" not in report  # the paper's figures are for 20/100 demos
     assert "IK failures / decision" in report and (out / "plots" / "training_curves.png").stat().st_size > 1000

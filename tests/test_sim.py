@@ -203,3 +203,28 @@ def test_cameras_and_point_cloud_on_the_table(envs):
     table = pts[(np.abs(pts[:, 0]) < 0.3) & (pts[:, 1] > -0.7) & (pts[:, 1] < -0.3)]
     assert len(table) > 50
     assert np.mean(np.abs(table[:, 2] - scene.TABLE_TOP_Z) < 0.01) > 0.95
+
+
+def test_light_visual_meshes_keep_the_physics_and_the_picture(envs):
+    """Simplified visual meshes: identical masses, collision geoms and trajectories; nearly the same image."""
+    full, light = make_env("lift_ball", seed=0, visual_mesh_ratio=1.0), envs["lift_ball"]
+    fm, lm = full.mj_model, light.mj_model
+    assert lm.nmeshface < fm.nmeshface / 3
+    for attr in ("body_mass", "body_inertia", "body_ipos", "geom_contype", "geom_conaffinity"):
+        np.testing.assert_array_equal(getattr(fm, attr), getattr(lm, attr), err_msg=attr)
+    collision = [g for g in range(fm.ngeom) if fm.geom_contype[g] or fm.geom_conaffinity[g]]
+    for attr in ("geom_size", "geom_pos", "geom_quat", "geom_friction"):
+        np.testing.assert_array_equal(getattr(fm, attr)[collision], getattr(lm, attr)[collision], err_msg=attr)
+    for g in collision:
+        if fm.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            assert fm.mesh_facenum[fm.geom_dataid[g]] == lm.mesh_facenum[lm.geom_dataid[g]]
+    runs = []
+    for env in (full, light):
+        steps = []
+        run_expert_episode(env, 3, on_step=lambda _i, e=env, s=steps: s.append(e.joint_positions().copy()))
+        runs.append(np.array(steps))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    a, b = full.render(["front"])["front"], light.render(["front"])["front"]
+    assert np.mean(np.abs(a.depth - b.depth) > 0.01) < 0.1
+    assert np.mean(np.abs(a.rgb.astype(int) - b.rgb.astype(int)).max(-1) > 32) < 0.1
+    full.close()

@@ -71,7 +71,7 @@ class BenchmarkPlan:
     episodes: int = 100
     eval_seed: int = 100_000
     workers: int = 2
-    extra: dict = field(default_factory=dict)
+    overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
 
     def cells(self) -> list[tuple[str, int, str, int]]:
         return [(t, d, p, s) for t in self.tasks for d in self.demos for p in self.policies for s in range(self.seeds)]
@@ -121,7 +121,7 @@ def run_benchmark(
     (out / "plan.json").write_text(json.dumps(asdict(plan), indent=1))
     want = max(plan.demos)
     for task in plan.tasks:
-        cfg = preset(plan.config, "kstar")
+        cfg = preset(plan.config, "kstar", **plan.overrides)
         store = _store(out, task, cfg)
         exists = (store / "zarr.json").exists()
         have = len(EpisodeStore.open(store)) if exists else 0
@@ -131,7 +131,7 @@ def run_benchmark(
             collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=plan.workers, resume=exists)
     cells = plan.cells()
     for i, (task, demos, policy, seed) in enumerate(cells, 1):
-        overrides = {"tasks": (task,)}
+        overrides = {**plan.overrides, "tasks": (task,)}
         if plan.checkpoint_every:
             overrides["checkpoint_every"] = plan.checkpoint_every
         cfg = preset(plan.config, policy, **overrides)
@@ -177,7 +177,12 @@ def _load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
                 "run": str(run),
                 "selected_step": info.get("step"),
                 "validation": info.get("selected_by", {}).get("validation"),
-                **{k: v for k, v in ev.items() if k not in ("per_episode", "videos", "checkpoint", "task", "policy")},
+                "eval_seed": ev["seed"],
+                **{
+                    k: v
+                    for k, v in ev.items()
+                    if k not in ("per_episode", "videos", "checkpoint", "task", "policy", "seed")
+                },
             }
         )
     return rows

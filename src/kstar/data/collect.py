@@ -28,6 +28,7 @@ from kstar.exceptions import DatasetError, KStarError
 from kstar.sim.cameras import CAMERA_NAMES
 from kstar.sim.env import BimanualTaskEnv
 from kstar.sim.expert import EpisodeResult, run_expert_episode
+from kstar.sim.light_meshes import DEFAULT_RATIO
 
 ROBOT = "panda_pair"
 
@@ -108,11 +109,11 @@ _worker_env: BimanualTaskEnv | None = None  # one environment per worker process
 _worker_args: tuple = ()
 
 
-def _init_worker(task: str, image_size: int, cameras, frame_stride: int) -> None:
+def _init_worker(task: str, image_size: int, cameras, frame_stride: int, mesh_ratio: float) -> None:
     global _worker_env, _worker_args
     from kstar.sim.tasks import make_env
 
-    _worker_env = make_env(task, image_size=image_size)
+    _worker_env = make_env(task, image_size=image_size, visual_mesh_ratio=mesh_ratio)
     _worker_args = (tuple(cameras), image_size, frame_stride)
 
 
@@ -162,6 +163,7 @@ def collect(
     resume: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
     max_attempts_factor: int = 3,
+    visual_mesh_ratio: float = DEFAULT_RATIO,
 ) -> CollectReport:
     """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
     from kstar.sim.tasks import task_class
@@ -193,6 +195,7 @@ def collect(
         next_seed = max(seeds) + 1 if seeds else seed
     else:
         store = EpisodeStore.create(out, task, ROBOT, cameras, image_size, frame_stride)
+        store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
         next_seed = seed
     have = len(store)
     report = CollectReport(task=task, out=str(out), demos=have, new_demos=0, workers=workers)
@@ -216,7 +219,7 @@ def collect(
     if workers == 1:
         from kstar.sim.tasks import make_env
 
-        env = make_env(task, image_size=image_size)
+        env = make_env(task, image_size=image_size, visual_mesh_ratio=visual_mesh_ratio)
         s = next_seed
         while report.demos < demos and attempts_left > 0:
             handle(*record_demo(env, s, tuple(cameras), image_size, frame_stride))
@@ -226,7 +229,9 @@ def collect(
     else:
         ctx = mp.get_context("spawn")
         with ctx.Pool(
-            workers, initializer=_init_worker, initargs=(task, image_size, tuple(cameras), frame_stride)
+            workers,
+            initializer=_init_worker,
+            initargs=(task, image_size, tuple(cameras), frame_stride, visual_mesh_ratio),
         ) as pool:
             s = next_seed
             pending = []

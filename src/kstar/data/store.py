@@ -95,6 +95,11 @@ class EpisodeStore:
         root.attrs[META_KEY] = meta
         return cls(path, root, meta)
 
+    def update_meta(self, **values) -> None:
+        """Add provenance entries (e.g. the renderer's mesh ratio) to the store's metadata."""
+        self.meta = {**self.meta, **values}
+        self.root.attrs[META_KEY] = self.meta
+
     @classmethod
     def open(cls, path: str | Path, task: str | None = None, robot: str | None = None, mode: str = "r") -> EpisodeStore:
         zarr = _zarr()

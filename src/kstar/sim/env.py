@@ -23,6 +23,7 @@ import numpy as np
 from kstar import scene
 from kstar.exceptions import KStarError
 from kstar.sim.cameras import CAMERA_NAMES, FIXED_CAMERAS, CameraFrame, CameraRig, look_at_quat
+from kstar.sim.light_meshes import DEFAULT_RATIO, lighten_visual_meshes
 from kstar.sim.panda_model import _euler_xyz
 from kstar.sim.robosuite_import import import_robosuite
 
@@ -91,8 +92,16 @@ class BimanualTaskEnv(ManipulationEnv):
     #: names of the task's objects, whose poses make up the low-dim object state
     object_names: ClassVar[tuple[str, ...]] = ()
 
-    def __init__(self, seed: int = 0, image_size: int = 128, kp: float = 150.0, control_freq: int = 20):
+    def __init__(
+        self,
+        seed: int = 0,
+        image_size: int = 128,
+        kp: float = 150.0,
+        control_freq: int = 20,
+        visual_mesh_ratio: float = DEFAULT_RATIO,
+    ):
         self.seed = seed
+        self.visual_mesh_ratio = visual_mesh_ratio
         self.image_size = image_size
         self._variation_rng = np.random.default_rng(seed)
         self._rig: CameraRig | None = None
@@ -134,6 +143,8 @@ class BimanualTaskEnv(ManipulationEnv):
             mujoco_robots=[robot.robot_model for robot in self.robots],
             mujoco_objects=self._make_objects(),
         )
+        if self.visual_mesh_ratio < 1.0:  # same physics, a fifth of the triangles to draw
+            lighten_visual_meshes(self.model.root, self.visual_mesh_ratio)
 
     def _setup_references(self):
         super()._setup_references()

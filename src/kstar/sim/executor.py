@@ -9,8 +9,11 @@ within joint limits seeded by the joint guess, then the current joints, then the
 few deterministic random restarts, and a straight joint-space move. Both arms then move together
 with the simulator's joint controller (trapezoidal timing, on average at most ``max_joint_speed``
 rad/s per joint and ``max_tool_speed`` m/s and at most ``max_tool_acceleration`` m/s^2 per tool
-tip), settle, and the grippers whose command changed are actuated. An arm whose target the IK
-cannot reach stays where it is and is reported as an IK failure. The report also counts arm-arm
+tip), settle, and the grippers whose command changed are actuated until a closing one's fingers stop
+(on an object or shut) and an opening one reads open, at most ``gripper_steps``; a decision that only
+changes a gripper skips the motion and settling phases (fewer still frames, so fewer spurious
+"stopped" keyframes). An arm whose target the IK cannot reach stays where it is and is reported as
+an IK failure. The report also counts arm-arm
 contacts and the smallest joint-limit margin along the path. Execution stops as soon as the task succeeds.
 """
 
@@ -115,6 +118,8 @@ def _along(path: np.ndarray, s: float) -> np.ndarray:
 
 
 RAMP = 0.1  # fraction of a motion spent accelerating (and decelerating)
+GRIPPER_MIN_STEPS = 4  # a gripper phase lasts at least this many control steps ...
+GRIPPER_QUIET = 2e-4  # ... and a closing one ends when its fingers moved less than this (m) for two steps
 
 
 def trapezoid(u: np.ndarray, ramp: float = RAMP) -> np.ndarray:
@@ -130,6 +135,18 @@ def trapezoid(u: np.ndarray, ramp: float = RAMP) -> np.ndarray:
         v * u**2 / (2 * ramp),
         np.where(u <= 1 - ramp, v * ramp / 2 + v * (u - ramp), 1 - v * (1 - u) ** 2 / (2 * ramp)),
     )
+
+
+def single_thread_blas() -> None:
+    """Limit numpy's BLAS to one thread in this process (idempotent).
+
+    The IK solves 6x6 systems thousands of times per episode; with OpenBLAS's default threads each
+    solve took 3 ms instead of 10 us when other processes shared the cores (a failed-IK decision: 7.1 s
+    instead of 0.3 s), so every simulating process (collection, evaluation workers) runs BLAS single-threaded.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
 
 
 class PoseExecutor:
@@ -172,6 +189,7 @@ class PoseExecutor:
             for a in range(2)
         ]
         self.on_step: Callable[[StepInfo], None] | None = None  # e.g. a demonstration recorder
+        single_thread_blas()
 
     def _seeds(self, arm: int, current: np.ndarray, joint_seed: np.ndarray | None, target: np.ndarray):
         seeds = [] if joint_seed is None else [np.asarray(joint_seed, float)[7 * arm : 7 * arm + 7]]
@@ -260,19 +278,29 @@ class PoseExecutor:
             np.sqrt(reach / (ramp * (1 - ramp) * self.max_tool_acceleration)),  # peak tool acceleration
         )
         n = max(self.min_steps, int(np.ceil(seconds * env.control_freq)))
-        for s in trapezoid(np.arange(1, n + 1) / n):
+        still = travel < 1e-6 and self._settled(q1)  # a gripper-only decision: no motion phase
+        for s in trapezoid(np.arange(1, n + 1) / n) if not still else ():
             q = np.concatenate([_along(p, s) for p in paths])
             if self._step(q, grip_now, report) and self.stop_on_success:
                 return self._finish(report, commands)
-        for i in range(self.max_settle_steps):
+        for i in range(self.max_settle_steps if not still else 0):
             if self._step(q1, grip_now, report) and self.stop_on_success:
                 return self._finish(report, commands)
             if i + 1 >= self.settle_steps and self._settled(q1):
                 break
         grip_new = np.array([c.gripper_open for c in commands])
         if np.any(grip_new != grip_now):
-            for _ in range(self.gripper_steps):
+            changed = grip_new != grip_now
+            last, quiet = env.gripper_opening(), np.zeros(2, dtype=int)
+            for k in range(self.gripper_steps):
                 if self._step(q1, grip_new, report) and self.stop_on_success:
+                    break
+                opening = env.gripper_opening()
+                quiet = np.where(np.abs(opening - last) < GRIPPER_QUIET, quiet + 1, 0)
+                last = opening
+                # an opening gripper is done when it reads open; a closing one when its fingers stopped
+                done = np.where(grip_new, env.gripper_open(), quiet >= 2)
+                if k + 1 >= GRIPPER_MIN_STEPS and np.all(done[changed]):
                     break
         return self._finish(report, commands)
 
