@@ -197,7 +197,9 @@ def _fmt(values: Sequence[float], scale: float = 100.0, digits: int = 1) -> str:
     if not values:
         return "-"
     m, s, n = _mean_std(values)
-    return f"{m * scale:.{digits}f} ± {s * scale:.{digits}f}" + (f" (n={n})" if n > 1 else "")
+    if n == 1:  # one training seed: no spread to show
+        return f"{m * scale:.{digits}f}"
+    return f"{m * scale:.{digits}f} ± {s * scale:.{digits}f} (n={n})"
 
 
 def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
@@ -215,6 +217,15 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
         f"{len(rows)} of {len(plan.cells())}.",
         "",
     ]
+    done = {(r["task"], r["demos"], r["policy"], r["seed"]) for r in rows}
+    missing = [c for c in plan.cells() if c not in done]
+    if missing:
+        lines += [
+            "Not yet evaluated (rerun the same `kstar benchmark` command to continue): "
+            + ", ".join(f"{t}/{p}/{d} demos/seed {s}" for t, d, p, s in missing)
+            + ".",
+            "",
+        ]
     for demos in plan.demos:
         lines += [f"## Success rate, {demos} demonstrations", ""]
         lines += ["| policy | " + " | ".join(plan.tasks) + " | overall |", "|---" * (len(plan.tasks) + 2) + "|"]
@@ -331,7 +342,7 @@ def _plots(out: Path, plan: BenchmarkPlan, rows: list[dict]) -> list[Path]:
         axes[1][col].set_ylim(-5, 105)
     axes[0][0].set_ylabel("training loss")
     axes[1][0].set_ylabel("validation success %")
-    axes[0][-1].legend(fontsize=6)
+    axes[0][0].legend(fontsize=6)
     fig.tight_layout()
     made.append(out / "plots" / "training_curves.png")
     fig.savefig(made[-1], dpi=110)
