@@ -27,7 +27,13 @@ MIN_FACES = 500
 def cache_dir() -> Path:
     root = Path(os.environ.get("KSTAR_CACHE", Path.home() / ".cache" / "kstar"))
     out = root / "meshes"
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError:  # no writable home (some CI runners): a per-user temporary directory
+        import tempfile
+
+        out = Path(tempfile.gettempdir()) / f"kstar-meshes-{os.getuid()}"
+        out.mkdir(parents=True, exist_ok=True)
     return out
 
 
