@@ -72,6 +72,13 @@ def observation(policy, env: BimanualTaskEnv, history: list[np.ndarray]) -> dict
     return batch
 
 
+def _finish_episode(ev: EpisodeEval, env: BimanualTaskEnv, policy_seconds: float, start: float) -> EpisodeEval:
+    ev.success = bool(env.succeeded) and not ev.reason
+    ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
+    ev.wall_seconds = time.perf_counter() - start
+    return ev
+
+
 def dense_observation(policy, env: BimanualTaskEnv, states: list[np.ndarray]) -> dict:
     """DP-J's input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded)."""
     cfg, norm = policy.config, policy.normalizer
@@ -130,10 +137,7 @@ def run_joint_trajectory_episode(policy, env: BimanualTaskEnv, seed: int, record
                 break
     except SimulationUnstable as exc:
         ev.reason = str(exc)
-    ev.success = bool(env.succeeded) and not ev.reason
-    ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
-    ev.wall_seconds = time.perf_counter() - start
-    return ev
+    return _finish_episode(ev, env, policy_seconds, start)
 
 
 def run_policy_episode(
@@ -180,10 +184,7 @@ def run_policy_episode(
                 break
     except SimulationUnstable as exc:
         ev.reason = str(exc)
-    ev.success = bool(env.succeeded) and not ev.reason
-    ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
-    ev.wall_seconds = time.perf_counter() - start
-    return ev
+    return _finish_episode(ev, env, policy_seconds, start)
 
 
 def _check(run: Path, task: str) -> None:

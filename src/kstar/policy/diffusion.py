@@ -67,3 +67,15 @@ def make_schedulers(train_timesteps: int):
         clip_sample_range=1.0,
     )
     return DDPMScheduler(**common), DDIMScheduler(**common, timestep_spacing="trailing", set_alpha_to_one=True)
+
+
+@torch.no_grad()
+def sample(denoiser: Denoiser, scheduler, cond: torch.Tensor, action_dim: int, steps: int, generator=None):
+    """Denoise ``[B, action_dim]`` from pure noise in ``steps`` scheduler steps (a_0 prediction), unclamped."""
+    b = cond.shape[0]
+    x = torch.randn(b, action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+    scheduler.set_timesteps(steps)
+    for t in scheduler.timesteps:
+        tt = torch.full((b,), int(t), device=cond.device, dtype=torch.long)
+        x = scheduler.step(denoiser(x, tt, cond), int(t), x, generator=generator).prev_sample
+    return x

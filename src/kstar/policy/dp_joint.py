@@ -25,7 +25,7 @@ from torch import nn
 from kstar.data.normalize import Normalizer
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
-from kstar.policy.diffusion import Denoiser, make_schedulers
+from kstar.policy.diffusion import Denoiser, make_schedulers, sample
 from kstar.robots import BimanualRobot
 
 
@@ -90,12 +90,7 @@ class JointTrajectoryPolicy(nn.Module):
         steps = steps or self.config.inference_steps
         cond = self.condition(batch, text)
         b = cond.shape[0]
-        x = torch.randn(b, self.action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
-        sched = self.sample_scheduler
-        sched.set_timesteps(steps)
-        for t in sched.timesteps:
-            tt = torch.full((b,), int(t), device=cond.device, dtype=torch.long)
-            x = sched.step(self.denoiser(x, tt, cond), int(t), x, generator=generator).prev_sample
+        x = sample(self.denoiser, self.sample_scheduler, cond, self.action_dim, steps, generator)
         a = x.clamp(-1, 1).reshape(b, self.config.pred_horizon, self.per_step)
         j = self.robot.n_joints
         return {"joints": self.normalizer.unjoints(a[..., :j]), "gripper_open": a[..., j:] > 0}

@@ -24,7 +24,7 @@ from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matri
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
-from kstar.policy.diffusion import Denoiser, make_schedulers
+from kstar.policy.diffusion import Denoiser, make_schedulers, sample
 from kstar.policy.kinematics import KinematicsRegularizer
 from kstar.robots import BimanualRobot
 
@@ -123,13 +123,7 @@ class KStarPolicy(nn.Module):
         steps = steps or self.config.inference_steps
         cond, _, joints = self.condition(batch, text)
         b = cond.shape[0]
-        x = torch.randn(b, self.action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
-        sched = self.sample_scheduler
-        sched.set_timesteps(steps)
-        for t in sched.timesteps:
-            tt = torch.full((b,), int(t), device=cond.device, dtype=torch.long)
-            x0 = self.denoiser(x, tt, cond)
-            x = sched.step(x0, int(t), x, generator=generator).prev_sample
+        x = sample(self.denoiser, self.sample_scheduler, cond, self.action_dim, steps, generator)
         a = x.clamp(-1, 1).reshape(b, self.config.chunk, 2, ACTION_PER_ARM)
         rot = rot6d_to_matrix(a[..., 3:9])
         return {
