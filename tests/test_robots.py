@@ -95,9 +95,10 @@ def test_aloha_fk_matches_gym_aloha_mjcf(aloha):
     ]
     grip = [model.body(f"vx300s_{side}/gripper_link").id for side in ("left", "right")]
 
-    def tool(data, arm):  # centre of the finger pads, gripper_link orientation: computed in the world
+    def tool(data, arm):  # centre of the finger pads; z = the link's x (approach), x = its y (finger slide)
         centres = [data.geom_xpos[g] + data.geom_xmat[g].reshape(3, 3) @ model.geom_aabb[g][:3] for g in fingers[arm]]
-        return _pose(np.mean(centres, axis=0), data.xmat[grip[arm]])
+        link = data.xmat[grip[arm]].reshape(3, 3)
+        return _pose(np.mean(centres, axis=0), np.stack([link[:, 1], link[:, 2], link[:, 0]], axis=1))
 
     qs = aloha.sample_joints(N_CONFIGS, np.random.default_rng(1))
     anchors, tools = _mujoco_reference(model, list(aloha.joint_names), tool, qs)

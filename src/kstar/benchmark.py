@@ -113,6 +113,7 @@ def run_benchmark(
     from kstar.evaluate import evaluate
     from kstar.policy import preset
     from kstar.policy.checkpoint import trained_steps
+    from kstar.sim.tasks import task_robot
     from kstar.train import train
 
     check_plan(plan)
@@ -121,7 +122,7 @@ def run_benchmark(
     (out / "plan.json").write_text(json.dumps(asdict(plan), indent=1))
     want = max(plan.demos)
     for task in plan.tasks:
-        cfg = preset(plan.config, "kstar", **plan.overrides)
+        cfg = preset(plan.config, "kstar", **{**plan.overrides, "robot": task_robot(task)})
         store = _store(out, task, cfg)
         exists = (store / "zarr.json").exists()
         have = len(EpisodeStore.open(store)) if exists else 0
@@ -131,7 +132,7 @@ def run_benchmark(
             collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=plan.workers, resume=exists)
     cells = plan.cells()
     for i, (task, demos, policy, seed) in enumerate(cells, 1):
-        overrides = {**plan.overrides, "tasks": (task,)}
+        overrides = {**plan.overrides, "tasks": (task,), "robot": task_robot(task)}
         if plan.checkpoint_every:
             overrides["checkpoint_every"] = plan.checkpoint_every
         cfg = preset(plan.config, policy, **overrides)

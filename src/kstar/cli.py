@@ -171,16 +171,14 @@ def _dataset_info(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from kstar.policy import preset
-    from kstar.sim.tasks import task_class
+    from kstar.sim.tasks import tasks_robot
     from kstar.train import train
 
     tasks = [t for t in args.task.split(",") if t]
-    for t in tasks:
-        task_class(t)
+    overrides = {"robot": tasks_robot(tasks)}  # the robot follows from the task
     data = [d for d in args.data.split(",") if d]
     if len(data) != len(tasks):
         raise KStarError(f"give one --data store per task: {len(tasks)} task(s), {len(data)} store(s)")
-    overrides = {}
     if args.batch_size:
         overrides["batch_size"] = args.batch_size
     if args.workers is not None:
@@ -423,14 +421,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
 
-    from kstar.sim.tasks import TASK_NAMES
+    from kstar.sim.tasks import RLBENCH2_TASKS
 
     bm = sub.add_parser(
         "benchmark",
         help="collect, train and evaluate over tasks, demos, policies and seeds, then report",
         description="The BENCHMARK.md protocol: resumable; rerun the same command to continue it.",
     )
-    bm.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated tasks (default: all five)")
+    bm.add_argument(
+        "--tasks", default=",".join(RLBENCH2_TASKS), help="comma-separated tasks (default: the five RLBench2 tasks)"
+    )
     bm.add_argument("--demos", default="20,100", help="demonstration counts (default 20,100)")
     bm.add_argument("--policies", default=",".join(POLICIES), help=f"comma-separated, of {', '.join(POLICIES)}")
     bm.add_argument("--seeds", type=int, default=3, help="training seeds per cell (default 3)")

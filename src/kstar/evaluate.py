@@ -28,8 +28,8 @@ import torch
 
 from kstar.data.dataset import state_vector
 from kstar.exceptions import CheckpointError
-from kstar.sim.env import BimanualTaskEnv, SimulationUnstable
 from kstar.sim.executor import ArmCommand, PoseExecutor
+from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
 
 MAX_DECISIONS = 25
 EVAL_SEED = 100000
@@ -51,7 +51,7 @@ class EpisodeEval:
     reason: str = ""
 
 
-def observation(policy, env: BimanualTaskEnv, history: list[np.ndarray]) -> dict:
+def observation(policy, env: MujocoTask, history: list[np.ndarray]) -> dict:
     """The policy's input batch (B = 1) from the simulator, as the dataset serves it in training."""
     cfg, norm = policy.config, policy.normalizer
     s = env.lowdim_state()
@@ -72,14 +72,14 @@ def observation(policy, env: BimanualTaskEnv, history: list[np.ndarray]) -> dict
     return batch
 
 
-def _finish_episode(ev: EpisodeEval, env: BimanualTaskEnv, policy_seconds: float, start: float) -> EpisodeEval:
+def _finish_episode(ev: EpisodeEval, env: MujocoTask, policy_seconds: float, start: float) -> EpisodeEval:
     ev.success = bool(env.succeeded) and not ev.reason
     ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
     ev.wall_seconds = time.perf_counter() - start
     return ev
 
 
-def dense_observation(policy, env: BimanualTaskEnv, states: list[np.ndarray]) -> dict:
+def dense_observation(policy, env: MujocoTask, states: list[np.ndarray]) -> dict:
     """DP-J's input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded)."""
     cfg, norm = policy.config, policy.normalizer
     s = env.lowdim_state()
@@ -98,7 +98,7 @@ def dense_budget(policy) -> int:
     return int(np.ceil(1.5 * steps / policy.config.action_horizon))
 
 
-def run_joint_trajectory_episode(policy, env: BimanualTaskEnv, seed: int, recorder=None) -> EpisodeEval:
+def run_joint_trajectory_episode(policy, env: MujocoTask, seed: int, recorder=None) -> EpisodeEval:
     start = time.perf_counter()
     env.reset(seed)
     text = policy.text.encode([env.instruction])
@@ -141,7 +141,7 @@ def run_joint_trajectory_episode(policy, env: BimanualTaskEnv, seed: int, record
 
 
 def run_policy_episode(
-    policy, env: BimanualTaskEnv, seed: int, recorder=None, max_decisions: int = MAX_DECISIONS
+    policy, env: MujocoTask, seed: int, recorder=None, max_decisions: int = MAX_DECISIONS
 ) -> EpisodeEval:
     if policy.config.action_space == "joint_trajectory":
         return run_joint_trajectory_episode(policy, env, seed, recorder)
@@ -198,8 +198,13 @@ def _check(run: Path, task: str) -> None:
             f"the checkpoint was trained on {', '.join(tasks)}, not {task}; "
             "evaluate it on its task or train one for this task"
         )
-    if config.robot != "panda_pair":
-        raise CheckpointError(f"the checkpoint is for robot {config.robot!r}; task {task} uses panda_pair")
+    from kstar.sim.tasks import task_robot
+
+    if config.robot != task_robot(task):
+        raise CheckpointError(
+            f"the checkpoint is for robot {config.robot!r}; task {task} uses {task_robot(task)}: "
+            "train one on this task's demos"
+        )
 
 
 _w: dict = {}  # per worker process: the loaded policy and environment

@@ -26,17 +26,15 @@ from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import STEP_ARRAYS, Episode, EpisodeStore
 from kstar.exceptions import DatasetError, KStarError
 from kstar.sim.cameras import CAMERA_NAMES
-from kstar.sim.env import BimanualTaskEnv
 from kstar.sim.expert import EpisodeResult, run_expert_episode
 from kstar.sim.light_meshes import DEFAULT_RATIO
-
-ROBOT = "panda_pair"
+from kstar.sim.mujoco_task import MujocoTask
 
 
 class EpisodeRecorder:
     """Captures the per-step arrays of an episode (call :meth:`capture` after every control step)."""
 
-    def __init__(self, env: BimanualTaskEnv):
+    def __init__(self, env: MujocoTask):
         self.env = env
         self.rows: dict[str, list[np.ndarray]] = {k: [] for k in STEP_ARRAYS}
 
@@ -62,7 +60,7 @@ class EpisodeRecorder:
         return {k: np.stack(v) for k, v in self.rows.items()}
 
 
-def render_frames(env: BimanualTaskEnv, sim_states: np.ndarray, steps: Sequence[int], cameras, size: int):
+def render_frames(env: MujocoTask, sim_states: np.ndarray, steps: Sequence[int], cameras, size: int):
     """Camera arrays at ``steps``, rendered by restoring the stored simulator states."""
     out = {c: {"rgb": [], "depth": [], "extrinsics": [], "intrinsics": None} for c in cameras}
     for i in steps:
@@ -77,7 +75,7 @@ def render_frames(env: BimanualTaskEnv, sim_states: np.ndarray, steps: Sequence[
 
 
 def record_demo(
-    env: BimanualTaskEnv, seed: int, cameras=CAMERA_NAMES, image_size: int = 128, frame_stride: int = 10
+    env: MujocoTask, seed: int, cameras=CAMERA_NAMES, image_size: int = 128, frame_stride: int = 10
 ) -> tuple[Episode | None, EpisodeResult]:
     """Run the expert on ``seed``; the recorded episode when it succeeded, else None."""
     recorder = EpisodeRecorder(env)
@@ -85,7 +83,9 @@ def record_demo(
     if not result.success:
         return None, result
     steps = recorder.arrays()
-    keyframes = np.asarray(keyframe_discovery(steps["joint_velocities"], steps["gripper_open"]), dtype=np.int64)
+    keyframes = np.asarray(
+        keyframe_discovery(steps["joint_velocities"], steps["gripper_open"], arm_dof=env.arm_dof), dtype=np.int64
+    )
     frame_steps = np.array(
         sorted(set(keyframes.tolist()) | set(range(0, len(keyframes) and steps["sim_state"].shape[0], frame_stride)))
     )
@@ -93,7 +93,7 @@ def record_demo(
     episode = Episode(
         seed=seed,
         task=env.task_name,
-        robot=ROBOT,
+        robot=env.robot_name,
         instruction=env.instruction,
         steps=steps,
         keyframes=keyframes,
@@ -105,7 +105,7 @@ def record_demo(
 
 
 # ---------------------------------------------------------------------------- worker processes
-_worker_env: BimanualTaskEnv | None = None  # one environment per worker process
+_worker_env: MujocoTask | None = None  # one environment per worker process
 _worker_args: tuple = ()
 
 
@@ -168,7 +168,9 @@ def collect(
     """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
     from kstar.sim.tasks import task_class
 
-    task_class(task)
+    robot = task_class(task).robot_name
+    if robot != "panda_pair":
+        visual_mesh_ratio = 1.0  # only the robosuite scenes have heavy visual meshes to lighten
     unknown = [c for c in cameras if c not in CAMERA_NAMES]
     if unknown:
         raise KStarError(f"unknown camera(s) {', '.join(unknown)}; cameras are {', '.join(CAMERA_NAMES)}")
@@ -179,7 +181,7 @@ def collect(
         store = EpisodeStore.open(out, mode="a")
         expected = {
             "task": task,
-            "robot": ROBOT,
+            "robot": robot,
             "cameras": list(cameras),
             "image_size": image_size,
             "frame_stride": frame_stride,
@@ -194,7 +196,7 @@ def collect(
         seeds = store.seeds()
         next_seed = max(seeds) + 1 if seeds else seed
     else:
-        store = EpisodeStore.create(out, task, ROBOT, cameras, image_size, frame_stride)
+        store = EpisodeStore.create(out, task, robot, cameras, image_size, frame_stride)
         store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
         next_seed = seed
     have = len(store)

@@ -8,7 +8,9 @@
 - ``aloha``: the two 6-DoF ViperX 300s arms of gym-aloha's MJCF (``bimanual_viperx_transfer_cube.xml``),
   chains ``vx300s_<side>`` -> ``vx300s_<side>/gripper_link``, bases where that scene puts them, in
   gym-aloha's world frame. gym-aloha marks no end-effector site; kstar's tool tip is the centre of
-  the two finger pads' bounding boxes in the ``gripper_link`` frame, read from the same MJCF.
+  the two finger pads' bounding boxes in the ``gripper_link`` frame, read from the same MJCF, with
+  kstar's tool axes (:mod:`kstar.sim.poses`: z = approach = ``gripper_link`` x, x = finger closing =
+  ``gripper_link`` y).
 """
 
 from __future__ import annotations
@@ -27,6 +29,10 @@ from kstar.robots.transforms import pose_matrix
 #: link7 -> robosuite PandaGripper ``grip_site`` (measured from robosuite 1.5.2's MJCF; a test
 #: re-measures it): 0.2035 m along link7's z, rotated about z by about -135 degrees.
 PANDA_TOOL = pose_matrix((0.0, 0.0, 0.2035), (-0.382455858, 0.0, 0.0, 0.9239737641))
+
+#: Rotation from a ViperX ``gripper_link`` to kstar's tool frame: columns are the tool's x (the
+#: fingers' slide axis, link y), y (link z) and z (the approach axis, link x).
+ALOHA_TOOL_ROT = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 #: ACT / gym-aloha's start pose of one ViperX arm.
 ALOHA_START_ARM = np.array([0.0, -0.96, 1.16, 0.0, -0.3, 0.0])
@@ -88,6 +94,7 @@ def _aloha_frames() -> tuple[tuple[np.ndarray, np.ndarray], ...]:
             centre = data.geom_xpos[g] + data.geom_xmat[g].reshape(3, 3) @ model.geom_aabb[g][:3]
             centres.append(np.linalg.inv(grip) @ np.append(centre, 1.0))
         tool = np.eye(4)
+        tool[:3, :3] = ALOHA_TOOL_ROT
         tool[:3, 3] = np.mean(centres, axis=0)[:3]
         frames.append((pose(f"vx300s_{side}"), tool))
     return tuple(frames)

@@ -25,8 +25,15 @@ from kstar import scene
 
 CAMERA_NAMES = ("front", "overhead", "over_shoulder_left", "over_shoulder_right", "wrist_left", "wrist_right")
 
-#: MuJoCo names of the wrist cameras (robosuite's Panda model carries them).
-WRIST_CAMERAS = {"wrist_left": "robot0_eye_in_hand", "wrist_right": "robot1_eye_in_hand"}
+#: kstar camera -> MuJoCo camera of the Panda scene (the wrist cameras are robosuite's ``eye_in_hand``).
+PANDA_CAMERAS = {
+    "front": "front",
+    "overhead": "overhead",
+    "over_shoulder_left": "over_shoulder_left",
+    "over_shoulder_right": "over_shoulder_right",
+    "wrist_left": "robot0_eye_in_hand",
+    "wrist_right": "robot1_eye_in_hand",
+}
 
 _T = scene.TABLE_TOP_Z
 #: Fixed cameras: (position, look-at point, vertical field of view in degrees).
@@ -90,18 +97,28 @@ def depth_to_points(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.nd
 class CameraRig:
     """Renders named cameras of a MuJoCo model at a square resolution, RGB and depth in one pass.
 
+    ``camera_map`` names the MuJoCo camera of each kstar camera (default: the Panda scene's),
+    ``hidden_groups`` the geom groups not drawn.
+
     Uses MuJoCo's low-level renderer (one OpenGL context per rig, ``mjr_readPixels`` for colour and
     depth together); shadows, reflections and multisampling are off, which more than halves the cost
     of software rendering (and :mod:`kstar.sim.light_meshes` draws simplified visual meshes).
     """
 
-    def __init__(self, model: mujoco.MjModel, size: int = 128):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        size: int = 128,
+        camera_map: dict[str, str] | None = None,
+        hidden_groups: tuple[int, ...] = (0,),
+    ):
         self.model = model
         self.size = size
+        self.hidden_groups = tuple(hidden_groups)
         self._ctx = None
         self._ids = {}
         for name in CAMERA_NAMES:
-            mj_name = WRIST_CAMERAS.get(name, name)
+            mj_name = (camera_map or PANDA_CAMERAS)[name]
             cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, mj_name)
             if cam_id < 0:
                 raise KeyError(f"camera {mj_name!r} is not in the model")
@@ -122,7 +139,8 @@ class CameraRig:
         self._ctx = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
         self._option = mujoco.MjvOption()
-        self._option.geomgroup[0] = 0  # robosuite's collision geoms; visual geoms are group 1
+        for group in self.hidden_groups:  # e.g. robosuite's collision geoms (group 0)
+            self._option.geomgroup[group] = 0
         self._perturb = mujoco.MjvPerturb()
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED

@@ -14,16 +14,13 @@ simulator's health (NaN, MuJoCo warnings) and contacts between the two robots.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import ClassVar
-
 import mujoco
 import numpy as np
 
 from kstar import scene
-from kstar.exceptions import KStarError
-from kstar.sim.cameras import CAMERA_NAMES, FIXED_CAMERAS, CameraFrame, CameraRig, look_at_quat
+from kstar.sim.cameras import FIXED_CAMERAS, PANDA_CAMERAS, CameraRig, look_at_quat
 from kstar.sim.light_meshes import DEFAULT_RATIO, lighten_visual_meshes
+from kstar.sim.mujoco_task import FATAL_WARNINGS, MujocoTask, SimulationUnstable, StepInfo, pose7
 from kstar.sim.panda_model import _euler_xyz
 from kstar.sim.robosuite_import import import_robosuite
 
@@ -36,21 +33,8 @@ from robosuite.models.tasks import ManipulationTask  # noqa: E402
 TABLE_SIZE = (1.0, 1.6, 0.05)
 MOUNT_HEIGHT = 0.912  # robosuite's RethinkMount: link0 above the robot's root
 GRIPPER_RANGE = 0.08  # Panda finger opening (sum of both finger joints), metres
-#: MuJoCo warnings that mean the simulation can no longer be trusted.
-FATAL_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 
-
-class SimulationUnstable(KStarError):
-    """The physics blew up (NaN state or a MuJoCo warning); the episode ends as a failure."""
-
-
-@dataclass
-class StepInfo:
-    """What happened during one control step."""
-
-    success: bool
-    arm_contact: bool
-    contacts: list[tuple[str, str]] = field(default_factory=list)
+__all__ = ["FATAL_WARNINGS", "BimanualTaskEnv", "SimulationUnstable", "StepInfo", "pose7"]
 
 
 def joint_position_controller(kp: float) -> dict:
@@ -77,20 +61,15 @@ def joint_position_controller(kp: float) -> dict:
     return cfg
 
 
-def pose7(pos: np.ndarray, mat: np.ndarray) -> np.ndarray:
-    """``[x, y, z, qw, qx, qy, qz]`` from a position and a 3x3 rotation."""
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.asarray(mat, dtype=np.float64).reshape(9))
-    return np.concatenate([pos, quat])
-
-
-class BimanualTaskEnv(ManipulationEnv):
+class BimanualTaskEnv(MujocoTask, ManipulationEnv):
     """Two Pandas facing each other over a table; subclasses add the task."""
 
-    task_name: ClassVar[str] = ""
-    instructions: ClassVar[tuple[str, ...]] = ()
-    #: names of the task's objects, whose poses make up the low-dim object state
-    object_names: ClassVar[tuple[str, ...]] = ()
+    robot_name = "panda_pair"
+    gripper_range = GRIPPER_RANGE
+    camera_map = PANDA_CAMERAS
+    hidden_geom_groups = (0,)  # robosuite's collision geoms; visual geoms are group 1
+    arm_dof = (7, 7)
+    start_joints = np.tile(scene.PANDA_START_JOINTS, 2)
 
     def __init__(
         self,
@@ -215,10 +194,6 @@ class BimanualTaskEnv(ManipulationEnv):
     def success(self) -> bool:
         raise NotImplementedError
 
-    @property
-    def instruction(self) -> str:
-        return self.instructions[0]
-
     # ------------------------------------------------------------------ kstar interface
     def reset(self, seed: int | None = None):
         """Reset to the scene of ``seed`` (the same seed always gives the same scene)."""
@@ -237,87 +212,6 @@ class BimanualTaskEnv(ManipulationEnv):
     def mj_data(self) -> mujoco.MjData:
         return self.sim.data._data
 
-    def joint_positions(self) -> np.ndarray:
-        return np.concatenate([self.mj_data.qpos[i] for i in self.arm_qpos])
-
-    def joint_velocities(self) -> np.ndarray:
-        return np.concatenate([self.mj_data.qvel[i] for i in self.arm_qvel])
-
-    def gripper_opening(self) -> np.ndarray:
-        """Finger opening of each arm in metres (0 closed, about 0.08 fully open)."""
-        return np.array([self.mj_data.qpos[i[0]] - self.mj_data.qpos[i[1]] for i in self.finger_qpos])
-
-    def gripper_open(self) -> np.ndarray:
-        """Binary gripper state: open when the opening is above 95% of its range (PerAct2)."""
-        return self.gripper_opening() > 0.95 * GRIPPER_RANGE
-
-    def tool_poses(self) -> np.ndarray:
-        """Tool-tip (grip site) poses ``[2, 7]`` (position, quaternion wxyz) as the simulator measures them."""
-        d = self.mj_data
-        return np.stack([pose7(d.site_xpos[s], d.site_xmat[s]) for s in self.grip_sites])
-
-    def commanded_tool_poses(self) -> np.ndarray:
-        """Tool-tip poses ``[2, 7]`` of the commanded joint targets (where the arms are told to be).
-
-        Differs from :meth:`tool_poses` when an arm presses against something (a squeezed ball).
-        """
-        if not hasattr(self, "_fk_data"):
-            self._fk_data = mujoco.MjData(self.mj_model)
-        d = self._fk_data
-        d.qpos[:] = self.mj_data.qpos
-        for arm, idx in enumerate(self.arm_qpos):
-            d.qpos[idx] = self.q_target[7 * arm : 7 * arm + 7]
-        mujoco.mj_kinematics(self.mj_model, d)
-        return np.stack([pose7(d.site_xpos[s], d.site_xmat[s]) for s in self.grip_sites])
-
-    def object_poses(self) -> dict[str, np.ndarray]:
-        d = self.mj_data
-        return {n: np.concatenate([d.xpos[b], d.xquat[b]]) for n, b in self.object_bodies.items()}
-
-    def object_state(self) -> np.ndarray:
-        poses = self.object_poses()
-        return np.concatenate([poses[n] for n in self.object_names]) if poses else np.zeros(0)
-
-    def lowdim_state(self) -> dict[str, np.ndarray]:
-        """The low-dim observation (see ``docs/interfaces.md``)."""
-        return {
-            "joint_positions": self.joint_positions(),
-            "joint_velocities": self.joint_velocities(),
-            "gripper_opening": self.gripper_opening(),
-            "gripper_open": self.gripper_open(),
-            "tool_poses": self.tool_poses(),
-            "object_state": self.object_state(),
-        }
-
-    def sim_state(self) -> np.ndarray:
-        """Full physics state (``mjSTATE_PHYSICS``: time, qpos, qvel, actuator activations)."""
-        spec = mujoco.mjtState.mjSTATE_PHYSICS
-        out = np.zeros(mujoco.mj_stateSize(self.mj_model, spec))
-        mujoco.mj_getState(self.mj_model, self.mj_data, out, spec)
-        return out
-
-    def set_sim_state(self, state: np.ndarray) -> None:
-        mujoco.mj_setState(self.mj_model, self.mj_data, np.asarray(state, np.float64), mujoco.mjtState.mjSTATE_PHYSICS)
-        mujoco.mj_forward(self.mj_model, self.mj_data)
-
-    def render(self, cameras=None, size: int | None = None) -> dict[str, CameraFrame]:
-        """Render cameras (default all six) at ``size`` (default ``image_size``) px: RGB-D + calibration."""
-        size = size or self.image_size
-        if self._rig is None or self._rig.size != size:
-            if self._rig is not None:
-                self._rig.close()
-            self._rig = CameraRig(self.mj_model, size)
-        return self._rig.render(self.mj_data, cameras or CAMERA_NAMES)
-
-    def arm_contacts(self) -> list[tuple[str, str]]:
-        """Pairs of geoms in contact between robot 0 and robot 1 (arms, grippers, mounts) right now."""
-        d, owner, out = self.mj_data, self.geom_owner, []
-        for c in d.contact[: d.ncon]:
-            a, b = owner[c.geom1], owner[c.geom2]
-            if a >= 0 and b >= 0 and a != b:
-                out.append((self.mj_model.geom(c.geom1).name, self.mj_model.geom(c.geom2).name))
-        return out
-
     def step_joints(self, q_target: np.ndarray, gripper_open: np.ndarray) -> StepInfo:
         """One control step toward absolute joint targets ``[14]`` with gripper commands ``[2]``."""
         action = []
@@ -327,19 +221,12 @@ class BimanualTaskEnv(ManipulationEnv):
         self.q_target = np.asarray(q_target, dtype=float).copy()
         before = self.mj_data.warning.number.copy()
         self.step(np.asarray(action))
-        d = self.mj_data
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            raise SimulationUnstable(f"{self.task_name}: the simulation state became NaN")
-        for w in FATAL_WARNINGS:
-            if d.warning.number[w] > before[w]:
-                raise SimulationUnstable(f"{self.task_name}: MuJoCo warning {mujoco.mjtWarning(w).name}")
+        self.check_health(before)
         contacts = self.arm_contacts()
         if self._check_success():
             self.succeeded = True
         return StepInfo(success=self.succeeded, arm_contact=bool(contacts), contacts=contacts)
 
     def close(self):
-        if self._rig is not None:
-            self._rig.close()
-            self._rig = None
+        self.close_cameras()
         super().close()

@@ -26,11 +26,10 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from kstar import scene
 from kstar.exceptions import KStarError
 from kstar.robots.transforms import quat_to_matrix
-from kstar.sim.env import BimanualTaskEnv, StepInfo
 from kstar.sim.ik import ArmIK, rotation_error
+from kstar.sim.mujoco_task import MujocoTask, StepInfo
 
 
 class InvalidTarget(KStarError, ValueError):
@@ -150,11 +149,11 @@ def single_thread_blas() -> None:
 
 
 class PoseExecutor:
-    """Executes bimanual pose decisions on a :class:`BimanualTaskEnv`."""
+    """Executes bimanual pose decisions on a :class:`MujocoTask`."""
 
     def __init__(
         self,
-        env: BimanualTaskEnv,
+        env: MujocoTask,
         max_joint_speed: float = 1.0,
         min_steps: int = 5,
         settle_steps: int = 2,
@@ -183,8 +182,8 @@ class PoseExecutor:
                 env.arm_qpos[a],
                 env.arm_qvel[a],
                 env.grip_sites[a],
-                self.lower[7 * a : 7 * a + 7],
-                self.upper[7 * a : 7 * a + 7],
+                self.lower[env.arm_slice(a)],
+                self.upper[env.arm_slice(a)],
             )
             for a in range(2)
         ]
@@ -192,10 +191,11 @@ class PoseExecutor:
         single_thread_blas()
 
     def _seeds(self, arm: int, current: np.ndarray, joint_seed: np.ndarray | None, target: np.ndarray):
-        seeds = [] if joint_seed is None else [np.asarray(joint_seed, float)[7 * arm : 7 * arm + 7]]
-        seeds += [current, scene.PANDA_START_JOINTS]
+        sl = self.env.arm_slice(arm)
+        seeds = [] if joint_seed is None else [np.asarray(joint_seed, float)[sl]]
+        seeds += [current, self.env.start_joints[sl]]
         rng = np.random.default_rng(zlib.crc32(np.round(np.asarray(target, float), 4).tobytes()))
-        seeds += [rng.uniform(self.lower[7 * arm : 7 * arm + 7], self.upper[7 * arm : 7 * arm + 7]) for _ in range(4)]
+        seeds += [rng.uniform(self.lower[sl], self.upper[sl]) for _ in range(4)]
         return seeds
 
     def _settled(self, q1: np.ndarray) -> bool:
@@ -248,7 +248,7 @@ class PoseExecutor:
         report = ExecutionReport(arms=[])
         paths: list[np.ndarray] = []
         for arm, cmd in enumerate(commands):
-            cur = q0[7 * arm : 7 * arm + 7]
+            cur = q0[env.arm_slice(arm)]
             pos, mat = np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat)
             cart = self._cartesian_path(arm, qpos, cur, cmd)
             res = None
@@ -268,7 +268,7 @@ class PoseExecutor:
         grip_now = env.gripper_cmd_open.copy()
         travel = max(float(np.abs(np.diff(p, axis=0)).sum(axis=0).max()) for p in paths)
         reach = max(
-            float(np.linalg.norm(np.asarray(c.pos) - self.iks[a].site_pose(qpos, q0[7 * a : 7 * a + 7])[0]))
+            float(np.linalg.norm(np.asarray(c.pos) - self.iks[a].site_pose(qpos, q0[env.arm_slice(a)])[0]))
             for a, c in enumerate(commands)
         )
         ramp = RAMP

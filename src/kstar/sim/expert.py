@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from kstar.sim.env import BimanualTaskEnv, SimulationUnstable, StepInfo
 from kstar.sim.executor import ExecutionReport, PoseExecutor
+from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable, StepInfo
 
 
 @dataclass
@@ -37,7 +37,7 @@ class EpisodeResult:
 
 
 def run_expert_episode(
-    env: BimanualTaskEnv,
+    env: MujocoTask,
     seed: int,
     stop_on_success: bool = True,
     on_step: Callable[[StepInfo], None] | None = None,

@@ -1,4 +1,4 @@
-"""Damped-least-squares inverse kinematics of one Panda's tool tip, within joint limits.
+"""Damped-least-squares inverse kinematics of one arm's tool tip, within joint limits.
 
 Runs on a private ``MjData`` of the simulator's own model, so the kinematics are exactly the
 simulator's. Each iteration solves ``dq = J^T (J J^T + lambda^2 I)^-1 e`` for the 6-D pose error

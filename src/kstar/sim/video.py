@@ -6,13 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
-from kstar.sim.env import BimanualTaskEnv
+from kstar.sim.mujoco_task import MujocoTask
 
 
 class VideoRecorder:
     """Collect frames from ``env`` (call :meth:`capture` as an executor ``on_step`` hook)."""
 
-    def __init__(self, env: BimanualTaskEnv, cameras=("front", "overhead"), size: int = 256, every: int = 2):
+    def __init__(self, env: MujocoTask, cameras=("front", "overhead"), size: int = 256, every: int = 2):
         self.env = env
         self.cameras = tuple(cameras)
         self.size = size

@@ -1,4 +1,7 @@
-"""The task registry: ``make_env(task, ...)`` builds one of the five RLBench2 tasks by name."""
+"""The task registry: ``make_env(task, ...)`` builds a task by name.
+
+The five RLBench2 tasks (two Pandas, robosuite) and the two gym-aloha tasks (ALOHA, 12 joints).
+"""
 
 from __future__ import annotations
 
@@ -14,16 +17,23 @@ class UnknownTaskError(KStarError, KeyError):
 
 
 def _registry() -> dict:
+    from kstar.sim.tasks.aloha_insertion import AlohaInsertion
+    from kstar.sim.tasks.aloha_transfer_cube import AlohaTransferCube
     from kstar.sim.tasks.handover_item_easy import HandoverItemEasy
     from kstar.sim.tasks.lift_ball import LiftBall
     from kstar.sim.tasks.pick_laptop import PickLaptop
     from kstar.sim.tasks.push_box import PushBox
     from kstar.sim.tasks.sweep_dustpan import SweepDustpan
 
-    return {cls.task_name: cls for cls in (PushBox, LiftBall, HandoverItemEasy, PickLaptop, SweepDustpan)}
+    return {
+        cls.task_name: cls
+        for cls in (PushBox, LiftBall, HandoverItemEasy, PickLaptop, SweepDustpan, AlohaTransferCube, AlohaInsertion)
+    }
 
 
-TASK_NAMES = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
+RLBENCH2_TASKS = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
+ALOHA_TASKS = ("aloha_transfer_cube", "aloha_insertion")
+TASK_NAMES = RLBENCH2_TASKS + ALOHA_TASKS
 
 
 def task_class(name: str):
@@ -33,8 +43,23 @@ def task_class(name: str):
     return reg[name]
 
 
+def task_robot(name: str) -> str:
+    """The kstar robot a task runs on (``panda_pair`` or ``aloha``)."""
+    return task_class(name).robot_name
+
+
+def tasks_robot(names) -> str:
+    """The one robot of several tasks; a clear error when they run on different robots."""
+    robots = sorted({task_robot(n) for n in names})
+    if len(robots) != 1:
+        raise KStarError(
+            f"tasks {', '.join(names)} run on different robots ({', '.join(robots)}); train one robot at a time"
+        )
+    return robots[0]
+
+
 def make_env(task: str, seed: int = 0, image_size: int = 128, **kwargs):
-    """The robosuite environment of ``task`` reset to the scene of ``seed``."""
+    """The environment of ``task`` reset to the scene of ``seed``."""
     env = task_class(task)(seed=seed, image_size=image_size, **kwargs)
     env.reset(seed)
     return env
