@@ -43,6 +43,9 @@ PAPER_TABLE1 = {
                  "sweep_dustpan": 0.0, "overall": 10.0},
     },
 }  # fmt: skip
+# Published figures for gym-aloha's tasks: ACT (Zhao et al., RSS 2023, Table I), trained on 50 scripted
+# demonstrations with images; the paper under study reports ALOHA only on a real robot.
+PUBLISHED_ALOHA = {"aloha_transfer_cube": 90.0, "aloha_insertion": 50.0}
 # The paper's ablation on handover_item_easy (Table 4): ST-only 18.3, DP-EE-like 16.3.
 PAPER_ABLATION = {"kstar": 27.0, "st-only": 18.3, "dp-ee": 16.3}
 
@@ -214,7 +217,8 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
         f"{plan.episodes} evaluation episodes per cell on seeds {plan.eval_seed} upward (no demonstration used "
         f"them), at most 25 decisions each. Checkpoints chosen by closed-loop success on {plan.validate} "
         "validation seeds (50000 upward) per task. Success in %, mean ± std over training seeds; the paper's "
-        "Table 1 (RLBench2, images) in brackets. Cells done: "
+        "Table 1 (RLBench2, images) in brackets, and for gym-aloha's tasks ACT's published figures "
+        "(Zhao et al., 2023). Cells done: "
         f"{len(rows)} of {len(plan.cells())}.",
         "",
     ]
@@ -248,6 +252,9 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
             cells.append(_fmt(overall) + (f" [{paper:.1f}]" if paper is not None else ""))
             table[f"{policy}/overall"] = _mean_std(overall)[:2] if overall else None
             lines.append(f"| {policy} | " + " | ".join(cells) + " |")
+        if any(t in PUBLISHED_ALOHA for t in plan.tasks):
+            act = [f"[{PUBLISHED_ALOHA[t]:.0f}]" if t in PUBLISHED_ALOHA else "-" for t in plan.tasks]
+            lines.append("| ACT, published (scripted demos, images) | " + " | ".join(act) + " | - |")
         summary["tables"][str(demos)] = table
         lines.append("")
     lines += [

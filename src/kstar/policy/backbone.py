@@ -61,6 +61,22 @@ class VisionBackbone(nn.Module):
         self.out = nn.Linear(cameras * hidden, out_dim)
         self.hidden = hidden
 
+    @classmethod
+    def from_config(cls, c, text_dim: int) -> VisionBackbone:
+        """The backbone a :class:`~kstar.policy.config.PolicyConfig` describes (cameras, ViT sizes, FiLM)."""
+        return cls(
+            len(c.cameras),
+            c.image_size,
+            c.patch,
+            c.vit_hidden,
+            c.vit_layers,
+            c.vit_heads,
+            c.vit_mlp,
+            c.film_layers,
+            text_dim,
+            c.backbone_dim,
+        )
+
     def forward(self, rgb: torch.Tensor, points: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
         b, c = rgb.shape[:2]
         x = torch.cat([rgb, points], dim=2).flatten(0, 1)  # [B*C, 6, H, W]

@@ -42,18 +42,7 @@ class JointTrajectoryPolicy(nn.Module):
         )
         cond_dim = c.backbone_dim
         if c.obs_mode == "rgbd":
-            self.vision = VisionBackbone(
-                len(c.cameras),
-                c.image_size,
-                c.patch,
-                c.vit_hidden,
-                c.vit_layers,
-                c.vit_heads,
-                c.vit_mlp,
-                c.film_layers,
-                text_dim,
-                c.backbone_dim,
-            )
+            self.vision = VisionBackbone.from_config(c, text_dim)
             cond_dim += c.backbone_dim
         self.per_step = robot.n_joints + 2
         self.action_dim = c.pred_horizon * self.per_step

@@ -43,18 +43,7 @@ class KStarPolicy(nn.Module):
         self.text_dim = text_dim
         c = config
         if c.obs_mode == "rgbd":
-            self.backbone = VisionBackbone(
-                len(c.cameras),
-                c.image_size,
-                c.patch,
-                c.vit_hidden,
-                c.vit_layers,
-                c.vit_heads,
-                c.vit_mlp,
-                c.film_layers,
-                text_dim,
-                c.backbone_dim,
-            )
+            self.backbone = VisionBackbone.from_config(c, text_dim)
         else:
             self.backbone = LowdimBackbone(state_dim, c.lowdim_hidden, c.film_layers, text_dim, c.backbone_dim)
         cond_dim = c.backbone_dim

@@ -70,7 +70,7 @@ def panda_pair_arms() -> list[ArmSpec]:
 
 
 @cache
-def _aloha_frames() -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+def aloha_frames() -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """(base pose, tool offset) per ViperX arm, read from gym-aloha's scene."""
     import mujoco
 
@@ -111,5 +111,5 @@ def aloha_arms() -> list[ArmSpec]:
             tool=tool,
             expected_dof=6,
         )
-        for side, (base, tool) in zip(("left", "right"), _aloha_frames(), strict=True)
+        for side, (base, tool) in zip(("left", "right"), aloha_frames(), strict=True)
     ]

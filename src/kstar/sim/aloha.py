@@ -28,7 +28,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from kstar.robots.builtin import ALOHA_START_ARM, _aloha_frames, package_dir
+from kstar.robots.builtin import ALOHA_START_ARM, aloha_frames, package_dir
 from kstar.sim.cameras import CameraRig
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable, StepInfo
 
@@ -74,7 +74,7 @@ class AlohaTaskEnv(MujocoTask):
         self._rig: CameraRig | None = None
         self._fk_data = None
         spec = mujoco.MjSpec.from_file(str(package_dir("gym_aloha") / "assets" / self.xml))
-        for side, (_, tool) in zip(("left", "right"), _aloha_frames(), strict=True):
+        for side, (_, tool) in zip(("left", "right"), aloha_frames(), strict=True):
             quat = np.zeros(4)
             mujoco.mju_mat2Quat(quat, tool[:3, :3].reshape(9))
             spec.body(f"vx300s_{side}/gripper_link").add_site(

@@ -21,7 +21,7 @@ from kstar import scene
 from kstar.sim.cameras import FIXED_CAMERAS, PANDA_CAMERAS, CameraRig, look_at_quat
 from kstar.sim.light_meshes import DEFAULT_RATIO, lighten_visual_meshes
 from kstar.sim.mujoco_task import FATAL_WARNINGS, MujocoTask, SimulationUnstable, StepInfo, pose7
-from kstar.sim.panda_model import _euler_xyz
+from kstar.sim.panda_model import euler_xyz
 from kstar.sim.robosuite_import import import_robosuite
 
 import_robosuite()
@@ -112,7 +112,7 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
             # robosuite stands the robot on its mount: the root is the mount's foot on the floor and
             # link0 ends up MOUNT_HEIGHT above it (checked in _setup_references)
             robot.robot_model.set_base_xpos([pos[0], pos[1], pos[2] - MOUNT_HEIGHT])
-            robot.robot_model.set_base_ori(_euler_xyz(quat))
+            robot.robot_model.set_base_ori(euler_xyz(quat))
         arena = TableArena(table_full_size=TABLE_SIZE, table_offset=(0, 0, scene.TABLE_TOP_Z))
         arena.set_origin([0, 0, 0])
         for name, (pos, target, fovy) in FIXED_CAMERAS.items():

@@ -22,6 +22,7 @@ from __future__ import annotations
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cache
 
 import mujoco
 import numpy as np
@@ -136,8 +137,9 @@ def trapezoid(u: np.ndarray, ramp: float = RAMP) -> np.ndarray:
     )
 
 
+@cache
 def single_thread_blas() -> None:
-    """Limit numpy's BLAS to one thread in this process (idempotent).
+    """Limit numpy's BLAS to one thread in this process (once per process).
 
     The IK solves 6x6 systems thousands of times per episode; with OpenBLAS's default threads each
     solve took 3 ms instead of 10 us when other processes shared the cores (a failed-IK decision: 7.1 s

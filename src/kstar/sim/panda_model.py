@@ -17,7 +17,7 @@ ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 GRIP_SITE = "grip_site"
 
 
-def _euler_xyz(quat_wxyz) -> np.ndarray:
+def euler_xyz(quat_wxyz) -> np.ndarray:
     """Static-axes xyz Euler angles of a quaternion, as robosuite's ``set_base_ori`` takes them."""
     r = quat_to_matrix(quat_wxyz)
     return np.array([np.arctan2(r[2, 1], r[2, 2]), -np.arcsin(np.clip(r[2, 0], -1, 1)), np.arctan2(r[1, 0], r[0, 0])])
@@ -34,7 +34,7 @@ def panda_robot_models() -> list:
         robot = Panda(idn=i)
         robot.add_gripper(gripper_factory("PandaGripper", idn=str(i)))
         robot.set_base_xpos(list(pos))
-        robot.set_base_ori(_euler_xyz(quat))
+        robot.set_base_ori(euler_xyz(quat))
         robots.append(robot)
     return robots
 
