@@ -163,6 +163,16 @@ def test_eval_reports_feasibility_and_workers_agree(trained):
         assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-6)
 
 
+def test_eval_denoising_steps_override(trained):
+    from kstar.evaluate import evaluate
+
+    s = evaluate(trained, "lift_ball", episodes=1, denoising_steps=3)
+    assert s["denoising_steps"] == 3 and s["results_file"].endswith("_n1_k3.json")
+    assert load_policy(trained).config.inference_steps == 10  # the run's own config is untouched
+    with pytest.raises(CheckpointError, match="denoising steps must be within 1..100"):
+        load_policy(trained, denoising_steps=0)
+
+
 def test_eval_refuses_bad_checkpoints(trained, tmp_path):
     def run(*args):
         return subprocess.run(

@@ -74,6 +74,7 @@ class BenchmarkPlan:
     episodes: int = 100
     eval_seed: int = 100_000
     workers: int = 2
+    denoising_steps: int | None = None  # evaluate with this many DDIM steps instead of each checkpoint's own
     overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
 
     def cells(self) -> list[tuple[str, int, str, int]]:
@@ -105,7 +106,8 @@ def cell_dir(out: Path, task: str, demos: int, policy: str, seed: int) -> Path:
 
 
 def _eval_file(run: Path, plan: BenchmarkPlan, task: str) -> Path:
-    return run / f"eval_{task}_seed{plan.eval_seed}_n{plan.episodes}.json"
+    tag = f"_k{plan.denoising_steps}" if plan.denoising_steps is not None else ""
+    return run / f"eval_{task}_seed{plan.eval_seed}_n{plan.episodes}{tag}.json"
 
 
 def run_benchmark(
@@ -157,7 +159,14 @@ def run_benchmark(
             )
         if not _eval_file(run, plan, task).exists():
             log(f"{tag}: evaluating {plan.episodes} episodes")
-            s = evaluate(run, task, episodes=plan.episodes, seed=plan.eval_seed, workers=plan.workers)
+            s = evaluate(
+                run,
+                task,
+                episodes=plan.episodes,
+                seed=plan.eval_seed,
+                workers=plan.workers,
+                denoising_steps=plan.denoising_steps,
+            )
             log(f"{tag}: {s['success_rate']:.0%} success")
         write_report(out, plan)
     return write_report(out, plan)
@@ -215,7 +224,13 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
         "",
         f"Config `{plan.config}`; policies {', '.join(plan.policies)}; {plan.seeds} training seed(s) per cell; "
         f"{plan.episodes} evaluation episodes per cell on seeds {plan.eval_seed} upward (no demonstration used "
-        f"them), at most 25 decisions each. Checkpoints chosen by closed-loop success on {plan.validate} "
+        f"them), at most 25 decisions each, "
+        + (
+            f"{plan.denoising_steps} DDIM steps per decision."
+            if plan.denoising_steps
+            else "each checkpoint's own DDIM steps per decision."
+        )
+        + f" Checkpoints chosen by closed-loop success on {plan.validate} "
         "validation seeds (50000 upward) per task. Success in %, mean ± std over training seeds; the paper's "
         "Table 1 (RLBench2, images) in brackets, and for gym-aloha's tasks ACT's published figures "
         "(Zhao et al., 2023). Cells done: "

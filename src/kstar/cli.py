@@ -242,6 +242,7 @@ def _eval(args: argparse.Namespace) -> int:
         workers=args.workers,
         video_dir=args.video,
         on_episode=tick,
+        denoising_steps=args.denoising_steps,
     )
     bar.close()
     if args.json:
@@ -281,6 +282,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         eval_seed=args.seed,
         workers=args.workers,
+        denoising_steps=args.denoising_steps,
     )
     summary = run_benchmark(plan, args.out, progress=not args.quiet, log=(lambda m: None) if args.json else print)
     if args.json:
@@ -417,6 +419,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=100000, help="first evaluation seed (default 100000)")
     ev.add_argument("--workers", type=int, default=1)
     ev.add_argument("--video", metavar="DIR", help="write videos of the first episodes here")
+    ev.add_argument(
+        "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision (default: the checkpoint's)"
+    )
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
@@ -441,6 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (default 100)")
     bm.add_argument("--seed", type=int, default=100000, help="first evaluation seed (default 100000)")
     bm.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
+    bm.add_argument(
+        "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision in evaluation (default: each run's)"
+    )
     bm.add_argument("--out", required=True, help="benchmark directory")
     bm.add_argument("--json", action="store_true")
     bm.add_argument("--quiet", action="store_true")

@@ -210,12 +210,12 @@ def _check(run: Path, task: str) -> None:
 _w: dict = {}  # per worker process: the loaded policy and environment
 
 
-def _init_worker(run: str, task: str) -> None:
+def _init_worker(run: str, task: str, denoising_steps: int | None = None) -> None:
     from kstar.policy import load_policy
     from kstar.sim.tasks import make_env
 
     torch.set_num_threads(1)
-    _w["policy"] = policy = load_policy(run)
+    _w["policy"] = policy = load_policy(run, denoising_steps)
     _w["env"] = make_env(task, image_size=policy.config.image_size)
 
 
@@ -254,14 +254,19 @@ def evaluate(
     video_dir: str | Path | None = None,
     video_episodes: int = 2,
     on_episode=None,
+    denoising_steps: int | None = None,
 ) -> dict:
+    """Roll the run's policy out on ``episodes`` seeds from ``seed``; the summary (also written to RUN).
+
+    ``denoising_steps`` overrides the checkpoint's ``inference_steps`` (the results file then says so).
+    """
     from kstar.policy import load_policy
     from kstar.sim.tasks import make_env, task_class
 
     task_class(task)
     run = Path(run)
     _check(run, task)
-    policy = load_policy(run)
+    policy = load_policy(run, denoising_steps)
     start = time.perf_counter()
     results: list[EpisodeEval] = []
     seeds = list(range(seed, seed + episodes))
@@ -282,7 +287,8 @@ def evaluate(
                 on_episode(results[-1])
         env.close()
     else:
-        with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(str(run), task)) as pool:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(str(run), task, denoising_steps)) as pool:
             for r in pool.imap(_episode_in_worker, seeds):
                 results.append(r)
                 if on_episode is not None:
@@ -291,9 +297,11 @@ def evaluate(
     summary["checkpoint"] = str(run)
     summary["policy"] = policy.config.policy
     summary["seed"] = seed
+    summary["denoising_steps"] = policy.config.inference_steps
     summary["videos"] = videos
     summary["per_episode"] = [asdict(r) for r in results]
-    out = run / f"eval_{task}_seed{seed}_n{episodes}.json"
+    tag = f"_k{denoising_steps}" if denoising_steps is not None else ""
+    out = run / f"eval_{task}_seed{seed}_n{episodes}{tag}.json"
     out.write_text(json.dumps(summary, indent=1))
     summary["results_file"] = str(out)
     return summary

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from kstar.policy.config import POLICIES, PRESETS, PolicyConfig, preset
@@ -43,13 +44,18 @@ class LoadedPolicy:
         return list(self.info.get("tasks", []))
 
 
-def load_policy(run: str | Path) -> LoadedPolicy:
+def load_policy(run: str | Path, denoising_steps: int | None = None) -> LoadedPolicy:
+    """The exported policy of a run; ``denoising_steps`` overrides the config's ``inference_steps``."""
     from kstar.exceptions import CheckpointError
     from kstar.policy.checkpoint import load_export
     from kstar.policy.text import TextEncoder
     from kstar.robots import load_robot
 
     weights, config, normalizer, info = load_export(run)
+    if denoising_steps is not None:
+        if not 1 <= denoising_steps <= config.train_timesteps:
+            raise CheckpointError(f"denoising steps must be within 1..{config.train_timesteps}, got {denoising_steps}")
+        config = dataclasses.replace(config, inference_steps=int(denoising_steps))
     robot = load_robot(config.robot)
     text = TextEncoder(config.text_encoder)
     if text.dim != info.get("text_dim"):

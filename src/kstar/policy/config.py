@@ -56,7 +56,7 @@ class PolicyConfig:
     temporal: str = "all_pairs"
     # diffusion head
     train_timesteps: int = 100
-    inference_steps: int = 1
+    inference_steps: int = 10  # DDIM; 1 step (a regression to the mean) halved transfer-cube success
     head_hidden: int = 512
     head_layers: int = 3
     # text
