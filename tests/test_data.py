@@ -185,6 +185,18 @@ def test_history_and_next_keyframes():
     assert next_keyframes(kf, 26, 3) == [29, 29, 29]
 
 
+def test_nearly_constant_state_features_are_not_blown_up(store_dir, panda_pair):
+    from kstar.data.dataset import STATE_STD_FLOOR
+
+    ds = KeyframeDataset(store_dir, DataSpec(history=2, chunk=2), panda_pair)
+    std = np.asarray(ds.normalizer.state_std)
+    raw = np.concatenate(ds._states).std(axis=0)
+    assert np.all(std >= STATE_STD_FLOOR) and np.any(raw < STATE_STD_FLOOR)  # the experts keep orientations
+    # a state 5 mm / 0.005 off the demonstrations in every feature stays within a few std of them
+    state = torch.as_tensor(ds._states[0][0] + 0.005)
+    assert ds.normalizer.state(state).abs().max() < 5
+
+
 def test_dataset_serves_what_the_spec_asks(store_dir, panda_pair, tmp_path):
     spec = DataSpec(history=2, chunk=3, obs_mode="rgbd", cameras=CAMS, image_size=32)
     ds = KeyframeDataset(store_dir, spec, panda_pair, task="lift_ball")

@@ -30,6 +30,12 @@ from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
 from kstar.data.store import Episode, EpisodeStore
 from kstar.exceptions import DatasetError
 
+#: Smallest standard deviation of a state feature (m, rad, or unitless rotation components). Features
+#: that barely vary in the demonstrations (a tool orientation every demo keeps, an object that stays
+#: put) would otherwise turn a 5 mm or 0.5 degree deviation in closed loop into tens of standard
+#: deviations: with a floor of 1e-4, sweep_dustpan's state reached |z| = 31 after one decision.
+STATE_STD_FLOOR = 0.02
+
 
 def state_vector(joints, gripper_open, tool_poses, object_state) -> np.ndarray:
     """The low-dim observation ``[J + 2 + 18 + K]``: joints, grippers, tool poses (pos + 6-D), objects."""
@@ -60,8 +66,7 @@ def compute_normalizer(
 ) -> Normalizer:
     """Statistics of ``episodes``; ``states`` (their :func:`episode_states`) when already computed."""
     states = np.concatenate(states if states is not None else [episode_states(e) for e in episodes])
-    std = states.std(axis=0)
-    std = np.where(std < 1e-4, 1.0, std)  # constant features (e.g. a fixed object) pass through
+    std = np.maximum(states.astype(np.float64).std(axis=0), STATE_STD_FLOOR)
     return Normalizer(
         position_low=robot.workspace_bounds[0].tolist(),
         position_high=robot.workspace_bounds[1].tolist(),
