@@ -168,9 +168,10 @@ def collect(
     """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
     from kstar.sim.tasks import task_class
 
-    robot = task_class(task).robot_name
-    if robot != "panda_pair":
-        visual_mesh_ratio = 1.0  # only the robosuite scenes have heavy visual meshes to lighten
+    cls = task_class(task)
+    robot = cls.robot_name
+    if not cls.lightens_visual_meshes:
+        visual_mesh_ratio = 1.0  # gym-aloha's meshes are drawn as they are
     unknown = [c for c in cameras if c not in CAMERA_NAMES]
     if unknown:
         raise KStarError(f"unknown camera(s) {', '.join(unknown)}; cameras are {', '.join(CAMERA_NAMES)}")

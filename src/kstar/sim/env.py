@@ -68,6 +68,7 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
     gripper_range = GRIPPER_RANGE
     camera_map = PANDA_CAMERAS
     hidden_geom_groups = (0,)  # robosuite's collision geoms; visual geoms are group 1
+    lightens_visual_meshes = True
     arm_dof = (7, 7)
     start_joints = np.tile(scene.PANDA_START_JOINTS, 2)
 

@@ -68,6 +68,8 @@ class MujocoTask:
     camera_map: ClassVar[dict[str, str]] = {}
     #: geom groups the cameras do not draw (e.g. robosuite's collision geoms, group 0)
     hidden_geom_groups: ClassVar[tuple[int, ...]] = ()
+    #: whether ``visual_mesh_ratio`` simplifies the scene's visual meshes (:mod:`kstar.sim.light_meshes`)
+    lightens_visual_meshes: ClassVar[bool] = False
 
     arm_dof: tuple[int, ...]
     start_joints: np.ndarray
