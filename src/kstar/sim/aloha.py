@@ -30,7 +30,7 @@ import numpy as np
 
 from kstar.robots.builtin import ALOHA_START_ARM, aloha_frames, package_dir
 from kstar.sim.cameras import CameraRig
-from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable, StepInfo
+from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable, geom_owners
 
 #: kstar camera -> gym-aloha camera.
 ALOHA_CAMERAS = {
@@ -41,6 +41,7 @@ ALOHA_CAMERAS = {
     "wrist_left": "left_wrist",
     "wrist_right": "right_wrist",
 }
+ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")  # per ViperX
 FINGER_OPEN = 0.057  # finger joint limit (each finger), m
 PHYSICS_STEPS = 10  # gym-aloha: control every 0.02 s, physics step 0.002 s
 
@@ -84,24 +85,18 @@ class AlohaTaskEnv(MujocoTask):
         self.task = getattr(aloha_sim, self.gym_task)()
         self._box_pose = aloha_sim.BOX_POSE  # gym-aloha's hand-over of the sampled scene to its Task
         m = self.mj_model
-        self.arm_qpos, self.arm_qvel, self.finger_qpos = [], [], []
+        self.arm_qpos, self.arm_qvel, self.finger_qpos, ids = [], [], [], []
         for side in ("left", "right"):
-            joints = [m.joint(f"vx300s_{side}/{j}") for j in aloha_joint_names()]
-            self.arm_qpos.append(np.array([m.jnt_qposadr[j.id] for j in joints]))
-            self.arm_qvel.append(np.array([m.jnt_dofadr[j.id] for j in joints]))
+            joints = [m.joint(f"vx300s_{side}/{j}").id for j in ARM_JOINTS]
+            ids += joints
+            self.arm_qpos.append(m.jnt_qposadr[joints].copy())
+            self.arm_qvel.append(m.jnt_dofadr[joints].copy())
             self.finger_qpos.append(
                 np.array([m.jnt_qposadr[m.joint(f"vx300s_{side}/{f}_finger").id] for f in ("left", "right")])
             )
-        ids = [m.joint(f"vx300s_{side}/{j}").id for side in ("left", "right") for j in aloha_joint_names()]
         self.joint_lower, self.joint_upper = m.jnt_range[ids, 0].copy(), m.jnt_range[ids, 1].copy()
         self.grip_sites = [m.site(f"kstar_{side}_tool").id for side in ("left", "right")]
-        owner = np.full(m.ngeom, -1)
-        for g in range(m.ngeom):
-            body = m.body(m.geom_bodyid[g]).name
-            for i, side in enumerate(("left", "right")):
-                if body.startswith(f"vx300s_{side}"):
-                    owner[g] = i
-        self.geom_owner = owner
+        self.geom_owner = geom_owners(m, (("vx300s_left",), ("vx300s_right",)))
         self.object_bodies = {n: m.body(self.object_body_names[n]).id for n in self.object_names}
         self.reset(seed)
 
@@ -146,27 +141,15 @@ class AlohaTaskEnv(MujocoTask):
         q = np.asarray(q_target, float)
         return np.concatenate([q[:6], [float(gripper_open[0])], q[6:], [float(gripper_open[1])]])
 
-    def step_joints(self, q_target: np.ndarray, gripper_open: np.ndarray) -> StepInfo:
-        """One 50 Hz control step toward absolute joint targets ``[12]`` with gripper commands ``[2]``."""
+    def _advance(self, q_target: np.ndarray, gripper_open: np.ndarray) -> None:
+        """gym-aloha's step: its task sets the actuators from the 14-D action, 10 physics steps (50 Hz)."""
         from dm_control.rl.control import PhysicsError
 
-        self.gripper_cmd_open = np.asarray(gripper_open, dtype=bool).copy()
-        self.q_target = np.asarray(q_target, dtype=float).copy()
-        before = self.mj_data.warning.number.copy()
-        self.task.before_step(self.gym_action(self.q_target, self.gripper_cmd_open), self.physics)
+        self.task.before_step(self.gym_action(q_target, gripper_open), self.physics)
         try:
             self.physics.step(PHYSICS_STEPS)
         except PhysicsError as exc:
             raise SimulationUnstable(f"{self.task_name}: {exc}") from None
-        self.check_health(before)
-        contacts = self.arm_contacts()
-        if self.success():
-            self.succeeded = True
-        return StepInfo(success=self.succeeded, arm_contact=bool(contacts), contacts=contacts)
 
     def close(self) -> None:
         self.close_cameras()
-
-
-def aloha_joint_names() -> tuple[str, ...]:
-    return ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")

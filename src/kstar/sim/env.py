@@ -20,7 +20,7 @@ import numpy as np
 from kstar import scene
 from kstar.sim.cameras import FIXED_CAMERAS, PANDA_CAMERAS, CameraRig, look_at_quat
 from kstar.sim.light_meshes import DEFAULT_RATIO, lighten_visual_meshes
-from kstar.sim.mujoco_task import FATAL_WARNINGS, MujocoTask, SimulationUnstable, StepInfo, pose7
+from kstar.sim.mujoco_task import FATAL_WARNINGS, MujocoTask, SimulationUnstable, StepInfo, geom_owners, pose7
 from kstar.sim.panda_model import euler_xyz
 from kstar.sim.robosuite_import import import_robosuite
 
@@ -136,14 +136,7 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
         joint_ids = np.concatenate([[m.joint(j).id for j in r.robot_model.joints] for r in self.robots])
         self.joint_lower, self.joint_upper = m.jnt_range[joint_ids, 0].copy(), m.jnt_range[joint_ids, 1].copy()
         # which robot (0, 1) each geom belongs to, -1 for the rest of the scene
-        owner = np.full(m.ngeom, -1)
-        prefixes = [(f"robot{i}_", f"gripper{i}_", f"mount{i}_") for i in range(2)]
-        for g in range(m.ngeom):
-            body = m.body(m.geom_bodyid[g]).name
-            for i, pre in enumerate(prefixes):
-                if body.startswith(pre):
-                    owner[g] = i
-        self.geom_owner = owner
+        self.geom_owner = geom_owners(m, tuple((f"robot{i}_", f"gripper{i}_", f"mount{i}_") for i in range(2)))
         for i, (pos, _) in enumerate(scene.PANDA_PAIR_BASES):
             link0 = self.sim.data._data.xpos[m.body(f"robot{i}_link0").id]
             mujoco.mj_kinematics(m, self.sim.data._data)
@@ -192,9 +185,6 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
     def _place_objects(self, rng: np.random.Generator) -> None:
         """Sample the variation (only from ``rng``) and put the objects there."""
 
-    def success(self) -> bool:
-        raise NotImplementedError
-
     # ------------------------------------------------------------------ kstar interface
     def reset(self, seed: int | None = None):
         """Reset to the scene of ``seed`` (the same seed always gives the same scene)."""
@@ -213,20 +203,12 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
     def mj_data(self) -> mujoco.MjData:
         return self.sim.data._data
 
-    def step_joints(self, q_target: np.ndarray, gripper_open: np.ndarray) -> StepInfo:
-        """One control step toward absolute joint targets ``[14]`` with gripper commands ``[2]``."""
+    def _advance(self, q_target: np.ndarray, gripper_open: np.ndarray) -> None:
+        """robosuite's step: per arm 7 absolute joint targets and the gripper (-1 open, 1 closed)."""
         action = []
         for arm in range(2):
-            action += list(q_target[7 * arm : 7 * arm + 7]) + [-1.0 if gripper_open[arm] else 1.0]
-        self.gripper_cmd_open = np.asarray(gripper_open, dtype=bool).copy()
-        self.q_target = np.asarray(q_target, dtype=float).copy()
-        before = self.mj_data.warning.number.copy()
+            action += list(q_target[self.arm_slice(arm)]) + [-1.0 if gripper_open[arm] else 1.0]
         self.step(np.asarray(action))
-        self.check_health(before)
-        contacts = self.arm_contacts()
-        if self._check_success():
-            self.succeeded = True
-        return StepInfo(success=self.succeeded, arm_contact=bool(contacts), contacts=contacts)
 
     def close(self):
         self.close_cameras()

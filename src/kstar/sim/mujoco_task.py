@@ -49,6 +49,17 @@ class StepInfo:
     contacts: list[tuple[str, str]] = field(default_factory=list)
 
 
+def geom_owners(model: mujoco.MjModel, prefixes: tuple[tuple[str, ...], tuple[str, ...]]) -> np.ndarray:
+    """``[ngeom]``: the arm (0, 1) whose body name starts with one of ``prefixes[arm]``, else -1."""
+    owner = np.full(model.ngeom, -1)
+    for g in range(model.ngeom):
+        body = model.body(model.geom_bodyid[g]).name
+        for arm, pre in enumerate(prefixes):
+            if body.startswith(pre):
+                owner[g] = arm
+    return owner
+
+
 def pose7(pos: np.ndarray, mat: np.ndarray) -> np.ndarray:
     """``[x, y, z, qw, qx, qy, qz]`` from a position and a 3x3 rotation."""
     quat = np.zeros(4)
@@ -88,7 +99,27 @@ class MujocoTask:
     def success(self) -> bool:
         raise NotImplementedError
 
+    def _advance(self, q_target: np.ndarray, gripper_open: np.ndarray) -> None:
+        """Send the targets to the simulator's controller and advance one control period."""
+        raise NotImplementedError
+
     # ------------------------------------------------------------------ shared
+    def step_joints(self, q_target: np.ndarray, gripper_open: np.ndarray) -> StepInfo:
+        """One control step toward absolute joint targets ``[J]`` with gripper commands ``[2]`` (True = open).
+
+        Then checks the simulator's health, the contacts between the two arms and the task's success
+        (which stays true once reached).
+        """
+        self.gripper_cmd_open = np.asarray(gripper_open, dtype=bool).copy()
+        self.q_target = np.asarray(q_target, dtype=float).copy()
+        before = self.mj_data.warning.number.copy()
+        self._advance(self.q_target, self.gripper_cmd_open)
+        self.check_health(before)
+        contacts = self.arm_contacts()
+        if self.success():
+            self.succeeded = True
+        return StepInfo(success=self.succeeded, arm_contact=bool(contacts), contacts=contacts)
+
     @property
     def instruction(self) -> str:
         return self.instructions[0]

@@ -15,7 +15,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from kstar.robots.transforms import quat_to_matrix
+from kstar.robots.transforms import pose_matrix
 from kstar.sim.aloha import AlohaTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.mujoco_task import pose7
@@ -36,10 +36,7 @@ PUSH = 0.035  # then this far into the socket (the pin starts 0.02 in)
 
 
 def _matrix(pose: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = quat_to_matrix(pose[3:])
-    out[:3, 3] = pose[:3]
-    return out
+    return pose_matrix(pose[:3], pose[3:])
 
 
 class AlohaInsertion(AlohaTaskEnv):
