@@ -111,7 +111,7 @@ def test_policy_on_12_joints_trains_evaluates_and_refuses_the_other_robot(demos,
     from kstar.train import train
 
     tiny = dict(backbone_dim=32, lowdim_hidden=32, gcn_hidden=16, gcn_layers=1, head_hidden=64, head_layers=2)
-    cfg = preset("lowdim", "kstar", robot="aloha", batch_size=8, workers=0, **tiny)
+    cfg = preset("lowdim", "kstar", robot="aloha", batch_size=8, **tiny)
     run = tmp_path / "run"
     train(cfg, demos, run, steps=5, progress=False)
     policy = load_policy(run)
@@ -121,7 +121,7 @@ def test_policy_on_12_joints_trains_evaluates_and_refuses_the_other_robot(demos,
     assert summary["episodes"] == 1 and 1 <= summary["decisions_per_episode"] <= 25
     # a Panda config cannot train on ALOHA demos, and an ALOHA checkpoint is refused on a Panda task
     with pytest.raises(Exception, match="robot 'aloha', not 'panda_pair'"):
-        train(preset("lowdim", "kstar", batch_size=8, workers=0, **tiny), demos, tmp_path / "bad", steps=1)
+        train(preset("lowdim", "kstar", batch_size=8, **tiny), demos, tmp_path / "bad", steps=1)
     proc = subprocess.run(
         [sys.executable, "-m", "kstar.cli", "eval", "--checkpoint", str(run), "--task", "lift_ball", "--quiet"],
         capture_output=True,

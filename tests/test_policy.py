@@ -25,7 +25,6 @@ TINY = dict(
     head_hidden=128,
     head_layers=2,
     batch_size=16,
-    workers=0,
     warmup_steps=10,
     lr=1e-3,
     checkpoint_every=1000,

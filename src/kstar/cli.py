@@ -171,6 +171,7 @@ def _dataset_info(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from kstar.policy import preset
+    from kstar.policy.config import parse_overrides
     from kstar.sim.tasks import tasks_robot
     from kstar.train import train
 
@@ -181,8 +182,7 @@ def _train(args: argparse.Namespace) -> int:
         raise KStarError(f"give one --data store per task: {len(tasks)} task(s), {len(data)} store(s)")
     if args.batch_size:
         overrides["batch_size"] = args.batch_size
-    if args.workers is not None:
-        overrides["workers"] = args.workers
+    overrides |= parse_overrides(args.set)
     config = preset(args.config, args.policy, tasks=tuple(sorted(tasks)), **overrides)
     from kstar.data.store import EpisodeStore
 
@@ -204,6 +204,7 @@ def _train(args: argparse.Namespace) -> int:
         episodes=episodes,
         progress=not args.quiet,
         validate=args.validate,
+        threads=args.threads,
     )
     out = report.to_dict()
     if args.json:
@@ -211,7 +212,8 @@ def _train(args: argparse.Namespace) -> int:
     else:
         print(
             f"trained {args.policy} ({args.config}) for {out['steps']} steps, final loss {out['final_loss']:.4f}, "
-            f"{out['samples_per_second']:.0f} samples/s; checkpoint in {args.out}"
+            f"{out['samples_per_second']:.0f} samples/s ({out['data_wait_fraction']:.0%} waiting for data); "
+            f"checkpoint in {args.out}"
         )
         if out["selected_step"] is not None:
             print(
@@ -265,6 +267,7 @@ def _csv(text: str) -> tuple[str, ...]:
 
 def _benchmark(args: argparse.Namespace) -> int:
     from kstar.benchmark import BenchmarkPlan, run_benchmark
+    from kstar.policy.config import parse_overrides
 
     try:
         demos = tuple(int(d) for d in _csv(args.demos))
@@ -283,6 +286,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         eval_seed=args.seed,
         workers=args.workers,
         denoising_steps=args.denoising_steps,
+        overrides=parse_overrides(args.set),
     )
     summary = run_benchmark(plan, args.out, progress=not args.quiet, log=(lambda m: None) if args.json else print)
     if args.json:
@@ -394,7 +398,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--steps", type=int, help="training steps (default: the config's)")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--batch-size", type=int)
-    tr.add_argument("--workers", type=int, help="DataLoader workers")
+    tr.add_argument("--threads", type=int, help="torch threads (default: OMP_NUM_THREADS or every core)")
+    tr.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a config field, e.g. --set augment_shift=0 --set image_history=2 (repeatable)",
+    )
     tr.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     tr.add_argument("--holdout", type=int, default=0, help="keep the last K demos out of training")
     tr.add_argument(
@@ -448,6 +458,9 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
     bm.add_argument(
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision in evaluation (default: each run's)"
+    )
+    bm.add_argument(
+        "--set", action="append", metavar="FIELD=VALUE", help="override a config field in every cell (repeatable)"
     )
     bm.add_argument("--out", required=True, help="benchmark directory")
     bm.add_argument("--json", action="store_true")

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from kstar.data.dataset import state_vector
+from kstar.data.frames import camera_arrays, image_input
 from kstar.exceptions import CheckpointError
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
@@ -51,8 +52,12 @@ class EpisodeEval:
     reason: str = ""
 
 
-def observation(policy, env: MujocoTask, history: list[np.ndarray]) -> dict:
-    """The policy's input batch (B = 1) from the simulator, as the dataset serves it in training."""
+def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list | None = None) -> dict:
+    """The policy's input batch (B = 1) from the simulator, as the dataset serves it in training.
+
+    ``history``: the joints at the previous decisions. ``frames`` (rgbd with ``image_history > 0``):
+    the raw camera arrays of the previous decisions; this decision's are appended to it.
+    """
     cfg, norm = policy.config, policy.normalizer
     s = env.lowdim_state()
     state = state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"])
@@ -64,11 +69,18 @@ def observation(policy, env: MujocoTask, history: list[np.ndarray]) -> dict:
         "joint_history": torch.as_tensor(np.stack([*past, s["joint_positions"]]), dtype=torch.float32).unsqueeze(0),
     }
     if cfg.obs_mode == "rgbd":
-        frames = env.render(cfg.cameras, size=cfg.image_size)
-        rgb = torch.stack([torch.from_numpy(frames[c].rgb).permute(2, 0, 1).float() / 255 for c in cfg.cameras])
-        pts = torch.stack([torch.from_numpy(frames[c].points) for c in cfg.cameras])  # [C, H, W, 3]
-        batch["rgb"] = rgb.unsqueeze(0)
-        batch["points"] = norm.positions(pts).permute(0, 3, 1, 2).unsqueeze(0)
+        now = camera_arrays(env.render(cfg.cameras, size=cfg.image_size), cfg.cameras)
+        n = cfg.image_history if cfg.action_space == "keyframe_pose" else 0
+        views = [now]
+        if n > 0:
+            frames = [] if frames is None else frames
+            earlier = frames[-n:]
+            views = [(frames or [now])[0]] * (n - len(earlier)) + earlier + [now]
+            frames.append(now)
+        rgb = torch.from_numpy(np.concatenate([v[0] for v in views]))
+        pts = torch.from_numpy(np.concatenate([v[1] for v in views]))
+        rgb, pts = image_input(rgb, pts, norm)
+        batch["rgb"], batch["points"] = rgb.unsqueeze(0), pts.unsqueeze(0)
     return batch
 
 
@@ -79,15 +91,18 @@ def _finish_episode(ev: EpisodeEval, env: MujocoTask, policy_seconds: float, sta
     return ev
 
 
-def dense_observation(policy, env: MujocoTask, states: list[np.ndarray]) -> dict:
-    """DP-J's input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded)."""
+def dense_observation(policy, env: MujocoTask, states: list[np.ndarray], render: bool = True) -> dict:
+    """DP-J's input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded).
+
+    ``render=False`` only records the state (between decisions, where no camera frame is used).
+    """
     cfg, norm = policy.config, policy.normalizer
     s = env.lowdim_state()
     states.append(state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"]))
     hist = states[-cfg.obs_horizon :]
     hist = [hist[0]] * (cfg.obs_horizon - len(hist)) + hist
     batch = {"state_history": norm.state(torch.as_tensor(np.stack(hist))).unsqueeze(0)}
-    if cfg.obs_mode == "rgbd":
+    if cfg.obs_mode == "rgbd" and render:
         batch.update({k: v for k, v in observation(policy, env, []).items() if k in ("rgb", "points")})
     return batch
 
@@ -128,7 +143,7 @@ def run_joint_trajectory_episode(policy, env: MujocoTask, seed: int, recorder=No
                 q = env.joint_positions()
                 ev.min_joint_margin = min(ev.min_joint_margin, float(np.min(np.minimum(q - lo, hi - q))))
                 if k < policy.config.action_horizon - 1:
-                    dense_observation(policy, env, states)  # keep the control-rate state history
+                    dense_observation(policy, env, states, render=False)  # the control-rate state history
                 if env.succeeded:
                     break
             ev.arm_contact_decisions += int(contact > 0)
@@ -153,12 +168,13 @@ def run_policy_episode(
     text = policy.text.encode([env.instruction])
     gen = torch.Generator().manual_seed(seed)
     history: list[np.ndarray] = []
+    frames: list = []
     ev = EpisodeEval(seed, False, 0, 0, 0, 0, 0, 0, float("inf"), 0.0, 0.0)
     policy_seconds = 0.0
     try:
         for _ in range(max_decisions):
             t0 = time.perf_counter()
-            batch = observation(policy, env, history)
+            batch = observation(policy, env, history, frames)
             pred = policy.model.predict_action(batch, text, generator=gen)
             policy_seconds += time.perf_counter() - t0
             history.append(env.joint_positions().astype(np.float32))

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import default_collate
 
 from kstar import __version__
 from kstar.data.dataset import KeyframeDataset, make_dataset
@@ -104,8 +105,10 @@ class TrainReport:
     steps: int
     final_loss: float
     seconds: float
-    samples_per_second: float
+    samples_per_second: float  # over training steps only (no checkpoints, validation or data set-up)
     resumed_from: int
+    data_wait_fraction: float = 0.0  # share of the training steps' wall time spent waiting for batches
+    data_seconds: float = 0.0  # loading the stores and building the frame cache
     validation_seconds: float = 0.0
     selected_step: int | None = None
     validation_success: float | None = None
@@ -137,12 +140,14 @@ class EpochSampler(torch.utils.data.Sampler):
 
 
 class InMemoryLoader:
-    """Batches of a dataset collated once into tensors (for low-dim samples), in the sampler's order."""
+    """Batches in the sampler's order: the non-image fields collated once into tensors, the images of
+    ``rgbd`` samples gathered per batch from the dataset's frame cache (:meth:`KeyframeDataset.images`).
+    """
 
     def __init__(self, dataset, sampler: EpochSampler, batch: int):
-        from torch.utils.data import default_collate
-
-        self.all = default_collate([dataset[i] for i in range(len(dataset))])
+        self.dataset = dataset
+        self.all = default_collate([dataset.item(i) for i in range(len(dataset))])
+        self.images = dataset.spec.obs_mode == "rgbd"
         self.sampler, self.batch = sampler, batch
 
     def __iter__(self):
@@ -150,7 +155,53 @@ class InMemoryLoader:
         for start in range(0, len(order) - self.batch + 1, self.batch):
             idx = order[start : start + self.batch]
             t = torch.as_tensor(idx)
-            yield {k: (v[t] if torch.is_tensor(v) else [v[i] for i in idx]) for k, v in self.all.items()}
+            out = {k: (v[t] if torch.is_tensor(v) else [v[i] for i in idx]) for k, v in self.all.items()}
+            if self.images:
+                out.update(self.dataset.images(idx))
+            yield out
+
+
+class ThroughputMeter:
+    """Wall time of training steps split into waiting for data and the rest (lerobot's data vs update
+    time): ``data_wait_fraction`` and ``samples_per_second`` per logging interval and in total."""
+
+    def __init__(self, samples_per_step: int):
+        self.samples_per_step = samples_per_step
+        self.wait = self.steps = self.seconds = 0.0
+        self.i_wait = self.i_steps = 0.0
+        self.i_seconds = 0.0
+        self._mark = time.perf_counter()
+
+    def waited(self, seconds: float) -> None:
+        self.wait += seconds
+        self.i_wait += seconds
+
+    def stepped(self) -> None:
+        now = time.perf_counter()
+        self.seconds += now - self._mark
+        self.i_seconds += now - self._mark
+        self._mark = now
+        self.steps += 1
+        self.i_steps += 1
+
+    def pause(self) -> None:
+        """Start timing afresh (after a checkpoint or a validation)."""
+        self._mark = time.perf_counter()
+
+    @staticmethod
+    def _rates(wait: float, steps: float, seconds: float, per: int) -> dict[str, float]:
+        return {
+            "data_wait_fraction": wait / seconds if seconds > 0 else 0.0,
+            "samples_per_second": steps * per / seconds if seconds > 0 else 0.0,
+        }
+
+    def interval(self) -> dict[str, float]:
+        out = self._rates(self.i_wait, self.i_steps, self.i_seconds, self.samples_per_step)
+        self.i_wait = self.i_steps = self.i_seconds = 0.0
+        return out
+
+    def total(self) -> dict[str, float]:
+        return self._rates(self.wait, self.steps, self.seconds, self.samples_per_step)
 
 
 def _lr_lambda(warmup: int, total: int, schedule: str = "cosine"):
@@ -189,7 +240,13 @@ def train(
     progress: bool = True,
     validate: int = 0,
     validate_seed: int = VALIDATION_SEED,
+    threads: int | None = None,
 ) -> TrainReport:
+    """Train ``config`` on the stores ``data`` into ``out`` (see the module docstring).
+
+    ``threads``: torch's intra-op threads (default: torch's own choice, i.e. ``OMP_NUM_THREADS`` or
+    every core); batches are built in this process, so no loader worker competes for the cores.
+    """
     from accelerate import Accelerator
     from tqdm import tqdm
 
@@ -198,7 +255,11 @@ def train(
     steps = int(steps or config.steps)
     accel = Accelerator(cpu=not torch.cuda.is_available())
     robot = load_robot(config.robot)
+    if threads:
+        torch.set_num_threads(threads)
+    d0 = time.perf_counter()
     dataset = make_dataset(paths, config.data_spec(), robot, episodes=episodes)
+    data_seconds = time.perf_counter() - d0
     if config.tasks and sorted(config.tasks) != dataset.tasks:
         raise DatasetError(
             f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}"
@@ -238,18 +299,7 @@ def train(
     sampler = EpochSampler(len(dataset), config.batch_size, seed, accel.process_index, accel.num_processes)
     bpe = sampler.batches_per_epoch()
     sampler.epoch, sampler.skip = divmod(start_step, bpe)
-    if config.obs_mode == "lowdim":  # small samples: collate the whole dataset once, then index it
-        loader = InMemoryLoader(dataset, sampler, config.batch_size)
-    else:
-        loader = torch.utils.data.DataLoader(
-            dataset,
-            batch_size=config.batch_size,
-            sampler=sampler,
-            num_workers=config.workers,
-            drop_last=True,
-            persistent_workers=False,
-            generator=torch.Generator().manual_seed(seed),  # keeps the global RNG exact
-        )
+    loader = InMemoryLoader(dataset, sampler, config.batch_size)
     info = {
         "tasks": dataset.tasks,
         "data": [str(p) for p in paths],
@@ -317,10 +367,17 @@ def train(
     )
     step, last_loss, t0 = start_step, float("nan"), time.perf_counter()
     metrics = (out / "metrics.jsonl").open("a") if accel.is_main_process else None
+    meter = ThroughputMeter(config.batch_size * accel.num_processes)
     while step < steps:
-        for batch in loader:
+        batches = iter(loader)
+        while True:
+            w0 = time.perf_counter()
+            batch = next(batches, None)
+            if batch is None:
+                break
             batch = _to(batch, device)
             feats = text.encode(list(batch["instruction"])).to(device)
+            meter.waited(time.perf_counter() - w0)
             losses = model(batch, feats)
             loss = losses["loss"]
             if not torch.isfinite(loss):
@@ -338,9 +395,11 @@ def train(
             with torch.no_grad():
                 torch._foreach_lerp_(ema_params, list(unwrapped.parameters()), 1 - decay)
             last_loss = float(loss.item())
+            meter.stepped()
             if accel.is_main_process:
                 scalars = {k: float(v.item()) for k, v in losses.items()} | {"lr": sched.get_last_lr()[0]}
                 if step % LOG_EVERY == 0 or step == steps:
+                    scalars |= meter.interval()
                     for k, v in scalars.items():
                         writer.add_scalar(f"train/{k}", v, step)
                     metrics.write(json.dumps({"step": step, **scalars}) + "\n")
@@ -351,6 +410,7 @@ def train(
                     on_step(step, scalars)
             if step % config.checkpoint_every == 0 or step == steps:
                 checkpoint(step)
+                meter.pause()  # checkpoints and validation are not training time
             if step >= steps:
                 break
         sampler.epoch += 1
@@ -362,14 +422,15 @@ def train(
     if accel.is_main_process:
         metrics.close()
         writer.close()
-    done = step - start_step
     best = validator.best() if validator is not None else None
     return TrainReport(
         out=str(out),
         steps=step,
         final_loss=last_loss,
         seconds=seconds,
-        samples_per_second=done * config.batch_size * accel.num_processes / max(seconds - timing["validation"], 1e-9),
+        samples_per_second=meter.total()["samples_per_second"],
+        data_wait_fraction=meter.total()["data_wait_fraction"],
+        data_seconds=data_seconds,
         resumed_from=start_step,
         validation_seconds=timing["validation"],
         selected_step=best["step"] if best else None,

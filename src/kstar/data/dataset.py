@@ -3,7 +3,9 @@
 A sample at step i of a demonstration (see ``docs/interfaces.md`` for every key and shape):
 
 - observation at i: the low-dim state vector (joints, grippers, tool-tip poses, object state;
-  standardised) and, for ``obs_mode="rgbd"``, each camera's RGB and world XYZ point map;
+  standardised; an ``rgbd`` policy reads only its first :func:`proprio_dim` entries, the robot's own
+  state) and, for ``obs_mode="rgbd"``, each camera's RGB and world XYZ point map at i and at the
+  ``image_history`` keyframes before it (:mod:`kstar.data.frames`: decoded once into a frame cache);
 - ``joint_history [n+1, J]``: joints at the ``n`` previous keyframes before i and at i (the
   spatial-temporal graph's input), padded at the start with the first step's joints;
 - targets: the next ``m`` keyframes after i (padded with the last keyframe): the commanded tool-tip
@@ -25,6 +27,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from kstar.data.frames import FrameCache, image_input, points_from_depth
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
 from kstar.data.store import Episode, EpisodeStore
@@ -49,6 +52,11 @@ def state_vector(joints, gripper_open, tool_poses, object_state) -> np.ndarray:
             np.asarray(object_state, dtype=np.float64).reshape(-1),
         ]
     ).astype(np.float32)
+
+
+def proprio_dim(n_joints: int) -> int:
+    """Entries of :func:`state_vector` that are the robot's own state (joints, grippers, tool poses)."""
+    return n_joints + 2 + 2 * 9
 
 
 def episode_states(ep: Episode) -> np.ndarray:
@@ -105,6 +113,7 @@ class DataSpec:
     action_space: str = "keyframe_pose"  # or "joint_trajectory" (DP-J: dense steps, see kstar.data.dense)
     obs_horizon: int = 2  # joint_trajectory only: observed steps To
     pred_horizon: int = 16  # joint_trajectory only: predicted steps Tp
+    image_history: int = 0  # rgbd: images also at this many previous keyframes (paper Sec. 3.2)
 
 
 class KeyframeDataset(Dataset):
@@ -118,10 +127,14 @@ class KeyframeDataset(Dataset):
         episodes: Sequence[int] | None = None,
         normalizer: Normalizer | None = None,
         task: str | None = None,
+        cache: bool = True,
+        memory_limit: int | None = None,
     ):
+        """``cache``: decode every frame once (:class:`~kstar.data.frames.FrameCache`), else per sample."""
         paths = [stores] if isinstance(stores, str | Path) else list(stores)
         self.spec = spec
         self.robot = robot
+        self.memory_limit = memory_limit
         self.stores = [EpisodeStore.open(p, robot=robot.name, task=task if len(paths) == 1 else None) for p in paths]
         if spec.obs_mode not in ("lowdim", "rgbd"):
             raise DatasetError(f"obs_mode must be 'lowdim' or 'rgbd', got {spec.obs_mode!r}")
@@ -135,8 +148,8 @@ class KeyframeDataset(Dataset):
                         f"{s.path} holds {s.meta['image_size']} px images, the config asks {spec.image_size}"
                     )
         self.episodes: list[Episode] = []
-        self._camera_groups = []
-        for s in self.stores:
+        self._sources: list[tuple[int, str]] = []  # (store index, episode name) of each episode
+        for k, s in enumerate(self.stores):
             names = s.episode_names()
             if not names:
                 raise DatasetError(f"{s.path} holds no complete episode; collect demos first")
@@ -148,13 +161,13 @@ class KeyframeDataset(Dataset):
                         f"{robot.name} has {robot.n_joints}"
                     )
                 self.episodes.append(ep)
-                self._camera_groups.append((s, n))
+                self._sources.append((k, n))
         if episodes is not None:
             keep = list(episodes)
             if max(keep, default=-1) >= len(self.episodes):
                 raise DatasetError(f"episode index {max(keep)} out of range ({len(self.episodes)} episodes)")
             self.episodes = [self.episodes[i] for i in keep]
-            self._camera_groups = [self._camera_groups[i] for i in keep]
+            self._sources = [self._sources[i] for i in keep]
         self.tasks = sorted({e.task for e in self.episodes})
         self._states = [episode_states(e) for e in self.episodes]
         self.normalizer = normalizer or compute_normalizer(self.episodes, robot, ",".join(self.tasks), self._states)
@@ -166,28 +179,90 @@ class KeyframeDataset(Dataset):
             steps = ep.frame_steps if spec.obs_mode == "rgbd" else np.arange(ep.length)
             self.index += [(e_idx, int(i)) for i in steps if i < last]
         self._frame_pos = [{int(s): j for j, s in enumerate(ep.frame_steps)} for ep in self.episodes]
+        self.caches: list[FrameCache] = []
+        self.cached = cache
+        if spec.obs_mode == "rgbd" and cache:
+            self.caches = [self._build_cache(k) for k in range(len(self.stores))]
+        self.index_images()
 
+    # ------------------------------------------------------------------ images
+    def image_steps(self, e_idx: int, step: int) -> list[int]:
+        """Steps whose frames a sample at ``step`` holds: ``image_history`` keyframes before it, then it."""
+        return history_indices(self.episodes[e_idx].keyframes, step, self.spec.image_history)
+
+    def _build_cache(self, k: int) -> FrameCache:
+        mine = [e for e, (store, _) in enumerate(self._sources) if store == k]
+        return FrameCache.build(
+            self.stores[k],
+            [self._sources[e][1] for e in mine],
+            [len(self.episodes[e].frame_steps) for e in mine],
+            self.spec.cameras,
+            self.spec.image_size,
+            self.memory_limit,
+        )
+
+    def index_images(self) -> None:
+        """Frame-cache rows of every sample's images (call again after changing ``self.index``)."""
+        if self.spec.obs_mode != "rgbd":
+            return
+        local = {}
+        for k in range(len(self.stores)):
+            mine = [e for e, (store, _) in enumerate(self._sources) if store == k]
+            starts = np.cumsum([0] + [len(self.episodes[e].frame_steps) for e in mine])
+            local.update({e: int(starts[i]) for i, e in enumerate(mine)})
+        rows = []
+        for e_idx, step in self.index:
+            try:
+                rows.append([local[e_idx] + self._frame_pos[e_idx][t] for t in self.image_steps(e_idx, step)])
+            except KeyError as exc:
+                raise DatasetError(
+                    f"{self.stores[self._sources[e_idx][0]].path}: episode {self._sources[e_idx][1]} has no camera "
+                    f"frame at step {exc}; re-collect it"
+                ) from None
+        self._image_rows = np.asarray(rows, dtype=np.int64).reshape(len(self.index), -1)
+        self._image_store = np.asarray([self._sources[e][0] for e, _ in self.index], dtype=np.int64)
+
+    def _decode(self, e_idx: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """Uncached: ``rgb [C, 3, H, W]`` uint8 and ``points`` float16 of one stored frame, read from the store."""
+        k, name = self._sources[e_idx]
+        frames = self.stores[k].read_frames(name, self.spec.cameras, frame=self._frame_pos[e_idx][step])
+        rgb = np.stack([frames[c]["rgb"].transpose(2, 0, 1) for c in self.spec.cameras])
+        pts = np.stack(
+            [
+                points_from_depth(frames[c]["depth"], frames[c]["intrinsics"], frames[c]["extrinsics"])[0]
+                for c in self.spec.cameras
+            ]
+        )
+        return rgb, pts.transpose(0, 3, 1, 2)
+
+    def images(self, indices) -> dict[str, torch.Tensor]:
+        """``rgb``, ``points`` ``[B, (h+1) C, 3, H, W]`` of samples ``indices`` (oldest frame first)."""
+        indices = np.asarray(indices, dtype=np.int64).reshape(-1)
+        t, c, size = self._image_rows.shape[1], len(self.spec.cameras), self.spec.image_size
+        shape = (len(indices), t * c, 3, size, size)
+        if self.cached:
+            rgb, pts = torch.empty(shape, dtype=torch.uint8), torch.empty(shape, dtype=torch.float16)
+            stores = self._image_store[indices]
+            for k in np.unique(stores):
+                sel = np.flatnonzero(stores == k)
+                r, p = self.caches[k].gather(self._image_rows[indices[sel]].reshape(-1))
+                rgb[sel] = r.reshape(len(sel), t * c, 3, size, size)
+                pts[sel] = p.reshape(len(sel), t * c, 3, size, size)
+        else:
+            decoded = [
+                [self._decode(self.index[i][0], s) for s in self.image_steps(*self.index[i])] for i in indices
+            ]
+            rgb = torch.from_numpy(np.stack([np.concatenate([d[0] for d in row]) for row in decoded]))
+            pts = torch.from_numpy(np.stack([np.concatenate([d[1] for d in row]) for row in decoded]))
+        rgb, pts = image_input(rgb, pts, self.normalizer)
+        return {"rgb": rgb, "points": pts}
+
+    # ------------------------------------------------------------------ samples
     def __len__(self) -> int:
         return len(self.index)
 
-    def _images(self, e_idx: int, step: int) -> dict[str, torch.Tensor]:
-        store, name = self._camera_groups[e_idx]
-        group = store.root["episodes"][name]["cameras"]
-        j = self._frame_pos[e_idx][step]
-        rgbs, points = [], []
-        from kstar.sim.cameras import depth_to_points
-
-        for cam in self.spec.cameras:
-            c = group[cam]
-            rgb = c["rgb"][j]
-            depth = c["depth"][j].astype(np.float32)
-            pts = depth_to_points(depth, c["intrinsics"][...], c["extrinsics"][j].astype(np.float64))
-            rgbs.append(torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0)
-            points.append(torch.from_numpy(pts).permute(2, 0, 1))
-        pts = torch.stack(points)
-        return {"rgb": torch.stack(rgbs), "points": self.normalizer.positions(pts.movedim(1, -1)).movedim(-1, 1)}
-
-    def __getitem__(self, idx: int) -> dict:
+    def item(self, idx: int) -> dict:
+        """Sample ``idx`` without its images (:meth:`images` serves those, batched)."""
         e_idx, step = self.index[idx]
         ep, spec, norm = self.episodes[e_idx], self.spec, self.normalizer
         s = ep.steps
@@ -196,7 +271,7 @@ class KeyframeDataset(Dataset):
         # targets are what the expert commanded at those keyframes: where an arm presses against an
         # object (the squeezed ball) the measured pose stops short of the commanded one
         tool = torch.as_tensor(s["commanded_tool_poses"][nxt], dtype=torch.float32)  # [m, 2, 7]
-        sample = {
+        return {
             "state": norm.state(torch.as_tensor(self._states[e_idx][step])),
             "joint_history": torch.as_tensor(s["joint_positions"][hist], dtype=torch.float32),
             "target_pos": norm.positions(tool[..., :3]),
@@ -208,8 +283,11 @@ class KeyframeDataset(Dataset):
             "episode": e_idx,
             "step": step,
         }
-        if spec.obs_mode == "rgbd":
-            sample.update(self._images(e_idx, step))
+
+    def __getitem__(self, idx: int) -> dict:
+        sample = self.item(idx)
+        if self.spec.obs_mode == "rgbd":
+            sample.update({k: v[0] for k, v in self.images([idx]).items()})
         return sample
 
 

@@ -44,14 +44,22 @@ class DenseJointDataset(KeyframeDataset):
         robot,
         episodes: Sequence[int] | None = None,
         normalizer: Normalizer | None = None,
+        cache: bool = True,
+        memory_limit: int | None = None,
     ):
-        super().__init__(stores, spec, robot, episodes=episodes, normalizer=normalizer)
+        super().__init__(
+            stores, spec, robot, episodes=episodes, normalizer=normalizer, cache=cache, memory_limit=memory_limit
+        )
         self.index = []
         for e_idx, ep in enumerate(self.episodes):
             steps = ep.frame_steps if spec.obs_mode == "rgbd" else np.arange(ep.length)
             self.index += [(e_idx, int(i)) for i in steps if i < ep.length - 1]
+        self.index_images()
 
-    def __getitem__(self, idx: int) -> dict:
+    def image_steps(self, e_idx: int, step: int) -> list[int]:
+        return [step]  # DP-J sees the cameras at the current step only
+
+    def item(self, idx: int) -> dict:
         e_idx, step = self.index[idx]
         ep, spec, norm = self.episodes[e_idx], self.spec, self.normalizer
         s = ep.steps
@@ -67,6 +75,4 @@ class DenseJointDataset(KeyframeDataset):
             "episode": e_idx,
             "step": step,
         }
-        if spec.obs_mode == "rgbd":
-            sample.update(self._images(e_idx, step))
         return sample

@@ -252,5 +252,26 @@ class EpisodeStore:
             info=dict(attrs.get("info", {})),
         )
 
+    def read_frames(self, name: str, cameras, frame: int | None = None) -> dict[str, dict[str, np.ndarray]]:
+        """Camera arrays of episode ``name``: cam -> rgb, depth, extrinsics (every frame, or frame ``frame``)
+        and intrinsics."""
+        try:
+            group = self._episodes_group()[name]
+        except KeyError as exc:
+            raise DatasetError(f"{self.path}: episode {name} does not exist") from exc
+        out: dict[str, dict[str, np.ndarray]] = {}
+        sel = slice(None) if frame is None else frame
+        for cam in cameras:
+            if f"cameras/{cam}" not in group:
+                raise DatasetError(f"{self.path}: episode {name} has no camera '{cam}'; collect with --cameras")
+            c = group[f"cameras/{cam}"]
+            try:
+                out[cam] = {k: c[k][sel] for k in CAMERA_ARRAYS} | {"intrinsics": c["intrinsics"][...]}
+            except KeyError as exc:
+                raise DatasetError(
+                    f"{self.path}: episode {name} camera '{cam}' is missing {exc}; the store is damaged, re-collect it"
+                ) from exc
+        return out
+
     def nbytes(self) -> int:
         return sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())

@@ -1,9 +1,13 @@
 """The backbone (paper Sec. 3.1, appendix B.1): vision or low-dim state, fused with text by FiLM -> H_B.
 
 ``VisionBackbone``: a ViT trained from scratch over each camera's RGB + world XYZ point map (6
-channels, ``patch x patch`` patches, one transformer over the tokens of all cameras, with camera and
-position embeddings); the fusion module then upsamples each camera's token map with a transposed
-convolution and modulates it with the text features (FiLM), ``film_layers`` times, and pools to H_B.
+channels, ``patch x patch`` patches, one transformer over the tokens of all views, with view and
+position embeddings; dropout 0.1 and leaky-ReLU MLPs as in appendix B.1); a view is one camera at one
+time step, so ``image_history`` earlier frames add views. The fusion module then upsamples each view's
+token map with a transposed convolution and modulates it with the text features (FiLM),
+``film_layers`` times, and pools to H_B. With ``proprio_dim > 0`` an MLP encoding of the robot's own
+state (joints, grippers, tool poses: what Diffusion Policy gives its image policies) joins the pooled
+views before the output layer.
 
 ``LowdimBackbone``: the same FiLM fusion over an MLP encoding of the low-dim state vector.
 """
@@ -29,8 +33,11 @@ class FiLM(nn.Module):
         return x * (1 + gamma.reshape(shape)) + beta.reshape(shape)
 
 
+ACTIVATIONS = {"leaky_relu": nn.functional.leaky_relu, "relu": nn.functional.relu, "gelu": nn.functional.gelu}
+
+
 class VisionBackbone(nn.Module):
-    """``rgb, points [B, C, 3, H, W]`` + text ``[B, D_t]`` -> H_B ``[B, out_dim]``."""
+    """``rgb, points [B, V, 3, H, W]`` (+ ``proprio [B, P]``) + text ``[B, D_t]`` -> H_B ``[B, out_dim]``."""
 
     def __init__(
         self,
@@ -44,8 +51,13 @@ class VisionBackbone(nn.Module):
         film_layers: int,
         text_dim: int,
         out_dim: int,
+        dropout: float = 0.0,
+        activation: str = "relu",
+        proprio_dim: int = 0,
     ):
         super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"unknown ViT activation {activation!r}; use one of {', '.join(ACTIVATIONS)}")
         if image_size % patch:
             raise ValueError(f"image size {image_size} is not a multiple of the patch size {patch}")
         self.grid = image_size // patch
@@ -54,18 +66,23 @@ class VisionBackbone(nn.Module):
         self.cam = nn.Parameter(torch.zeros(1, cameras, 1, hidden))
         nn.init.trunc_normal_(self.pos, std=0.02)
         nn.init.trunc_normal_(self.cam, std=0.02)
-        layer = nn.TransformerEncoderLayer(hidden, heads, mlp, dropout=0.0, batch_first=True, norm_first=True)
-        self.vit = nn.TransformerEncoder(layer, layers)
+        layer = nn.TransformerEncoderLayer(
+            hidden, heads, mlp, dropout=dropout, activation=ACTIVATIONS[activation], batch_first=True, norm_first=True
+        )
+        self.vit = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.ups = nn.ModuleList(nn.ConvTranspose2d(hidden, hidden, 2, stride=2) for _ in range(film_layers))
         self.films = nn.ModuleList(FiLM(text_dim, hidden) for _ in range(film_layers))
-        self.out = nn.Linear(cameras * hidden, out_dim)
+        self.proprio_dim = proprio_dim
+        if proprio_dim:
+            self.proprio = nn.Sequential(nn.Linear(proprio_dim, out_dim), nn.Mish(), nn.Linear(out_dim, out_dim))
+        self.out = nn.Linear(cameras * hidden + (out_dim if proprio_dim else 0), out_dim)
         self.hidden = hidden
 
     @classmethod
-    def from_config(cls, c, text_dim: int) -> VisionBackbone:
-        """The backbone a :class:`~kstar.policy.config.PolicyConfig` describes (cameras, ViT sizes, FiLM)."""
+    def from_config(cls, c, text_dim: int, proprio_dim: int = 0, views: int | None = None) -> VisionBackbone:
+        """The backbone a :class:`~kstar.policy.config.PolicyConfig` describes (views, ViT sizes, FiLM)."""
         return cls(
-            len(c.cameras),
+            views or len(c.cameras) * (c.image_history + 1),
             c.image_size,
             c.patch,
             c.vit_hidden,
@@ -75,9 +92,14 @@ class VisionBackbone(nn.Module):
             c.film_layers,
             text_dim,
             c.backbone_dim,
+            dropout=c.vit_dropout,
+            activation=c.vit_activation,
+            proprio_dim=proprio_dim if c.proprioception else 0,
         )
 
-    def forward(self, rgb: torch.Tensor, points: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, rgb: torch.Tensor, points: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor | None = None
+    ) -> torch.Tensor:
         b, c = rgb.shape[:2]
         x = torch.cat([rgb, points], dim=2).flatten(0, 1)  # [B*C, 6, H, W]
         tok = self.embed(x).flatten(2).transpose(1, 2).reshape(b, c, -1, self.hidden)  # [B, C, P, D]
@@ -87,6 +109,8 @@ class VisionBackbone(nn.Module):
         for up, film in zip(self.ups, self.films, strict=True):
             tok = torch.relu(film(up(tok), cond))
         pooled = tok.mean(dim=(2, 3)).reshape(b, c * self.hidden)
+        if self.proprio_dim:
+            pooled = torch.cat([pooled, self.proprio(proprio[:, : self.proprio_dim])], dim=-1)
         return self.out(pooled)
 
 

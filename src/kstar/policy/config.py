@@ -24,6 +24,9 @@ from kstar.exceptions import KStarError
 from kstar.sim.cameras import CAMERA_NAMES
 
 POLICIES = ("kstar", "dp-ee", "st-only", "dp-j")
+#: config keys of earlier versions that no longer change anything (``workers``: image batches now come
+#: from the in-process frame cache, not DataLoader workers); dropped when an old config.json is read
+RETIRED_KEYS = ("workers",)
 
 
 @dataclass(frozen=True)
@@ -41,12 +44,18 @@ class PolicyConfig:
     obs_mode: str = "lowdim"  # "lowdim" or "rgbd"
     cameras: tuple[str, ...] = CAMERA_NAMES
     image_size: int = 128
+    image_history: int = 0  # rgbd: images also at this many previous keyframes ("we attach the n historical
+    # observation images", Sec. 3.2); each one adds a full set of ViT tokens
+    proprioception: bool = True  # rgbd: the backbone also reads joints, grippers and tool poses (never objects)
+    augment_shift: int = 4  # rgbd training: random shift of each image by up to this many pixels (0 = off)
     # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
     patch: int = 16
     vit_hidden: int = 64
     vit_layers: int = 6
     vit_heads: int = 8
     vit_mlp: int = 64
+    vit_dropout: float = 0.1  # appendix B.1, Table 7
+    vit_activation: str = "leaky_relu"  # appendix B.1 ("lrelu"); or "relu", "gelu"
     film_layers: int = 3
     backbone_dim: int = 256  # H_B width
     lowdim_hidden: int = 256
@@ -74,7 +83,6 @@ class PolicyConfig:
     # data
     robot: str = "panda_pair"
     tasks: tuple[str, ...] = ()
-    workers: int = 2
     extra: dict = field(default_factory=dict)
 
     def data_spec(self) -> DataSpec:
@@ -87,6 +95,7 @@ class PolicyConfig:
             action_space=self.action_space,
             obs_horizon=self.obs_horizon,
             pred_horizon=self.pred_horizon,
+            image_history=self.image_history if self.action_space == "keyframe_pose" else 0,
         )
 
     def to_dict(self) -> dict:
@@ -98,6 +107,7 @@ class PolicyConfig:
     @classmethod
     def from_dict(cls, raw: dict) -> PolicyConfig:
         known = {f.name for f in fields(cls)}
+        raw = {k: v for k, v in raw.items() if k not in RETIRED_KEYS}
         unknown = set(raw) - known
         if unknown:
             raise KStarError(f"unknown policy config keys: {', '.join(sorted(unknown))}")
@@ -119,7 +129,7 @@ def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
 
 
 PRESETS = {
-    "paper": PolicyConfig(obs_mode="rgbd", image_size=256),
+    "paper": PolicyConfig(obs_mode="rgbd", image_size=256, image_history=2),
     "cpu": PolicyConfig(
         obs_mode="rgbd",
         cameras=("front", "wrist_left", "wrist_right"),
@@ -150,3 +160,27 @@ def preset(name: str, policy: str = "kstar", **overrides) -> PolicyConfig:
     if name not in PRESETS:
         raise KStarError(f"unknown config {name!r}; configs: {', '.join(PRESETS)}")
     return replace(_with_policy(PRESETS[name], policy), **overrides)
+
+
+def parse_overrides(items: list[str] | None) -> dict:
+    """``["augment_shift=0", "cameras=front,wrist_left"]`` -> typed :class:`PolicyConfig` fields."""
+    types = {f.name: f.default for f in fields(PolicyConfig) if f.name not in ("extra", "tasks", "robot", "policy")}
+    out: dict = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in types:
+            raise KStarError(f"--set {item!r}: give FIELD=VALUE with a config field ({', '.join(sorted(types))})")
+        default = types[key]
+        try:
+            if isinstance(default, bool):
+                if value.lower() not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
+                    raise ValueError(value)
+                out[key] = value.lower() in ("1", "true", "yes", "on")
+            elif isinstance(default, tuple):
+                out[key] = tuple(v for v in value.split(",") if v)
+            else:
+                out[key] = type(default)(value)
+        except ValueError:
+            raise KStarError(f"--set {item!r}: {value!r} is not a valid {type(default).__name__}") from None
+    return out

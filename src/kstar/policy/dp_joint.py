@@ -22,7 +22,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from kstar.data.dataset import proprio_dim
 from kstar.data.normalize import Normalizer
+from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_schedulers, sample
@@ -37,12 +39,14 @@ class JointTrajectoryPolicy(nn.Module):
         c = config
         self.config, self.robot, self.normalizer = config, robot, normalizer
         self.state_dim, self.text_dim = state_dim, text_dim
+        # with cameras the state part is proprioception only (Chi et al. give images + robot state)
+        self.obs_dim = proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else state_dim
         self.lowdim = LowdimBackbone(
-            state_dim * c.obs_horizon, c.lowdim_hidden, c.film_layers, text_dim, c.backbone_dim
+            self.obs_dim * c.obs_horizon, c.lowdim_hidden, c.film_layers, text_dim, c.backbone_dim
         )
         cond_dim = c.backbone_dim
         if c.obs_mode == "rgbd":
-            self.vision = VisionBackbone.from_config(c, text_dim)
+            self.vision = VisionBackbone.from_config(c, text_dim, views=len(c.cameras))
             cond_dim += c.backbone_dim
         self.per_step = robot.n_joints + 2
         self.action_dim = c.pred_horizon * self.per_step
@@ -50,9 +54,12 @@ class JointTrajectoryPolicy(nn.Module):
         self.train_scheduler, self.sample_scheduler = make_schedulers(c.train_timesteps)
 
     def condition(self, batch: dict, text: torch.Tensor) -> torch.Tensor:
-        parts = [self.lowdim(batch["state_history"].flatten(1), text)]
+        parts = [self.lowdim(batch["state_history"][..., : self.obs_dim].flatten(1), text)]
         if self.config.obs_mode == "rgbd":
-            parts.append(self.vision(batch["rgb"], batch["points"], text))
+            rgb, points = batch["rgb"], batch["points"]
+            if self.training and self.config.augment_shift:
+                rgb, points = random_shift(rgb, points, self.config.augment_shift)
+            parts.append(self.vision(rgb, points, text))
         return torch.cat(parts, dim=-1)
 
     def _target_action(self, batch: dict) -> torch.Tensor:

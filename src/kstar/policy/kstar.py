@@ -4,7 +4,8 @@ Interfaces (one place; ``docs/interfaces.md`` repeats them with units):
 
 ``batch`` (from :class:`~kstar.data.dataset.KeyframeDataset`, B samples):
     state [B, S] standardised low-dim observation; joint_history [B, n+1, J] radians (oldest first);
-    instruction: list[str]; rgb, points [B, C, 3, H, W] (``rgbd`` only);
+    instruction: list[str]; rgb, points [B, V, 3, H, W] (``rgbd`` only; V = cameras x (image_history + 1),
+    oldest frame first; an ``rgbd`` policy reads only the proprioceptive part of ``state``);
     targets (training): target_pos [B, m, 2, 3] normalised, target_rot6d [B, m, 2, 6],
     target_gripper [B, m, 2] (1 = open), target_joints [B, m, J] normalised.
 
@@ -19,9 +20,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from kstar.data.dataset import proprio_dim
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
+from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_schedulers, sample
@@ -43,7 +46,7 @@ class KStarPolicy(nn.Module):
         self.text_dim = text_dim
         c = config
         if c.obs_mode == "rgbd":
-            self.backbone = VisionBackbone.from_config(c, text_dim)
+            self.backbone = VisionBackbone.from_config(c, text_dim, proprio_dim(robot.n_joints))
         else:
             self.backbone = LowdimBackbone(state_dim, c.lowdim_hidden, c.film_layers, text_dim, c.backbone_dim)
         cond_dim = c.backbone_dim
@@ -64,7 +67,10 @@ class KStarPolicy(nn.Module):
         self, batch: dict, text: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         if self.config.obs_mode == "rgbd":
-            h_b = self.backbone(batch["rgb"], batch["points"], text)
+            rgb, points = batch["rgb"], batch["points"]
+            if self.training and self.config.augment_shift:
+                rgb, points = random_shift(rgb, points, self.config.augment_shift)
+            h_b = self.backbone(rgb, points, text, batch["state"])
         else:
             h_b = self.backbone(batch["state"], text)
         parts = [h_b]

@@ -1,0 +1,193 @@
+"""The image path: frame cache, train/eval input parity, augmentation, the visual policy learning."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from kstar.data.collect import collect
+from kstar.data.dataset import DataSpec, KeyframeDataset, proprio_dim
+from kstar.data.frames import CACHE_DIR, points_from_depth
+from kstar.evaluate import observation
+from kstar.policy import preset
+from kstar.policy.augment import random_shift
+from kstar.sim.cameras import depth_to_points
+from kstar.sim.tasks import make_env
+from kstar.train import build_policy, train
+
+CAMS = ("front", "wrist_left")
+SIZE = 32
+VISION_TINY = dict(
+    cameras=CAMS,
+    image_size=SIZE,
+    vit_hidden=32,
+    vit_layers=1,
+    vit_heads=2,
+    vit_mlp=32,
+    backbone_dim=64,
+    gcn_hidden=32,
+    gcn_layers=2,
+    head_hidden=128,
+    head_layers=2,
+    batch_size=16,
+    warmup_steps=10,
+    lr=1e-3,
+    checkpoint_every=1000,
+    ema_decay=0.9,
+)
+
+
+@pytest.fixture(scope="module")
+def image_store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("vision") / "lift"
+    collect("lift_ball", 2, out, seed=0, image_size=SIZE, cameras=CAMS, frame_stride=10)
+    return out
+
+
+def _spec(history: int = 0) -> DataSpec:
+    return DataSpec(history=2, chunk=2, obs_mode="rgbd", cameras=CAMS, image_size=SIZE, image_history=history)
+
+
+def test_points_are_the_stored_depth_unprojected_in_float16(image_store):
+    from kstar.data.store import EpisodeStore
+
+    store = EpisodeStore.open(image_store)
+    f = store.read_frames(store.episode_names()[0], ["wrist_left"])["wrist_left"]
+    pts = points_from_depth(f["depth"], f["intrinsics"], f["extrinsics"])
+    assert pts.dtype == np.float16 and pts.shape == (len(f["depth"]), SIZE, SIZE, 3)
+    ref = depth_to_points(f["depth"][3].astype(np.float32), f["intrinsics"], f["extrinsics"][3].astype(np.float64))
+    np.testing.assert_allclose(pts[3].astype(np.float32), ref, atol=2e-3)  # float16 steps of about 1 mm
+
+
+@pytest.mark.parametrize("history", [0, 2])
+def test_cached_samples_equal_uncached_ones_exactly(image_store, panda_pair, history):
+    cached = KeyframeDataset(image_store, _spec(history), panda_pair)
+    plain = KeyframeDataset(image_store, _spec(history), panda_pair, cache=False)
+    assert cached.caches[0].location == "memory" and len(cached) == len(plain) > 10
+    views = len(CAMS) * (history + 1)
+    for i in (0, len(cached) // 2, len(cached) - 1):
+        a, b = cached[i], plain[i]
+        assert a["rgb"].shape == (views, 3, SIZE, SIZE) and a["points"].shape == (views, 3, SIZE, SIZE)
+        assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["points"], b["points"])
+    batch = cached.images([1, 5, 2])
+    assert torch.equal(batch["rgb"][1], plain[5]["rgb"]) and torch.equal(batch["points"][2], plain[2]["points"])
+    if history:  # the first sample's history is padded with the episode's first frame
+        first = cached[0]
+        assert torch.equal(first["rgb"][: len(CAMS)], first["rgb"][len(CAMS) : 2 * len(CAMS)])
+
+
+def test_frame_cache_on_disk_is_written_once_and_rebuilt_when_half_written(image_store, panda_pair):
+    memory = KeyframeDataset(image_store, _spec(), panda_pair)
+    disk = KeyframeDataset(image_store, _spec(), panda_pair, memory_limit=0)
+    assert disk.caches[0].location.startswith(str(image_store / CACHE_DIR))
+    assert isinstance(disk.caches[0].rgb, np.memmap)
+    folder = image_store / CACHE_DIR
+    (key,) = [p for p in folder.iterdir()]
+    for i in (0, len(disk) - 1):
+        assert torch.equal(disk[i]["points"], memory[i]["points"]) and torch.equal(disk[i]["rgb"], memory[i]["rgb"])
+    # a killed build leaves no `complete` marker: the next run rebuilds instead of reading garbage
+    (key / "complete").unlink()
+    np.lib.format.open_memmap(key / "rgb.npy", "r+")[:] = 0
+    again = KeyframeDataset(image_store, _spec(), panda_pair, memory_limit=0)
+    assert (key / "complete").exists() and torch.equal(again[3]["rgb"], memory[3]["rgb"])
+    # the store still reads as before with a cache inside it
+    assert len(KeyframeDataset(image_store, DataSpec(), panda_pair)) > 0
+
+
+def test_evaluation_builds_the_training_input_for_the_same_state(image_store, panda_pair):
+    """Rendering a stored state in closed loop gives exactly the images the dataset serves for it."""
+    ds = KeyframeDataset(image_store, _spec(), panda_pair)
+    cfg = preset("cpu", "kstar", **VISION_TINY)
+    policy = SimpleNamespace(config=cfg, normalizer=ds.normalizer)
+    env = make_env("lift_ball", image_size=SIZE)
+    try:
+        ep = ds.episodes[1]
+        i = next(k for k, (e, s) in enumerate(ds.index) if e == 1 and s == int(ep.keyframes[1]))
+        step = ds.index[i][1]
+        env.reset(ep.seed)
+        env.set_sim_state(ep.steps["sim_state"][step])
+        batch = observation(policy, env, [])
+    finally:
+        env.close()
+    sample = ds[i]
+    assert torch.equal(batch["rgb"][0], sample["rgb"])
+    assert torch.equal(batch["points"][0], sample["points"])
+
+
+def test_random_shift_moves_rgb_and_points_together():
+    torch.manual_seed(0)
+    h = w = 16
+    ys, xs = torch.meshgrid(torch.arange(h).float(), torch.arange(w).float(), indexing="ij")
+    coords = torch.stack([ys, xs, ys + xs]).expand(4, 3, 3, h, w).contiguous()  # [B, V, 3, H, W]
+    rgb, pts = random_shift(coords.clone(), coords.clone(), 3)
+    assert rgb.shape == coords.shape and torch.equal(rgb, pts)
+    centre = rgb[..., 8, 8]  # pixel (8, 8) now shows pixel (8 + dy - 3, 8 + dx - 3)
+    offsets = torch.stack([centre[..., 0] - 8, centre[..., 1] - 8], dim=-1)
+    assert offsets.abs().max() <= 3 and len({tuple(o.tolist()) for o in offsets.reshape(-1, 2)}) > 1
+    same = random_shift(coords, coords, 0)[0]
+    assert torch.equal(same, coords)
+
+
+def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, panda_pair):
+    from kstar.policy.text import TextEncoder
+
+    text = TextEncoder()
+    ds = KeyframeDataset(image_store, _spec(), panda_pair)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
+    feats = text.encode(list(batch["instruction"]))
+    p = proprio_dim(panda_pair.n_joints)
+    assert batch["state"].shape[1] > p  # lift_ball has object state after the proprioception
+    for policy in ("kstar", "dp-ee"):
+        model = build_policy(preset("cpu", policy, **VISION_TINY), ds, text.dim).eval()
+        cond = model.condition(batch, feats)[0]
+        objects = dict(batch, state=batch["state"].clone())
+        objects["state"][:, p:] += 3.0
+        assert torch.equal(model.condition(objects, feats)[0], cond)
+        joints = dict(batch, state=batch["state"].clone())
+        joints["state"][:, 0] += 1.0
+        assert not torch.allclose(model.condition(joints, feats)[0], cond)
+
+
+def test_tiny_visual_kstar_overfits_a_tiny_image_store(image_store, tmp_path):
+    losses = []
+    cfg = preset("cpu", "kstar", **VISION_TINY, augment_shift=0, vit_dropout=0.0)
+    report = train(
+        cfg, image_store, tmp_path / "run", steps=300, on_step=lambda s, m: losses.append(m["loss"]), progress=False
+    )
+    first, last = np.mean(losses[:10]), np.mean(losses[-20:])
+    assert last < first / 10, f"loss {first:.4f} -> {last:.4f}"
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all(0 <= r["data_wait_fraction"] < 1 and r["samples_per_second"] > 0 for r in records)
+    assert 0 <= report.data_wait_fraction < 0.5 and report.samples_per_second > 0
+
+
+def test_rgbd_train_and_eval_through_the_cli(image_store, tmp_path):
+    run = tmp_path / "run"
+    sets = [f"--set={k}={','.join(v) if isinstance(v, tuple) else v}" for k, v in VISION_TINY.items()]
+    cmd = [sys.executable, "-m", "kstar.cli"]
+    train_cmd = [*cmd, "train", "--task", "lift_ball", "--data", str(image_store), "--config", "cpu",
+                 "--policy", "dp-ee", "--out", str(run), "--steps", "5", "--threads", "1", "--json", "--quiet",
+                 *sets]  # fmt: skip
+    out = subprocess.run(train_cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["steps"] == 5 and "data_wait_fraction" in report
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["obs_mode"] == "rgbd" and saved["image_size"] == SIZE and saved["cameras"] == list(CAMS)
+    ev = subprocess.run(
+        [*cmd, "eval", "--checkpoint", str(run), "--task", "lift_ball", "--episodes", "1", "--json", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert ev.returncode == 0, ev.stderr
+    summary = json.loads(ev.stdout.strip().splitlines()[-1])
+    assert summary["episodes"] == 1 and summary["decisions_per_episode"] >= 1 and summary["policy"] == "dp-ee"
+    bad = subprocess.run([*train_cmd[:-len(sets)], "--set", "image_size=big"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "image_size" in bad.stderr and "Traceback" not in bad.stderr
