@@ -83,7 +83,12 @@ def test_checkpoint_round_trip_and_exact_resume(store, tmp_path, text):
 
     with pytest.raises(KeyboardInterrupt):
         train(cfg, store, tmp_path / "b", steps=10, on_step=interrupt, progress=False)
-    train(cfg, store, tmp_path / "b", steps=10, resume=True, progress=False)
+    seen: list[int] = []
+    report = train(
+        cfg, store, tmp_path / "b", steps=10, resume=True, progress=False, on_step=lambda s, m: seen.append(s)
+    )
+    # the resumed run starts after the last checkpoint, not from scratch (which would reach the same weights)
+    assert report.resumed_from == 5 and seen == [6, 7, 8, 9, 10]
     pa, pb = load_policy(tmp_path / "a"), load_policy(tmp_path / "b")
     for (na, wa), (nb, wb) in zip(pa.model.state_dict().items(), pb.model.state_dict().items(), strict=True):
         assert na == nb
@@ -246,8 +251,39 @@ def test_dp_j_evaluates_in_receding_horizon(store, tmp_path):
     policy = load_policy(run)
     ep = summary["per_episode"][0]
     assert summary["policy"] == "dp-j" and summary["ik_failure_rate"] == 0.0
-    assert 1 <= ep["decisions"] <= dense_budget(policy)
     assert dense_budget(policy) * policy.config.action_horizon >= 1.5 * policy.info["max_demo_steps"]
+    assert not ep["success"] and ep["decisions"] == dense_budget(policy)  # 20 steps of training: no success
+
+    class StepCounter:  # counts the control steps the episode executes
+        steps = 0
+
+        def capture(self, info) -> None:
+            self.steps += 1
+
+    from kstar.evaluate import run_policy_episode
+    from kstar.sim.tasks import make_env
+
+    counter, env = StepCounter(), make_env("lift_ball")
+    try:
+        result = run_policy_episode(policy, env, 100_000, recorder=counter)
+    finally:
+        env.close()
+    # receding horizon: each decision executes action_horizon (8) control steps of its 16 predicted
+    assert result.decisions == ep["decisions"] and counter.steps == result.decisions * policy.config.action_horizon
+
+
+def test_validator_prefers_success_then_fewer_decisions_then_the_later_step(tmp_path):
+    from kstar.train import Validator
+
+    def rec(step, success, decisions):
+        return json.dumps({"step": step, "success_rate": success, "decisions_per_episode": decisions, "episodes": 10})
+
+    lines = [rec(10, 0.9, 9.0), rec(20, 0.5, 6.0), rec(30, 0.9, 7.0), rec(40, 0.9, 7.0), rec(50, 0.2, 5.0)]
+    (tmp_path / "validation.jsonl").write_text("\n".join(lines) + "\n")
+    assert Validator(tmp_path, ["lift_ball"], 10).best()["step"] == 40
+    (tmp_path / "validation.jsonl").write_text("\n".join(lines[:2] + lines[4:]) + "\n")
+    assert Validator(tmp_path, ["lift_ball"], 10).best()["step"] == 10  # an earlier checkpoint really is better
+    assert Validator(tmp_path / "none", ["lift_ball"], 10).best() is None
 
 
 def test_validation_exports_the_best_checkpoint(store, tmp_path):

@@ -189,5 +189,5 @@ def test_rgbd_train_and_eval_through_the_cli(image_store, tmp_path):
     assert ev.returncode == 0, ev.stderr
     summary = json.loads(ev.stdout.strip().splitlines()[-1])
     assert summary["episodes"] == 1 and summary["decisions_per_episode"] >= 1 and summary["policy"] == "dp-ee"
-    bad = subprocess.run([*train_cmd[:-len(sets)], "--set", "image_size=big"], capture_output=True, text=True)
+    bad = subprocess.run([*train_cmd[: -len(sets)], "--set", "image_size=big"], capture_output=True, text=True)
     assert bad.returncode == 2 and "image_size" in bad.stderr and "Traceback" not in bad.stderr

@@ -249,9 +249,7 @@ class KeyframeDataset(Dataset):
                 rgb[sel] = r.reshape(len(sel), t * c, 3, size, size)
                 pts[sel] = p.reshape(len(sel), t * c, 3, size, size)
         else:
-            decoded = [
-                [self._decode(self.index[i][0], s) for s in self.image_steps(*self.index[i])] for i in indices
-            ]
+            decoded = [[self._decode(self.index[i][0], s) for s in self.image_steps(*self.index[i])] for i in indices]
             rgb = torch.from_numpy(np.stack([np.concatenate([d[0] for d in row]) for row in decoded]))
             pts = torch.from_numpy(np.stack([np.concatenate([d[1] for d in row]) for row in decoded]))
         rgb, pts = image_input(rgb, pts, self.normalizer)
