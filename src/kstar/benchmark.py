@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kstar.exceptions import KStarError
+from kstar.exceptions import KStarError, ensure_writable_dir
 
 # The paper's Table 1 (RLBench2, success %, mean over 3 seeds), for the report's side-by-side columns.
 PAPER_TABLE1 = {
@@ -122,8 +122,7 @@ def run_benchmark(
     from kstar.train import train
 
     check_plan(plan)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_writable_dir(out, "benchmark directory")
     (out / "plan.json").write_text(json.dumps(asdict(plan), indent=1))
     want = max(plan.demos)
     for task in plan.tasks:

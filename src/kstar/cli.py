@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
-from kstar.exceptions import KStarError
+from kstar.exceptions import KStarError, ensure_writable_dir
 
 
 def _robot_info(args: argparse.Namespace) -> int:
@@ -47,6 +49,8 @@ def _expert(args: argparse.Namespace) -> int:
     task_class(args.task)  # unknown task: one line, before building anything
     if args.episodes < 1:
         raise KStarError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.video:
+        ensure_writable_dir(Path(args.video).parent, "video folder")
     env = make_env(args.task, seed=args.seed)
     recorder = None
     if args.video:
@@ -130,6 +134,13 @@ def _collect(args: argparse.Namespace) -> int:
             f"{args.task}: {out['demos']} demos in {args.out} ({out['new_demos']} new, {out['failures']} expert "
             f"failures skipped), {out['demos_per_minute']:.1f} demos/min with {args.workers} worker(s)"
         )
+        if out["dropped_incomplete"] or out["dropped_damaged"]:
+            damaged = "; ".join(f"{d['episode']} ({d['problem'].split(': ', 1)[-1]})" for d in out["dropped_damaged"])
+            print(
+                f"repaired: removed {len(out['dropped_incomplete'])} half-written and {len(out['dropped_damaged'])} "
+                f"damaged episode(s){': ' + damaged if damaged else ''}; recollected {len(out['recollected'])} "
+                "of them under their own names"
+            )
     return 0
 
 
@@ -138,7 +149,10 @@ def _dataset_info(args: argparse.Namespace) -> int:
 
     store = EpisodeStore.open(args.dir)
     names = store.episode_names()
-    eps = [store.read(n, cameras=False) for n in names]
+    eps = [store.read(n, cameras=False) for n in names]  # cheap checks + digests of the step arrays
+    if args.verify:
+        for n in names:
+            store.verify(n, full=True)
     kf = [len(e.keyframes) for e in eps] or [0]
     info = {
         "path": str(store.path),
@@ -155,6 +169,8 @@ def _dataset_info(args: argparse.Namespace) -> int:
         "schema_version": store.meta["schema_version"],
         "seeds": [e.seed for e in eps],
         "incomplete_episodes": len(store.episode_names(complete_only=False)) - len(names),
+        "episodes_with_digests": sum("digests" in store.episode_attrs(n) for n in names),
+        "verified": "full" if args.verify else "cheap",
     }
     if args.json:
         print(json.dumps(info))
@@ -164,8 +180,12 @@ def _dataset_info(args: argparse.Namespace) -> int:
             f"{info['path']}: {info['demos']} {info['task']} demos ({info['robot']}), {info['frames']} steps, "
             f"{info['camera_frames']} camera frames of {len(info['cameras'])} cameras at {info['image_size']} px, "
             f"keyframes per demo {k['min']}/{k['mean']:.1f}/{k['max']} (min/mean/max), "
-            f"{info['bytes'] / 1e6:.1f} MB, schema {info['schema_version']}"
+            f"{info['bytes'] / 1e6:.1f} MB, schema {info['schema_version']}; "
+            + ("every array read and checked" if args.verify else "all chunks present (--verify reads every array)")
         )
+        legacy = info["demos"] - info["episodes_with_digests"]
+        if legacy:
+            print(f"{legacy} episode(s) predate digests (schema 1): checked for arrays and lengths only")
     return 0
 
 
@@ -320,8 +340,18 @@ def _quickstart(args: argparse.Namespace) -> int:
     return 0
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Argument errors as one ``error:`` line (exit 2), without argparse's usage block (``--help`` has it)."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {self.prog}: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
+    parser = OneLineParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
+    parser.add_argument(
+        "--verbose", action="store_true", help="also print library messages (e.g. the URDF parser's warnings)"
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     robot = sub.add_parser("robot", help="inspect bimanual robots", description="Inspect bimanual robots.")
@@ -384,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     ds_sub = ds.add_subparsers(dest="dataset_command", required=True, metavar="SUBCOMMAND")
     dsi = ds_sub.add_parser("info", help="summary of an episode store", description="Summary of an episode store.")
     dsi.add_argument("dir", metavar="DIR")
+    dsi.add_argument("--verify", action="store_true", help="read every array and check it against its digest")
     dsi.add_argument("--json", action="store_true")
     dsi.set_defaults(func=_dataset_info)
 
@@ -489,6 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.verbose:
+        logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+        logging.getLogger("kstar").setLevel(logging.DEBUG)
     try:
         return args.func(args)
     except KStarError as exc:

@@ -28,7 +28,7 @@ import torch
 
 from kstar.data.dataset import state_vector
 from kstar.data.frames import camera_arrays, image_input
-from kstar.exceptions import CheckpointError
+from kstar.exceptions import CheckpointError, ensure_writable_dir
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
 
@@ -282,6 +282,9 @@ def evaluate(
     task_class(task)
     run = Path(run)
     _check(run, task)
+    ensure_writable_dir(run, "checkpoint directory (the evaluation is written there)")
+    if video_dir is not None:
+        ensure_writable_dir(video_dir, "video folder")
     policy = load_policy(run, denoising_steps)
     start = time.perf_counter()
     results: list[EpisodeEval] = []

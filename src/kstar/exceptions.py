@@ -42,3 +42,29 @@ class DatasetError(KStarError, ValueError):
 
 class CheckpointError(KStarError, ValueError):
     """A training run or checkpoint that is missing, corrupt, or for another task or robot."""
+
+
+class OutputError(KStarError, OSError):
+    """An output folder that cannot be created or written."""
+
+
+class TrainingDiverged(KStarError):
+    """The loss became NaN or infinite."""
+
+
+def ensure_writable_dir(path, what: str = "output folder"):
+    """Create ``path`` (and parents) and check a file can be written there, before any work starts."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".kstar_write_check_", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise OutputError(f"the {what} {path} cannot be written ({reason}); choose another path") from None
+    return path

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from kstar.data.store import EpisodeStore
+from kstar.exceptions import ensure_writable_dir
 from kstar.policy.checkpoint import read_run, trained_steps
 
 DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20, "validate": 20}
@@ -32,7 +33,7 @@ def quickstart(
     from kstar.policy import preset
     from kstar.train import train
 
-    out = Path(out)
+    out = ensure_writable_dir(out, "quickstart folder")
     task = DEFAULTS["task"]
     data, run = out / "data" / task, out / "runs" / f"{task}_kstar_lowdim"
     t0 = time.perf_counter()

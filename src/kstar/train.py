@@ -30,7 +30,7 @@ from torch.utils.data import default_collate
 
 from kstar import __version__
 from kstar.data.dataset import KeyframeDataset, make_dataset
-from kstar.exceptions import DatasetError, KStarError
+from kstar.exceptions import DatasetError, KStarError, TrainingDiverged, ensure_writable_dir
 from kstar.policy import build_model
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
@@ -38,10 +38,6 @@ from kstar.policy.text import TextEncoder
 from kstar.robots import load_robot
 
 LOG_EVERY = 10  # steps between TensorBoard / metrics.jsonl records
-
-
-class TrainingDiverged(KStarError):
-    """The loss became NaN or infinite."""
 
 
 VALIDATION_SEED = 50_000  # closed-loop validation seeds: above any demo seed, below the evaluation seeds
@@ -251,6 +247,7 @@ def train(
     from tqdm import tqdm
 
     out = Path(out)
+    ensure_writable_dir(out, "run directory")
     paths = [data] if isinstance(data, str | Path) else list(data)
     steps = int(steps or config.steps)
     accel = Accelerator(cpu=not torch.cuda.is_available())
@@ -381,8 +378,13 @@ def train(
             losses = model(batch, feats)
             loss = losses["loss"]
             if not torch.isfinite(loss):
+                kept = (
+                    f"the last good checkpoint in {out} is kept"
+                    if (out / "train_state").exists()
+                    else "no checkpoint was written yet"
+                )
                 raise TrainingDiverged(
-                    f"the loss became {loss.item()} at step {step + 1}; the last good checkpoint in {out} is kept "
+                    f"the loss became {loss.item()} at step {step + 1}; {kept} "
                     "(lower the learning rate or check the data for NaNs)"
                 )
             opt.zero_grad(set_to_none=True)

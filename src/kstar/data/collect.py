@@ -24,7 +24,7 @@ import numpy as np
 
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import STEP_ARRAYS, Episode, EpisodeStore
-from kstar.exceptions import DatasetError, KStarError
+from kstar.exceptions import DatasetError, KStarError, ensure_writable_dir
 from kstar.sim.cameras import CAMERA_NAMES
 from kstar.sim.expert import EpisodeResult, run_expert_episode
 from kstar.sim.light_meshes import DEFAULT_RATIO
@@ -133,6 +133,9 @@ class CollectReport:
     seconds: float = 0.0
     workers: int = 1
     seeds: list[int] = field(default_factory=list)
+    dropped_incomplete: list[str] = field(default_factory=list)  # half-written episodes removed on resume
+    dropped_damaged: list[dict] = field(default_factory=list)  # damaged episodes removed on resume
+    recollected: list[str] = field(default_factory=list)  # of those, recollected under their own name
 
     def to_dict(self) -> dict:
         return {
@@ -144,6 +147,9 @@ class CollectReport:
             "failed_seeds": [f["seed"] for f in self.failures],
             "seconds": self.seconds,
             "workers": self.workers,
+            "dropped_incomplete": self.dropped_incomplete,
+            "dropped_damaged": self.dropped_damaged,
+            "recollected": self.recollected,
             "demos_per_minute": 60.0 * self.new_demos / self.seconds if self.seconds > 0 else 0.0,
             "demos_per_minute_per_core": 60.0 * self.new_demos / self.seconds / self.workers
             if self.seconds > 0
@@ -178,6 +184,7 @@ def collect(
     if demos < 1 or workers < 1 or frame_stride < 1 or image_size < 8:
         raise KStarError("--demos, --workers and the frame stride must be positive and --image-size at least 8")
     out = Path(out)
+    ensure_writable_dir(out.parent if not out.exists() else out, "store folder")
     if resume and out.exists() and (out / "zarr.json").exists():
         store = EpisodeStore.open(out, mode="a")
         expected = {
@@ -193,36 +200,47 @@ def collect(
                     f"{out} was collected with {key}={store.meta.get(key)!r}, not {value!r}; "
                     "resume with the same settings or choose another --out"
                 )
-        store.discard_incomplete()
-        seeds = store.seeds()
+        repaired = store.repair()
+        redo = [(n, sd) for n, sd, _ in repaired["damaged"] if sd is not None]
+        seeds = store.seeds() + [sd for _, sd in redo]
         next_seed = max(seeds) + 1 if seeds else seed
     else:
         store = EpisodeStore.create(out, task, robot, cameras, image_size, frame_stride)
         store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
-        next_seed = seed
+        next_seed, repaired, redo = seed, {"incomplete": [], "damaged": []}, []
     have = len(store)
     report = CollectReport(task=task, out=str(out), demos=have, new_demos=0, workers=workers)
+    report.dropped_incomplete = list(repaired["incomplete"])
+    report.dropped_damaged = [{"episode": n, "seed": sd, "problem": why} for n, sd, why in repaired["damaged"]]
     log_path = out / "collect_log.jsonl"
     start = time.perf_counter()
     attempts_left = max_attempts_factor * max(demos - have, 1) + 10
 
-    def handle(episode: Episode | None, result: EpisodeResult) -> None:
+    def handle(episode: Episode | None, result: EpisodeResult, name: str | None = None) -> None:
         with log_path.open("a") as log:
             log.write(json.dumps({"seed": result.seed, "success": result.success, "reason": result.reason}) + "\n")
         if episode is None:
             report.failures.append({"seed": result.seed, "reason": result.reason})
             return
-        store.write(episode)
+        store.write(episode, name)
+        if name is not None:
+            report.recollected.append(name)
         report.demos += 1
         report.new_demos += 1
         report.seeds.append(result.seed)
         if on_progress is not None:
             on_progress(report.demos, demos)
 
-    if workers == 1:
-        from kstar.sim.tasks import make_env
+    from kstar.sim.tasks import make_env
 
+    if redo or workers == 1:
         env = make_env(task, image_size=image_size, visual_mesh_ratio=visual_mesh_ratio)
+        for name, sd in redo:  # damaged episodes first, each under its own name and seed
+            if report.demos < demos:
+                handle(*record_demo(env, sd, tuple(cameras), image_size, frame_stride), name=name)
+        if workers > 1:
+            env.close()
+    if workers == 1:
         s = next_seed
         while report.demos < demos and attempts_left > 0:
             handle(*record_demo(env, s, tuple(cameras), image_size, frame_stride))

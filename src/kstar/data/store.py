@@ -1,14 +1,21 @@
 """The episode store: demonstrations on disk in zarr (chunked, zstd-compressed). Layout: ``docs/dataset.md``.
 
-Writing is crash-safe at episode granularity: an episode's group is marked ``complete`` only after
-all its arrays are written, readers see complete episodes only, and :meth:`EpisodeStore.discard_incomplete`
-removes what a killed collection left half-written. Every problem with a store on disk raises a
-:class:`~kstar.exceptions.DatasetError` that names the part.
+Writing is atomic at episode granularity: an episode is written aside (``STORE/.staging/NAME``),
+with a SHA-256 digest and the chunk count of every array in its attributes and the ``complete`` mark
+last, then renamed into ``episodes/``. Readers see complete episodes only and check what they read:
+:meth:`EpisodeStore.read` and :meth:`EpisodeStore.read_frames` (whole arrays) compare digests,
+:meth:`EpisodeStore.verify` checks an episode cheaply (arrays and chunk files present, lengths
+agree) or fully (every digest), so a missing chunk (which zarr would read as zeros) or a truncated
+one is refused, never trained on. :meth:`EpisodeStore.repair` drops what a killed or damaged write
+left. Every problem with a store on disk raises a :class:`~kstar.exceptions.DatasetError` that
+names the episode and the array, on one line.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,8 +26,10 @@ import numpy as np
 from kstar import __version__
 from kstar.exceptions import DatasetError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: per-array digests and chunk counts, atomic episodes; 1 is still read
 META_KEY = "kstar_store"
+STAGING = ".staging"
+REPAIR_HINT = "run `kstar collect --resume` with the same settings to recollect it"
 
 #: per-step arrays of every episode: name -> (dtype, trailing shape given the robot/task sizes)
 STEP_ARRAYS = (
@@ -61,6 +70,19 @@ def _zarr():
     import zarr
 
     return zarr
+
+
+def digest(array: np.ndarray) -> str:
+    """SHA-256 of an array's dtype, shape and bytes."""
+    a = np.ascontiguousarray(array)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _chunk_files(folder: Path) -> int:
+    """Chunk files of a zarr v3 array folder (everything below it but its ``zarr.json``)."""
+    return sum(len([f for f in files if f != "zarr.json"]) for _, _, files in os.walk(folder))
 
 
 class EpisodeStore:
@@ -171,28 +193,44 @@ class EpisodeStore:
                 gone.append(d.name)
         return gone
 
+    def episode_attrs(self, name: str) -> dict[str, Any]:
+        return dict(self._episodes_group()[name].attrs)
+
     def seeds(self) -> list[int]:
         group = self._episodes_group()
         return [int(group[n].attrs["seed"]) for n in self.episode_names()]
 
-    def write(self, episode: Episode) -> str:
-        """Append ``episode`` as the next episode; the ``complete`` mark is written last."""
-        name = f"{len(self.episode_names(complete_only=False)):06d}"
-        g = self._episodes_group().create_group(name)
+    def next_name(self) -> str:
+        names = [n for n in self.episode_names(complete_only=False) if n.isdigit()]
+        return f"{max((int(n) for n in names), default=-1) + 1:06d}"
+
+    def write(self, episode: Episode, name: str | None = None) -> str:
+        """Store ``episode`` as ``name`` (default: the next free name), atomically (see the module doc)."""
+        zarr = _zarr()
+        name = name or self.next_name()
+        staging = self.path / STAGING / name
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.parent.mkdir(parents=True, exist_ok=True)
+        g = zarr.open_group(str(staging), mode="w")
+        arrays: dict[str, np.ndarray] = {}
         for key in STEP_ARRAYS:
             arr = np.asarray(episode.steps[key])
             g.create_array(key, data=arr, chunks=arr.shape or (1,))
-        g.create_array("keyframes", data=np.asarray(episode.keyframes, dtype=np.int32))
-        g.create_array("frame_steps", data=np.asarray(episode.frame_steps, dtype=np.int32))
+            arrays[key] = arr
+        for key, values in (("keyframes", episode.keyframes), ("frame_steps", episode.frame_steps)):
+            arrays[key] = np.asarray(values, dtype=np.int32)
+            g.create_array(key, data=arrays[key])
         if episode.cameras:
             cams = g.create_group("cameras")
-            for cam, arrays in episode.cameras.items():
+            for cam, values in episode.cameras.items():
                 c = cams.create_group(cam)
                 for key in ("rgb", "depth"):
-                    a = np.asarray(arrays[key])
+                    a = np.asarray(values[key])
                     c.create_array(key, data=a, chunks=(1, *a.shape[1:]))
-                c.create_array("extrinsics", data=np.asarray(arrays["extrinsics"], dtype=np.float32))
-                c.create_array("intrinsics", data=np.asarray(arrays["intrinsics"], dtype=np.float64))
+                    arrays[f"cameras/{cam}/{key}"] = a
+                for key, dtype in (("extrinsics", np.float32), ("intrinsics", np.float64)):
+                    arrays[f"cameras/{cam}/{key}"] = np.asarray(values[key], dtype=dtype)
+                    c.create_array(key, data=arrays[f"cameras/{cam}/{key}"])
         g.attrs.update(
             {
                 "seed": int(episode.seed),
@@ -202,10 +240,88 @@ class EpisodeStore:
                 "steps": episode.length,
                 "keyframes": [int(k) for k in episode.keyframes],
                 "info": episode.info,
+                "digests": {k: digest(a) for k, a in arrays.items()},
+                "chunks": {k: _chunk_files(staging / k) for k in arrays},
             }
         )
         g.attrs["complete"] = True
+        final = self.path / "episodes" / name
+        if final.exists():  # a damaged episode being recollected under its own name
+            shutil.rmtree(final)
+        os.replace(staging, final)
         return name
+
+    # ------------------------------------------------------------------ integrity
+    def _expected_arrays(self) -> list[str]:
+        cams = [f"cameras/{c}/{k}" for c in self.meta.get("cameras", []) for k in (*CAMERA_ARRAYS, "intrinsics")]
+        return [*STEP_ARRAYS, "keyframes", "frame_steps", *cams]
+
+    def verify(self, name: str, full: bool = False) -> None:
+        """Raise :class:`DatasetError` naming the first problem of episode ``name``.
+
+        Cheap (default): complete mark, every array present, every chunk file present, lengths agree.
+        ``full``: also read every array and compare its digest (catches truncated or altered chunks).
+        """
+        where = f"{self.path}: episode {name}"
+        try:
+            g = self._episodes_group()[name]
+            attrs = dict(g.attrs)
+        except Exception as exc:  # noqa: BLE001 - any unreadable group metadata
+            raise DatasetError(f"{where} is unreadable ({type(exc).__name__}); {REPAIR_HINT}") from None
+        if not attrs.get("complete"):
+            raise DatasetError(f"{where} is incomplete; {REPAIR_HINT}")
+        digests, chunks = attrs.get("digests"), attrs.get("chunks")
+        folder = self.path / "episodes" / name
+        for key in self._expected_arrays():
+            if not (folder / key / "zarr.json").is_file():
+                raise DatasetError(f"{where} is missing array '{key}'; {REPAIR_HINT}")
+            if chunks is not None and _chunk_files(folder / key) != chunks.get(key):
+                raise DatasetError(
+                    f"{where}: array '{key}' has {_chunk_files(folder / key)} of its {chunks.get(key)} chunk files; "
+                    f"{REPAIR_HINT}"
+                )
+        lengths = {k: g[k].shape[0] for k in STEP_ARRAYS}
+        if len(set(lengths.values())) != 1 or lengths["joint_positions"] != attrs.get("steps"):
+            raise DatasetError(f"{where} has arrays of different lengths {lengths}; {REPAIR_HINT}")
+        frames = g["frame_steps"].shape[0]
+        for cam in self.meta.get("cameras", []):
+            for key in CAMERA_ARRAYS:
+                if g[f"cameras/{cam}/{key}"].shape[0] != frames:
+                    raise DatasetError(f"{where}: camera '{cam}' {key} does not have {frames} frames; {REPAIR_HINT}")
+        if full:
+            for key in self._expected_arrays():
+                self._check_digest(name, key, self._load(name, g, key), digests)
+
+    def _load(self, name: str, group, key: str, sel=Ellipsis) -> np.ndarray:
+        try:
+            return group[key][sel]
+        except KeyError:
+            raise DatasetError(f"{self.path}: episode {name} is missing array '{key}'; {REPAIR_HINT}") from None
+        except Exception as exc:  # noqa: BLE001 - a codec or I/O error on a damaged chunk
+            raise DatasetError(
+                f"{self.path}: episode {name} array '{key}' is unreadable ({type(exc).__name__}); {REPAIR_HINT}"
+            ) from None
+
+    def _check_digest(self, name: str, key: str, values: np.ndarray, digests: dict | None) -> None:
+        if digests is not None and digests.get(key) != digest(values):
+            raise DatasetError(f"{self.path}: episode {name} array '{key}' does not match its digest; {REPAIR_HINT}")
+
+    def repair(self, full: bool = True) -> dict[str, list]:
+        """Remove half-written and damaged episodes (their seeds, to recollect) and staging leftovers."""
+        shutil.rmtree(self.path / STAGING, ignore_errors=True)
+        gone = self.discard_incomplete()
+        damaged: list[tuple[str, int | None, str]] = []
+        for n in self.episode_names():
+            try:
+                self.verify(n, full=full)
+            except DatasetError as exc:
+                try:
+                    seed = int(self._episodes_group()[n].attrs["seed"])
+                except Exception:  # noqa: BLE001
+                    seed = None
+                damaged.append((n, seed, str(exc)))
+                shutil.rmtree(self.path / "episodes" / n, ignore_errors=True)
+        return {"incomplete": gone, "damaged": damaged}
 
     def read(self, name: str, cameras: bool = True) -> Episode:
         group = self._episodes_group()
@@ -214,32 +330,15 @@ class EpisodeStore:
         except KeyError as exc:
             raise DatasetError(f"{self.path}: episode {name} does not exist") from exc
         attrs = dict(g.attrs)
-        if not attrs.get("complete"):
-            raise DatasetError(f"{self.path}: episode {name} is incomplete; run `kstar collect --resume` to repair")
+        self.verify(name)
+        digests = attrs.get("digests")
         steps = {}
         for key in (*STEP_ARRAYS, "keyframes", "frame_steps"):
-            if key not in g:
-                raise DatasetError(
-                    f"{self.path}: episode {name} is missing array '{key}'; the store is damaged, re-collect it"
-                )
-            steps[key] = g[key][...]
-        lengths = {k: len(steps[k]) for k in STEP_ARRAYS}
-        if len(set(lengths.values())) != 1 or lengths["joint_positions"] != attrs.get("steps"):
-            raise DatasetError(f"{self.path}: episode {name} has arrays of different lengths {lengths}; re-collect it")
+            steps[key] = self._load(name, g, key)
+            self._check_digest(name, key, steps[key], digests)
         cams: dict[str, dict[str, np.ndarray]] = {}
         if cameras:
-            for cam in self.meta["cameras"]:
-                path = f"cameras/{cam}"
-                if path not in g:
-                    raise DatasetError(f"{self.path}: episode {name} is missing camera '{cam}'; re-collect it")
-                c = g[path]
-                cams[cam] = {}
-                for key in (*CAMERA_ARRAYS, "intrinsics"):
-                    if key not in c:
-                        raise DatasetError(
-                            f"{self.path}: episode {name} camera '{cam}' is missing '{key}'; re-collect it"
-                        )
-                    cams[cam][key] = c[key][...]
+            cams = self.read_frames(name, self.meta["cameras"])
         return Episode(
             seed=int(attrs["seed"]),
             task=attrs["task"],
@@ -260,17 +359,17 @@ class EpisodeStore:
         except KeyError as exc:
             raise DatasetError(f"{self.path}: episode {name} does not exist") from exc
         out: dict[str, dict[str, np.ndarray]] = {}
-        sel = slice(None) if frame is None else frame
+        digests = dict(group.attrs).get("digests") if frame is None else None
         for cam in cameras:
             if f"cameras/{cam}" not in group:
                 raise DatasetError(f"{self.path}: episode {name} has no camera '{cam}'; collect with --cameras")
-            c = group[f"cameras/{cam}"]
-            try:
-                out[cam] = {k: c[k][sel] for k in CAMERA_ARRAYS} | {"intrinsics": c["intrinsics"][...]}
-            except KeyError as exc:
-                raise DatasetError(
-                    f"{self.path}: episode {name} camera '{cam}' is missing {exc}; the store is damaged, re-collect it"
-                ) from exc
+            out[cam] = {}
+            for key in (*CAMERA_ARRAYS, "intrinsics"):
+                path = f"cameras/{cam}/{key}"
+                out[cam][key] = self._load(
+                    name, group, path, Ellipsis if frame is None or key == "intrinsics" else frame
+                )
+                self._check_digest(name, path, out[cam][key], digests)
         return out
 
     def nbytes(self) -> int:

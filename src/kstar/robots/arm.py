@@ -8,13 +8,20 @@ fingers that the simulator's end-effector site marks). :func:`build_chain` turns
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytorch_kinematics as pk
 
 from kstar.exceptions import JointMismatchError, RobotDescriptionError
+
+log = logging.getLogger(__name__)  # parser messages (`kstar --verbose` shows them)
 
 
 @dataclass(frozen=True)
@@ -42,9 +49,71 @@ class ArmSpec:
         return "urdf" if self.file.suffix.lower() == ".urdf" else "mjcf"
 
 
-def _mjcf_assets(path: Path) -> dict[str, bytes]:
-    """Every file beside an MJCF file (includes, meshes), as MuJoCo's asset dict wants them."""
-    return {p.name: p.read_bytes() for p in path.parent.iterdir() if p.is_file() and p != path}
+#: MJCF elements whose ``file`` attribute names an asset, and the compiler folder it is relative to
+_MJCF_ASSET_DIRS = {"mesh": "meshdir", "hfield": "meshdir", "skin": "meshdir", "texture": "texturedir"}
+
+
+def _read_xml(path: Path, expected_root: str, arm: str) -> ET.Element:
+    """The parsed XML of a description file whose root element must be ``expected_root``."""
+    kind = "URDF" if expected_root == "robot" else "MJCF"
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise RobotDescriptionError(f"arm {arm!r}: {path} is not valid XML ({exc}); fix the file") from None
+    if root.tag != expected_root:
+        raise RobotDescriptionError(
+            f"arm {arm!r}: {path} is not a {kind} robot description (its root element is <{root.tag}>, a {kind} "
+            f"file starts with <{expected_root}>); point 'file' at the robot's {kind}"
+        )
+    return root
+
+
+def _mjcf_assets(path: Path, arm: str, root: ET.Element | None = None) -> dict[str, bytes]:
+    """Every file an MJCF file references (includes, meshes, textures, also below its folder),
+    keyed as MuJoCo looks them up: the name in the XML and the name under ``meshdir``/``texturedir``."""
+    root = _read_xml(path, "mujoco", arm) if root is None else root
+    compiler = {k: v for c in root.iter("compiler") for k, v in c.attrib.items()}
+    assets: dict[str, bytes] = {}
+    for el in root.iter():
+        name = el.get("file")
+        if not name or el.tag not in (*_MJCF_ASSET_DIRS, "include", "model"):
+            continue
+        folder = compiler.get(_MJCF_ASSET_DIRS.get(el.tag, ""), compiler.get("assetdir", ""))
+        keys = [name] if el.tag in ("include", "model") else [name, str(Path(folder) / name) if folder else name]
+        found = next((path.parent / k for k in reversed(keys) if (path.parent / k).is_file()), None)
+        if found is None:
+            raise RobotDescriptionError(
+                f"arm {arm!r}: {path.name} references {el.tag} file {keys[-1]!r}, which is not in {path.parent}; "
+                "add the file or fix the path"
+            )
+        data = found.read_bytes()
+        assets.update({k: data for k in keys})
+        if el.tag == "include":
+            assets.update(_mjcf_assets(found, arm, _read_xml(found, "mujocoinclude", arm)))
+    return assets
+
+
+def _check_joints(chain: pk.SerialChain, spec: ArmSpec) -> None:
+    """Refuse joints FK or sampling cannot use: a zero or non-finite axis, missing or inverted limits."""
+    joints = chain.get_joints()
+    low, high = (np.asarray(x, dtype=np.float64) for x in chain.get_joint_limits())
+    for j, lo, hi in zip(joints, low, high, strict=True):
+        axis = j.axis.detach().cpu().numpy() if hasattr(j.axis, "detach") else np.asarray(j.axis)
+        if not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+            raise RobotDescriptionError(
+                f"arm {spec.name!r}: joint {j.name!r} in {spec.file.name} has axis {np.round(axis, 6).tolist()}; "
+                "give it a non-zero, finite axis"
+            )
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise RobotDescriptionError(
+                f"arm {spec.name!r}: joint {j.name!r} in {spec.file.name} has limits [{lo}, {hi}]; give it finite "
+                "limits (kstar samples and normalises joints within them)"
+            )
+        if lo > hi:
+            raise RobotDescriptionError(
+                f"arm {spec.name!r}: joint {j.name!r} in {spec.file.name} has its lower limit {lo} above its upper "
+                f"limit {hi}; swap them"
+            )
 
 
 def _frame_names(chain: pk.Chain) -> list[str]:
@@ -56,25 +125,32 @@ def build_chain(spec: ArmSpec) -> pk.SerialChain:
     if not spec.file.is_file():
         raise RobotDescriptionError(f"arm {spec.name!r}: file {spec.file} does not exist; fix its path")
     text = spec.file.read_text()
+    xml = _read_xml(spec.file, "robot" if spec.format == "urdf" else "mujoco", spec.name)
+    noise = io.StringIO()  # the URDF parser's "Unknown tag" lines: logged, not printed
     try:
-        if spec.format == "urdf":
-            full = pk.build_chain_from_urdf(spec.file.read_bytes())
-        else:
-            import mujoco
-
-            model = mujoco.MjModel.from_xml_path(str(spec.file))
-            _check_mjcf_joint_anchors(model, spec.name)
-            if spec.root and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, spec.root) < 0:
-                raise RobotDescriptionError(
-                    f"arm {spec.name!r}: root body {spec.root!r} is not in {spec.file.name}; fix 'root'"
-                )
-            root_body = spec.root or (model.body(1).name if model.nbody > 1 else None)
-            full = pk.build_chain_from_mjcf(text, body=root_body, assets=_mjcf_assets(spec.file))
+        with contextlib.redirect_stderr(noise), contextlib.redirect_stdout(noise):
+            if spec.format == "urdf":
+                if not any(el.tag == "link" for el in xml):
+                    raise RobotDescriptionError(f"arm {spec.name!r}: {spec.file} has no <link>; it is not a robot")
+                full = pk.build_chain_from_urdf(spec.file.read_bytes())
+            else:
+                assets = _mjcf_assets(spec.file, spec.name, xml)
+                model = mujoco.MjModel.from_xml_string(text, assets=assets)
+                _check_mjcf_joint_anchors(model, spec.name)
+                if spec.root and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, spec.root) < 0:
+                    raise RobotDescriptionError(
+                        f"arm {spec.name!r}: root body {spec.root!r} is not in {spec.file.name}; fix 'root'"
+                    )
+                root_body = spec.root or (model.body(1).name if model.nbody > 1 else None)
+                full = pk.build_chain_from_mjcf(text, body=root_body, assets=assets)
     except RobotDescriptionError:
         raise
     except Exception as exc:  # parser errors from pytorch_kinematics / mujoco
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise RobotDescriptionError(f"arm {spec.name!r}: cannot parse {spec.file}: {first}") from exc
+    finally:
+        for line in noise.getvalue().splitlines():
+            log.debug("%s: %s", spec.file.name, line)
     names = _frame_names(full)
     for role, link in (("end", spec.end), ("root", spec.root)):
         if link and link not in names:
@@ -86,6 +162,7 @@ def build_chain(spec: ArmSpec) -> pk.SerialChain:
     joints = tuple(chain.get_joint_parameter_names())
     if not joints:
         raise RobotDescriptionError(f"arm {spec.name!r}: no movable joint between root and {spec.end!r}")
+    _check_joints(chain, spec)
     if spec.expected_joints is not None and tuple(spec.expected_joints) != joints:
         raise JointMismatchError(
             f"arm {spec.name!r}: joints {list(joints)} do not match the expected {list(spec.expected_joints)}"

@@ -114,6 +114,9 @@ class MujocoTask:
         self.q_target = np.asarray(q_target, dtype=float).copy()
         before = self.mj_data.warning.number.copy()
         self._advance(self.q_target, self.gripper_cmd_open)
+        # the last physics sub-step leaves body and site poses one step behind qpos: bring them up to
+        # date so that tool and object poses (observations, success checks) match the joints exactly
+        mujoco.mj_kinematics(self.mj_model, self.mj_data)
         self.check_health(before)
         contacts = self.arm_contacts()
         if self.success():
