@@ -70,7 +70,8 @@ def test_experts_succeed_through_the_pose_executor(envs, task):
         result = run_expert_episode(envs[task], seed)
         assert result.success, result.reason
         assert result.ik_failures == 0 and result.arm_contact_decisions == 0
-        assert envs[task].task.get_reward(envs[task].physics) == 4 or envs[task].succeeded
+        assert envs[task].task.get_reward(envs[task].physics) == 4
+        assert result.phases_hit == [0, 1, 2, 3] and result.furthest_phase == 3  # gym-aloha's reward stages
 
 
 def test_six_rgbd_cameras_see_the_cube(envs):

@@ -341,6 +341,8 @@ def test_benchmark_runs_resumes_and_reports(tmp_path):
     report = (out / "report.md").read_text()
     assert "| kstar |" in report and "[98.7]" not in report  # the paper's figures are for 20/100 demos
     assert "IK failures / decision" in report and (out / "plots" / "training_curves.png").stat().st_size > 1000
+    assert "### lift_ball\n\n| policy | demos | touched_by_both | lifted |" in report  # the phase table
+    assert set(summary["cells"][0]["phase_rates"]) == {"touched_by_both", "lifted"}
     weights = out / "runs" / "lift_ball" / "kstar" / "d2_s0" / "model.safetensors"
     before = weights.stat().st_mtime_ns
     again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # everything done: nothing re-run

@@ -33,6 +33,16 @@ def test_expert_succeeds(envs, task):
         result = run_expert_episode(env, seed)
         assert result.success, f"{task} seed {seed}: {result.reason}"
         assert result.ik_failures == 0 and result.decisions >= 3
+        # a successful expert episode shows every phase of the task, success last
+        assert result.phases_hit == list(range(len(env.phases))) and result.furthest_phase == len(env.phases) - 1
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_doing_nothing_reaches_no_phase(envs, task):
+    env = envs[task]
+    env.reset(7)
+    PoseExecutor(env).hold(20)
+    assert env.furthest_phase == -1 and env.phase_checks() == [False] * len(env.phases)
 
 
 @pytest.mark.parametrize("task", TASKS)

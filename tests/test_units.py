@@ -120,6 +120,10 @@ def test_summarize_counts_rates_per_decision_and_per_episode():
     assert s["invalid_decision_rate"] == pytest.approx(5 / 40)
     assert s["min_joint_margin"] == pytest.approx(0.2) and s["mean_min_joint_margin"] == pytest.approx(0.3)
     assert s["ms_per_decision"] == pytest.approx(20.0) and s["episodes_per_minute"] == pytest.approx(6.0)
+    for e, furthest in zip(eps, (2, -1, 0), strict=True):
+        e.furthest_phase = furthest
+    phased = summarize("push_box", eps, 30.0, 1, phases=("touched", "pushed_halfway", "at_target"))
+    assert phased["phase_rates"] == pytest.approx({"touched": 2 / 3, "pushed_halfway": 1 / 3, "at_target": 1 / 3})
 
 
 def test_learning_rate_warms_up_linearly_then_follows_a_cosine_to_zero():

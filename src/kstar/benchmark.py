@@ -294,6 +294,7 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
                 name = f"**{task}**" if task == "all" else task
                 lines.append(f"| {policy} | {name} | " + " | ".join(vals) + " |")
         lines.append("")
+    lines += _phase_lines(plan, rows)
     lines += ["## Cells", "", "| task | demos | policy | seed | success | selected step (validation) | episodes/min |"]
     lines += ["|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -310,6 +311,33 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
     (out / "report.json").write_text(json.dumps(summary, indent=1))
     summary["report"] = str(out / "report.md")
     return summary
+
+
+def _phase_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
+    """Per task, the share of episodes that reached each of its phases (mean over training seeds)."""
+    from kstar.sim.tasks import task_class
+
+    lines = [
+        "## Phases reached (% of evaluation episodes whose furthest phase is at least this one)",
+        "",
+        "Each task's phases are in its docstring (`kstar.sim.tasks`); the last one is success.",
+        "",
+    ]
+    for task in plan.tasks:
+        phases = task_class(task).phases
+        sel = [r for r in rows if r["task"] == task and r.get("phase_rates")]
+        if not sel:
+            continue
+        lines += [f"### {task}", "", "| policy | demos | " + " | ".join(phases) + " |"]
+        lines += ["|---|---" + "|---" * len(phases) + "|"]
+        for demos in plan.demos:
+            for policy in plan.policies:
+                cell = [r for r in sel if (r["demos"], r["policy"]) == (demos, policy)]
+                if cell:
+                    vals = [_fmt([r["phase_rates"].get(ph, float("nan")) for r in cell]) for ph in phases]
+                    lines.append(f"| {policy} | {demos} | " + " | ".join(vals) + " |")
+        lines.append("")
+    return lines
 
 
 def _plots(out: Path, plan: BenchmarkPlan, rows: list[dict]) -> list[Path]:

@@ -43,6 +43,7 @@ def _robot_info(args: argparse.Namespace) -> int:
 def _expert(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from kstar.evaluate import phase_rates
     from kstar.sim.expert import run_expert_episode
     from kstar.sim.tasks import make_env, task_class
 
@@ -81,6 +82,8 @@ def _expert(args: argparse.Namespace) -> int:
         "ik_failures": int(sum(r.ik_failures for r in results)),
         "arm_contacts": int(sum(r.arm_contact_decisions for r in results)),
         "failures": [{"seed": r.seed, "reason": r.reason} for r in results if not r.success],
+        "phases": list(task_class(args.task).phases),
+        "phase_rates": phase_rates(task_class(args.task).phases, [r.furthest_phase for r in results]),
     }
     if recorder is not None:
         summary["video"] = str(recorder.save(args.video))
@@ -94,6 +97,7 @@ def _expert(args: argparse.Namespace) -> int:
             f"{summary['seconds_per_episode']:.2f} s per episode, "
             f"{summary['ik_failures']} IK failures, {summary['arm_contacts']} decisions with arm-arm contact"
         )
+        print("  phases reached: " + ", ".join(f"{k} {v:.0%}" for k, v in summary["phase_rates"].items()))
         for f in summary["failures"]:
             print(f"  seed {f['seed']}: {f['reason']}")
         if recorder is not None:
@@ -276,6 +280,7 @@ def _eval(args: argparse.Namespace) -> int:
             f"of decisions, arm contacts {summary['arm_contact_rate']:.1%} of decisions, "
             f"{summary['ms_per_decision']:.1f} ms per decision; results in {summary['results_file']}"
         )
+        print("  phases reached: " + ", ".join(f"{k} {v:.0%}" for k, v in summary["phase_rates"].items()))
         for v in summary["videos"]:
             print(f"video: {v}")
     return 0

@@ -20,7 +20,8 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,8 @@ class EpisodeEval:
     policy_ms: float
     wall_seconds: float
     reason: str = ""
+    furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
+    phases_hit: list[int] = field(default_factory=list)
 
 
 def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list | None = None) -> dict:
@@ -86,6 +89,7 @@ def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list
 
 def _finish_episode(ev: EpisodeEval, env: MujocoTask, policy_seconds: float, start: float) -> EpisodeEval:
     ev.success = bool(env.succeeded) and not ev.reason
+    ev.furthest_phase, ev.phases_hit = env.furthest_phase, sorted(env.phases_hit)
     ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
     ev.wall_seconds = time.perf_counter() - start
     return ev
@@ -239,7 +243,13 @@ def _episode_in_worker(seed: int) -> EpisodeEval:
     return run_policy_episode(_w["policy"], _w["env"], seed)
 
 
-def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: int) -> dict:
+def phase_rates(phases: Sequence[str], furthest: Sequence[int]) -> dict[str, float]:
+    """Share of episodes whose furthest phase is at least each phase (progress through the task)."""
+    n = max(len(furthest), 1)
+    return {name: sum(f >= k for f in furthest) / n for k, name in enumerate(phases)}
+
+
+def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: int, phases: Sequence[str] = ()) -> dict:
     decisions = sum(e.decisions for e in episodes)
     margins = [e.min_joint_margin for e in episodes if np.isfinite(e.min_joint_margin)]
     return {
@@ -258,6 +268,8 @@ def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: i
         "wall_seconds": seconds,
         "episodes_per_minute": 60 * len(episodes) / max(seconds, 1e-9),
         "workers": workers,
+        "phases": list(phases),
+        "phase_rates": phase_rates(phases, [e.furthest_phase for e in episodes]),
     }
 
 
@@ -312,7 +324,7 @@ def evaluate(
                 results.append(r)
                 if on_episode is not None:
                     on_episode(r)
-    summary = summarize(task, results, time.perf_counter() - start, workers)
+    summary = summarize(task, results, time.perf_counter() - start, workers, task_class(task).phases)
     summary["checkpoint"] = str(run)
     summary["policy"] = policy.config.policy
     summary["seed"] = seed

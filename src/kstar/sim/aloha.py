@@ -128,6 +128,7 @@ class AlohaTaskEnv(MujocoTask):
             for idx in self.finger_qpos:
                 self.mj_data.qpos[idx] = (FINGER_OPEN, -FINGER_OPEN)
         self.succeeded = False
+        self.phases_hit: set[int] = set()
         self.gripper_cmd_open = np.array([True, True])
         self.q_target = self.joint_positions()
         return self.lowdim_state()
@@ -135,6 +136,14 @@ class AlohaTaskEnv(MujocoTask):
     def success(self) -> bool:
         """gym-aloha's success: the task's reward is at its maximum (4)."""
         return bool(self.task.get_reward(self.physics) == self.task.max_reward)
+
+    def phase_checks(self) -> list[bool]:
+        """Phase k is reached when gym-aloha's staged reward (0 .. 4) is at least k + 1.
+
+        The stages are progress, not a sequence every episode shows: the experts go from stage 2 to 4
+        (the cube already off the table when the left finger first touches it)."""
+        reward = int(self.task.get_reward(self.physics))
+        return [reward >= k for k in range(1, len(self.phases) + 1)]
 
     def gym_action(self, q_target: np.ndarray, gripper_open: np.ndarray) -> np.ndarray:
         """gym-aloha's 14-D action: per arm 6 joint targets and the normalised gripper (1 open, 0 closed)."""

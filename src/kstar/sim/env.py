@@ -143,6 +143,30 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
             if np.abs(link0 - pos).max() > 1e-6:
                 raise RuntimeError(f"robot{i}_link0 is at {link0}, the scene says {pos}; robosuite's mount changed")
         self.object_bodies = {n: m.body(self._object_body(n)).id for n in self.object_names}
+        grippers = [r.gripper["right"] for r in self.robots]
+        #: per arm: the geoms of each finger (robosuite's pads included), and of the whole gripper
+        self.finger_geoms = [
+            [{m.geom(g).id for g in gr.important_geoms[k]} for k in ("left_finger", "right_finger")] for gr in grippers
+        ]
+        self.gripper_geoms = [{m.geom(g).id for g in gr.contact_geoms} for gr in grippers]
+
+    def body_geoms(self, body: str) -> set[int]:
+        """Geoms of a body and of the bodies below it."""
+        m = self.mj_model
+        root = m.body(body).id
+        below = {b for b in range(m.nbody) if self._below(b, root)}
+        return {g for g in range(m.ngeom) if m.geom_bodyid[g] in below}
+
+    def _below(self, b: int, root: int) -> bool:
+        while b > 0:
+            if b == root:
+                return True
+            b = int(self.mj_model.body_parentid[b])
+        return b == root
+
+    def held_by(self, arm: int, geoms: set[int]) -> bool:
+        """Both fingers of ``arm`` touch ``geoms`` (a grasp or a pinch)."""
+        return all(self.touching(f, geoms) for f in self.finger_geoms[arm])
 
     def _reset_internal(self):
         super()._reset_internal()
@@ -158,6 +182,7 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
         self._place_objects(self._variation_rng)
         mujoco.mj_forward(self.mj_model, self.mj_data)
         self.succeeded = False
+        self.phases_hit: set[int] = set()
         self.gripper_cmd_open = np.array([True, True])
         self.q_target = self.joint_positions()
 

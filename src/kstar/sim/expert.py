@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -31,6 +31,8 @@ class EpisodeResult:
     sim_seconds: float
     wall_seconds: float
     reason: str = ""
+    furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
+    phases_hit: list[int] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -85,4 +87,6 @@ def run_expert_episode(
         sim_seconds=float(env.cur_time),
         wall_seconds=time.perf_counter() - start,
         reason=reason,
+        furthest_phase=env.furthest_phase,
+        phases_hit=sorted(env.phases_hit),
     )

@@ -81,6 +81,8 @@ class MujocoTask:
     hidden_geom_groups: ClassVar[tuple[int, ...]] = ()
     #: whether ``visual_mesh_ratio`` simplifies the scene's visual meshes (:mod:`kstar.sim.light_meshes`)
     lightens_visual_meshes: ClassVar[bool] = False
+    #: the task's ordered phases (the last one is success); :meth:`phase_checks` tests each on the state
+    phases: ClassVar[tuple[str, ...]] = ("success",)
 
     arm_dof: tuple[int, ...]
     start_joints: np.ndarray
@@ -98,6 +100,10 @@ class MujocoTask:
 
     def success(self) -> bool:
         raise NotImplementedError
+
+    def phase_checks(self) -> list[bool]:
+        """Whether the state now shows each of :attr:`phases` (one bool per phase, success last)."""
+        return [self.success()]
 
     def _advance(self, q_target: np.ndarray, gripper_open: np.ndarray) -> None:
         """Send the targets to the simulator's controller and advance one control period."""
@@ -121,7 +127,21 @@ class MujocoTask:
         contacts = self.arm_contacts()
         if self.success():
             self.succeeded = True
+        self.phases_hit |= {k for k, ok in enumerate(self.phase_checks()) if ok}
         return StepInfo(success=self.succeeded, arm_contact=bool(contacts), contacts=contacts)
+
+    @property
+    def furthest_phase(self) -> int:
+        """Index of the furthest phase the episode has shown so far (-1: none yet)."""
+        return max(self.phases_hit, default=-1)
+
+    def touching(self, a: set[int], b: set[int]) -> bool:
+        """Whether any geom of ``a`` is in contact with any geom of ``b``."""
+        d = self.mj_data
+        for c in d.contact[: d.ncon]:
+            if (c.geom1 in a and c.geom2 in b) or (c.geom2 in a and c.geom1 in b):
+                return True
+        return False
 
     @property
     def instruction(self) -> str:

@@ -7,6 +7,9 @@ in mid-air, and the right arm aligns the peg with the socket's axis (from the po
 pushes it in until it touches the pin.
 
 Success (gym-aloha, reward 4): the peg touches the pin inside the socket.
+
+Phases (gym-aloha's reward stages 1-4): ``both_touched`` (each gripper on its object), ``both_grasped``
+(and neither object on the table), ``peg_touches_socket``, ``inserted`` (success).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ def _matrix(pose: np.ndarray) -> np.ndarray:
 
 class AlohaInsertion(AlohaTaskEnv):
     task_name = "aloha_insertion"
+    phases = ("both_touched", "both_grasped", "peg_touches_socket", "inserted")
     instructions = ("pick up the peg and the socket and insert the peg into the socket",)
     object_names = ("peg", "socket")
     object_body_names = {"peg": "peg", "socket": "socket"}

@@ -6,6 +6,9 @@ the left arm grasps the part of the cube that sticks out of the right gripper; t
 and backs off.
 
 Success (gym-aloha, reward 4): the cube touches the left arm's left finger and not the table.
+
+Phases (gym-aloha's reward stages 1-4): ``touched_by_right``, ``lifted_by_right``,
+``touched_by_left`` (the attempted transfer), ``transferred`` (success).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ PAD_OFFSET = 0.01
 
 class AlohaTransferCube(AlohaTaskEnv):
     task_name = "aloha_transfer_cube"
+    phases = ("touched_by_right", "lifted_by_right", "touched_by_left", "transferred")
     instructions = ("pick up the red cube with the right arm and hand it over to the left arm",)
     object_names = ("cube",)
     object_body_names = {"cube": "box"}

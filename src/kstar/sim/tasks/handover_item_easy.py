@@ -10,6 +10,10 @@ lower half; the left arm opens and retreats 0.12 m up. Seven keyframes.
 Success (all three, as RLBench2): the block touches both fingers of the right gripper, touches no
 part of the left gripper, and is more than 0.05 m above the table top.
 
+Phases: ``grasped_by_left`` (both left fingers on the block), ``lifted_by_left`` (so, and the block
+0.05 m above the table), ``held_by_both`` (both grippers' fingers on it), ``released_by_left`` (the right
+gripper holds it, the left touches it no more), ``held_at_height`` (success).
+
 Deviation from RLBench2: the left gripper presents the block pointing down (not toward the right
 arm), so the right arm can take its lower half from the side without the two hands meeting.
 """
@@ -72,6 +76,14 @@ class HandoverItemEasy(BimanualTaskEnv):
             if (c.geom1 in self.item_geoms and c.geom2 in geoms) or (c.geom2 in self.item_geoms and c.geom1 in geoms):
                 return True
         return False
+
+    phases = ("grasped_by_left", "lifted_by_left", "held_by_both", "released_by_left", "held_at_height")
+
+    def phase_checks(self) -> list[bool]:
+        left, right = self.held_by(0, self.item_geoms), self.held_by(1, self.item_geoms)
+        lifted = self.object_poses()["item"][2] - HALF[2] > scene.TABLE_TOP_Z + 0.05
+        released = right and not self._item_touches(self.left_gripper_geoms)
+        return [left, left and lifted, left and right, released, self.success()]
 
     def success(self) -> bool:
         lifted = self.object_poses()["item"][2] - HALF[2] > scene.TABLE_TOP_Z + 0.05

@@ -8,6 +8,8 @@ in, lift 0.25 m. No grasp: the ball is squeezed between the finger faces.
 
 Success: the ball's centre at least 0.05 m above its resting height.
 
+Phases: ``touched_by_both`` (the ball touches both grippers), ``lifted`` (success).
+
 Deviations from RLBench2: friction of ball and fingers raised to 1.5 so that the squeeze of
 robosuite's joint controller holds a 1 kg ball.
 """
@@ -33,6 +35,7 @@ class LiftBall(BimanualTaskEnv):
     task_name = "lift_ball"
     instructions = ("lift the ball",)
     object_names = ("ball",)
+    phases = ("touched_by_both", "lifted")
 
     def _make_objects(self):
         from robosuite.models.objects import BallObject
@@ -50,6 +53,10 @@ class LiftBall(BimanualTaskEnv):
 
     def success(self) -> bool:
         return bool(self.object_poses()["ball"][2] >= self.rest_pos[2] + 0.05)
+
+    def phase_checks(self) -> list[bool]:
+        ball = self.body_geoms("ball_main")
+        return [all(self.touching(g, ball) for g in self.gripper_geoms), self.success()]
 
     def expert(self) -> Iterator[list[ArmCommand]]:
         ball = self.object_poses()["ball"][:3]

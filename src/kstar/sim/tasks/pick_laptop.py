@@ -10,6 +10,9 @@ the overhanging edge and lifts it 0.27 m.
 
 Success: the lid's centre at least 0.012 m above its starting height.
 
+Phases: ``pushed`` (the laptop has moved 3 cm toward the right arm), ``pinched`` (both right fingers
+on the laptop), ``lifted`` (success).
+
 Deviations from RLBench2: the lid's hinge runs along the arm axis (the laptop is turned 90 deg), so
 the pushing arm does not have to reach past the open lid; the holder is fixed to the table (RLBench2:
 12 kg); yaw +/-15 deg (RLBench2 allows any) to stay where both arms reach.
@@ -55,6 +58,7 @@ class PickLaptop(BimanualTaskEnv):
     task_name = "pick_laptop"
     instructions = ("pick up the laptop", "pick up the notebook")
     object_names = ("laptop", "lid")
+    phases = ("pushed", "pinched", "lifted")
 
     def _make_objects(self):
         self.laptop = xml_object("laptop", _LAPTOP)
@@ -74,6 +78,7 @@ class PickLaptop(BimanualTaskEnv):
         self.set_free_pose(self.laptop, centre + np.array([0, 0, top + BASE[2] + 0.0005]), yaw_quat(f.yaw))
         self.sim.data.set_joint_qpos(self.laptop.naming_prefix + "hinge", 0.0)
         self.holder_top = top
+        self.laptop_start = centre[:2].copy()
         self._lid_geom = self.mj_model.geom("laptop_lid").id
         import mujoco
 
@@ -82,6 +87,11 @@ class PickLaptop(BimanualTaskEnv):
 
     def success(self) -> bool:
         return bool(self.mj_data.geom_xpos[self._lid_geom][2] >= self.lid_start_z + 0.012)
+
+    def phase_checks(self) -> list[bool]:
+        moved = self.object_poses()["laptop"][:2] - self.laptop_start
+        pushed = float(np.dot(moved, self.frame.vector((1, 0, 0))[:2])) >= 0.03
+        return [pushed, self.held_by(1, self.body_geoms("laptop_main")), self.success()]
 
     def expert(self) -> Iterator[list[ArmCommand]]:
         f = self.frame

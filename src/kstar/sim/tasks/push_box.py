@@ -8,6 +8,9 @@ toward the target together.
 
 Success: the box centre within 5 cm of the target centre in x and in y.
 
+Phases: ``touched`` (a gripper touches the box), ``pushed_halfway`` (the box has covered half the way
+to the target), ``at_target`` (success).
+
 Deviations from RLBench2: 1.5 kg instead of 50 kg (robosuite's Panda under joint control cannot move
 50 kg; with two arms the push is still needed to keep the box from turning).
 """
@@ -34,6 +37,7 @@ class PushBox(BimanualTaskEnv):
     task_name = "push_box"
     instructions = ("push the box to the red area",)
     object_names = ("box",)
+    phases = ("touched", "pushed_halfway", "at_target")
 
     def _make_objects(self):
         from robosuite.models.objects import BoxObject
@@ -64,6 +68,13 @@ class PushBox(BimanualTaskEnv):
         box = self.object_poses()["box"][:3]
         d = rot_z(-self.frame.yaw) @ (box - self.target)
         return bool(abs(d[0]) < 0.05 and abs(d[1]) < 0.05)
+
+    def phase_checks(self) -> list[bool]:
+        box_geoms = self.body_geoms("box_main")
+        box = self.object_poses()["box"][:3]
+        way = self.target[:2] - self.box_start[:2]
+        covered = float(np.dot(box[:2] - self.box_start[:2], way) / np.dot(way, way))
+        return [any(self.touching(g, box_geoms) for g in self.gripper_geoms), covered >= 0.5, self.success()]
 
     def expert(self) -> Iterator[list[ArmCommand]]:
         f = self.frame

@@ -12,6 +12,10 @@ the pan; the right arm takes the top of the pan's handle and holds it.
 
 Success: all five particles inside the pan's region (0.29 x 0.15 m in plan, below 0.05 m).
 
+Phases: ``broom_grasped`` (both left fingers on the broom), ``broom_lifted`` (held, 3 cm above its
+rack), ``pan_held`` (both right fingers on the pan), ``dirt_in_pan`` (a particle inside the pan's
+region), ``swept`` (success).
+
 Deviations from RLBench2: the handle's top 6 cm carry a 3 cm square grip sleeve (the Panda
 gripper's position servo squeezes a 1.1 cm handle with only a few newtons); the broom is lighter
 (0.1 kg, RLBench2 about 0.45) so the fingertip grip on the handle's top does not turn under the
@@ -106,6 +110,7 @@ class SweepDustpan(BimanualTaskEnv):
     task_name = "sweep_dustpan"
     instructions = ("sweep dirt to dustpan", "sweep the dirt into the dustpan")
     object_names = ("broom",) + tuple(f"dirt{i}" for i in range(N_DIRT))
+    phases = ("broom_grasped", "broom_lifted", "pan_held", "dirt_in_pan", "swept")
 
     def _make_objects(self):
         from robosuite.models.objects import BoxObject
@@ -140,6 +145,18 @@ class SweepDustpan(BimanualTaskEnv):
     def dirt_positions(self) -> np.ndarray:
         poses = self.object_poses()
         return np.stack([poses[f"dirt{i}"][:3] for i in range(N_DIRT)])
+
+    def _in_pan(self) -> np.ndarray:
+        p = self.dirt_positions()
+        inside = (p[:, 0] > PAN_X[0]) & (p[:, 0] < PAN_X[1]) & (p[:, 1] > PAN_Y[0]) & (p[:, 1] < PAN_Y[1])
+        return inside & (p[:, 2] < T + 0.05)
+
+    def phase_checks(self) -> list[bool]:
+        broom = self.held_by(0, self.body_geoms("broom_main"))
+        lifted = broom and self.object_poses()["broom"][2] > T + HEAD[2] + 0.03
+        pan = self.held_by(1, self.body_geoms("pan_main"))
+        inside = self._in_pan()
+        return [broom, lifted, pan, bool(inside.any()), bool(inside.all())]
 
     def success(self) -> bool:
         p = self.dirt_positions()
