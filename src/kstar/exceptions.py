@@ -44,6 +44,24 @@ class CheckpointError(KStarError, ValueError):
     """A training run or checkpoint that is missing, corrupt, or for another task or robot."""
 
 
+class UnknownTaskError(KStarError, KeyError):
+    """A task name that is not registered."""
+
+    def __init__(self, name: str, known):
+        super().__init__(f"unknown task {name!r}; known tasks: {', '.join(known)}")
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+class InvalidTarget(KStarError, ValueError):
+    """A target pose that must not reach the simulator (NaN, infinite, non-unit quaternion)."""
+
+
+class SimulationUnstable(KStarError):
+    """The physics blew up (NaN state or a MuJoCo warning); the episode ends as a failure."""
+
+
 class OutputError(KStarError, OSError):
     """An output folder that cannot be created or written."""
 

@@ -27,14 +27,10 @@ from functools import cache
 import mujoco
 import numpy as np
 
-from kstar.exceptions import KStarError
+from kstar.exceptions import InvalidTarget
 from kstar.robots.transforms import quat_to_matrix
 from kstar.sim.ik import ArmIK, rotation_error
 from kstar.sim.mujoco_task import MujocoTask, StepInfo
-
-
-class InvalidTarget(KStarError, ValueError):
-    """A target pose that must not reach the simulator (NaN, infinite, non-unit quaternion)."""
 
 
 @dataclass(frozen=True)

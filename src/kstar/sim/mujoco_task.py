@@ -29,15 +29,11 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from kstar.exceptions import KStarError
+from kstar.exceptions import SimulationUnstable
 from kstar.sim.cameras import CAMERA_NAMES, CameraFrame, CameraRig
 
 #: MuJoCo warnings that mean the simulation can no longer be trusted.
 FATAL_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
-
-
-class SimulationUnstable(KStarError):
-    """The physics blew up (NaN state or a MuJoCo warning); the episode ends as a failure."""
 
 
 @dataclass

@@ -5,15 +5,9 @@ The five RLBench2 tasks (two Pandas, robosuite) and the two gym-aloha tasks (ALO
 
 from __future__ import annotations
 
-from kstar.exceptions import KStarError
+from kstar.exceptions import KStarError, UnknownTaskError
 
-
-class UnknownTaskError(KStarError, KeyError):
-    def __init__(self, name: str, known):
-        super().__init__(f"unknown task {name!r}; known tasks: {', '.join(known)}")
-
-    def __str__(self) -> str:
-        return str(self.args[0])
+__all__ = ["UnknownTaskError"]  # defined with every other user error in kstar.exceptions
 
 
 def _registry() -> dict:
