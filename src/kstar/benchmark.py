@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from kstar.exceptions import KStarError, ensure_writable_dir
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
 
 # The paper's Table 1 (RLBench2, success %, mean over 3 seeds), for the report's side-by-side columns.
 PAPER_TABLE1 = {
@@ -72,7 +73,7 @@ class BenchmarkPlan:
     checkpoint_every: int | None = None
     validate: int = 10
     episodes: int = 100
-    eval_seed: int = 100_000
+    eval_seed: int = EVAL_SEED
     workers: int = 2
     denoising_steps: int | None = None  # evaluate with this many DDIM steps instead of each checkpoint's own
     overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
@@ -106,8 +107,7 @@ def cell_dir(out: Path, task: str, demos: int, policy: str, seed: int) -> Path:
 
 
 def _eval_file(run: Path, plan: BenchmarkPlan, task: str) -> Path:
-    tag = f"_k{plan.denoising_steps}" if plan.denoising_steps is not None else ""
-    return run / f"eval_{task}_seed{plan.eval_seed}_n{plan.episodes}{tag}.json"
+    return eval_file(run, task, plan.eval_seed, plan.episodes, plan.denoising_steps)
 
 
 def run_benchmark(
@@ -223,15 +223,15 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
         "",
         f"Config `{plan.config}`; policies {', '.join(plan.policies)}; {plan.seeds} training seed(s) per cell; "
         f"{plan.episodes} evaluation episodes per cell on seeds {plan.eval_seed} upward (no demonstration used "
-        f"them), at most 25 decisions each, "
+        f"them), at most {MAX_DECISIONS} decisions each, "
         + (
             f"{plan.denoising_steps} DDIM steps per decision."
             if plan.denoising_steps
             else "each checkpoint's own DDIM steps per decision."
         )
         + f" Checkpoints chosen by closed-loop success on {plan.validate} "
-        "validation seeds (50000 upward) per task. Success in %, mean ± std over training seeds; the paper's "
-        "Table 1 (RLBench2, images) in brackets, and for gym-aloha's tasks ACT's published figures "
+        f"validation seeds ({VALIDATION_SEED} upward) per task. Success in %, mean ± std over training seeds; "
+        "the paper's Table 1 (RLBench2, images) in brackets, and for gym-aloha's tasks ACT's published figures "
         "(Zhao et al., 2023). Cells done: "
         f"{len(rows)} of {len(plan.cells())}.",
         "",

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from kstar.exceptions import KStarError, ensure_writable_dir
+from kstar.protocol import EVAL_SEED, VALIDATION_SEED
 
 
 def _robot_info(args: argparse.Namespace) -> int:
@@ -448,7 +449,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         metavar="K",
-        help="roll out every checkpoint on K validation seeds (50000 upward) and export the best (default 0: the last)",
+        help=f"roll out every checkpoint on K validation seeds ({VALIDATION_SEED} upward) and export the best "
+        "(default 0: the last)",
     )
     tr.add_argument("--json", action="store_true")
     tr.add_argument("--quiet", action="store_true")
@@ -462,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--checkpoint", required=True, help="run directory written by `kstar train`")
     ev.add_argument("--task", required=True)
     ev.add_argument("--episodes", type=int, default=100)
-    ev.add_argument("--seed", type=int, default=100000, help="first evaluation seed (default 100000)")
+    ev.add_argument("--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED})")
     ev.add_argument("--workers", type=int, default=1)
     ev.add_argument("--video", metavar="DIR", help="write videos of the first episodes here")
     ev.add_argument(
@@ -490,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--checkpoint-every", type=int, help="steps between (validated) checkpoints")
     bm.add_argument("--validate", type=int, default=10, help="validation episodes per checkpoint (default 10)")
     bm.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (default 100)")
-    bm.add_argument("--seed", type=int, default=100000, help="first evaluation seed (default 100000)")
+    bm.add_argument("--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED})")
     bm.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
     bm.add_argument(
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision in evaluation (default: each run's)"

@@ -30,11 +30,9 @@ import torch
 from kstar.data.dataset import state_vector
 from kstar.data.frames import camera_arrays, image_input
 from kstar.exceptions import CheckpointError, ensure_writable_dir
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, eval_file
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
-
-MAX_DECISIONS = 25
-EVAL_SEED = 100000
 
 
 @dataclass
@@ -331,8 +329,7 @@ def evaluate(
     summary["denoising_steps"] = policy.config.inference_steps
     summary["videos"] = videos
     summary["per_episode"] = [asdict(r) for r in results]
-    tag = f"_k{denoising_steps}" if denoising_steps is not None else ""
-    out = run / f"eval_{task}_seed{seed}_n{episodes}{tag}.json"
+    out = eval_file(run, task, seed, episodes, denoising_steps)
     out.write_text(json.dumps(summary, indent=1))
     summary["results_file"] = str(out)
     return summary

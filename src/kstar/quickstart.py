@@ -15,6 +15,7 @@ from pathlib import Path
 from kstar.data.store import EpisodeStore
 from kstar.exceptions import ensure_writable_dir
 from kstar.policy.checkpoint import read_run, trained_steps
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED
 
 DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20, "validate": 20}
 
@@ -63,7 +64,7 @@ def quickstart(
     else:
         log(f"[2/3] {run} is already trained ({done} steps)")
     t2 = time.perf_counter()
-    log(f"[3/3] evaluating on {episodes} unseen seeds (from 100000), with a video")
+    log(f"[3/3] evaluating on {episodes} unseen seeds (from {EVAL_SEED}), with a video")
     summary = evaluate(run, task, episodes=episodes, video_dir=out / "videos", video_episodes=1)
     t3 = time.perf_counter()
     _, info = read_run(run)
@@ -94,11 +95,12 @@ def quickstart(
         f"# kstar quickstart: {task}",
         "",
         f"KStar Diffuser (lowdim config) trained on {demos} scripted demonstrations for {steps} steps,",
-        f"evaluated in closed loop on {episodes} unseen seeds (100000 upward), at most 25 decisions each.",
+        f"evaluated in closed loop on {episodes} unseen seeds ({EVAL_SEED} upward), at most {MAX_DECISIONS} "
+        "decisions each.",
         f"Checkpoint of step {report['selected_step']}"
         + (
             f", chosen by {report['validation']['success_rate']:.0%} success on {report['validation']['episodes']} "
-            "validation seeds (50000 upward)."
+            f"validation seeds ({VALIDATION_SEED} upward)."
             if report["validation"]
             else " (the last)."
         ),

@@ -35,12 +35,10 @@ from kstar.policy import build_model
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
 from kstar.policy.text import TextEncoder
+from kstar.protocol import VALIDATION_SEED
 from kstar.robots import load_robot
 
 LOG_EVERY = 10  # steps between TensorBoard / metrics.jsonl records
-
-
-VALIDATION_SEED = 50_000  # closed-loop validation seeds: above any demo seed, below the evaluation seeds
 
 
 class Validator:
