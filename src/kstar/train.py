@@ -387,7 +387,7 @@ def train(
                 )
             opt.zero_grad(set_to_none=True)
             accel.backward(loss)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0, foreach=True)
             opt.step()
             sched.step()
             step += 1

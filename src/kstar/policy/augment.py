@@ -16,13 +16,8 @@ from torch.nn import functional as F
 def random_shift(rgb: torch.Tensor, points: torch.Tensor, shift: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``rgb, points [B, V, 3, H, W]`` shifted by up to ``shift`` pixels per view (the same for both)."""
     b, v, _, h, w = rgb.shape
-    x = torch.cat([rgb, points], dim=2).flatten(0, 1)  # [N, 6, H, W]
-    x = F.pad(x, (shift, shift, shift, shift), mode="replicate")
-    n = x.shape[0]
-    dy = torch.randint(0, 2 * shift + 1, (n, 1), device=x.device)
-    dx = torch.randint(0, 2 * shift + 1, (n, 1), device=x.device)
-    rows = (dy + torch.arange(h, device=x.device)).unsqueeze(-1)  # [N, H, 1]
-    cols = (dx + torch.arange(w, device=x.device)).unsqueeze(1)  # [N, 1, W]
-    out = x[torch.arange(n, device=x.device)[:, None, None], :, rows, cols]  # [N, H, W, 6]
-    out = out.permute(0, 3, 1, 2).reshape(b, v, 6, h, w)
-    return out[:, :, :3].contiguous(), out[:, :, 3:].contiguous()
+    x = F.pad(torch.cat([rgb, points], dim=2).flatten(0, 1), (shift, shift, shift, shift), mode="replicate")
+    offsets = torch.randint(0, 2 * shift + 1, (x.shape[0], 2), device=x.device).tolist()
+    out = torch.stack([x[i, :, dy : dy + h, dx : dx + w] for i, (dy, dx) in enumerate(offsets)])  # [N, 6, H, W]
+    out = out.reshape(b, v, 6, h, w)
+    return out[:, :, :3], out[:, :, 3:]

@@ -54,6 +54,7 @@ class VisionBackbone(nn.Module):
         dropout: float = 0.0,
         activation: str = "relu",
         proprio_dim: int = 0,
+        attention_dropout: float | None = None,
     ):
         super().__init__()
         if activation not in ACTIVATIONS:
@@ -69,6 +70,8 @@ class VisionBackbone(nn.Module):
         layer = nn.TransformerEncoderLayer(
             hidden, heads, mlp, dropout=dropout, activation=ACTIVATIONS[activation], batch_first=True, norm_first=True
         )
+        if attention_dropout is not None:  # dropout on the attention weights, apart from the hidden states'
+            layer.self_attn.dropout = attention_dropout
         self.vit = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.ups = nn.ModuleList(nn.ConvTranspose2d(hidden, hidden, 2, stride=2) for _ in range(film_layers))
         self.films = nn.ModuleList(FiLM(text_dim, hidden) for _ in range(film_layers))
@@ -93,6 +96,7 @@ class VisionBackbone(nn.Module):
             text_dim,
             c.backbone_dim,
             dropout=c.vit_dropout,
+            attention_dropout=c.vit_attention_dropout,
             activation=c.vit_activation,
             proprio_dim=proprio_dim if c.proprioception else 0,
         )

@@ -54,7 +54,9 @@ class PolicyConfig:
     vit_layers: int = 6
     vit_heads: int = 8
     vit_mlp: int = 64
-    vit_dropout: float = 0.1  # appendix B.1, Table 7
+    vit_dropout: float = 0.1  # appendix B.1, Table 7: on the hidden states (residual branches, MLP)
+    vit_attention_dropout: float = 0.0  # on the attention weights (ViT's attention_probs_dropout_prob); 0.1 costs
+    # a quarter of the cpu config's training step (0.49 -> 0.62 s at batch 32 on two cores)
     vit_activation: str = "leaky_relu"  # appendix B.1 ("lrelu"); or "relu", "gelu"
     film_layers: int = 3
     backbone_dim: int = 256  # H_B width
