@@ -168,9 +168,10 @@ def test_cli_dataset_info(store_dir):
         check=True,
     )
     info = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert info["task"] == "lift_ball" and info["demos"] == 3 and info["schema_version"] == 1
+    assert info["task"] == "lift_ball" and info["demos"] == 3 and info["schema_version"] == 2
     assert set(info["keyframes_per_demo"]) == {"min", "mean", "max"}
     assert info["cameras"] == list(CAMS) and info["image_size"] == 32 and info["bytes"] > 0 and info["frames"] > 0
+    assert info["episodes_with_digests"] == 3 and info["verified"] == "cheap"
     proc = subprocess.run(
         [sys.executable, "-m", "kstar.cli", "dataset", "info", "/nonexistent"], capture_output=True, text=True
     )
