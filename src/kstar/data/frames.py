@@ -115,22 +115,29 @@ class FrameCache:
         key = hashlib.sha1(json.dumps([list(names), list(cameras), image_size]).encode()).hexdigest()[:16]
         folder = store.path / CACHE_DIR / key
         if not (folder / "complete").exists():
-            shutil.rmtree(folder, ignore_errors=True)  # a half-written cache from a killed run
+            shutil.rmtree(folder, ignore_errors=True)  # a cache a killed run left half-written
+            # built aside and renamed into place, so that processes building it at once (DDP) do not mix
+            part = folder.with_name(f"{key}.part-{os.getpid()}")
+            shutil.rmtree(part, ignore_errors=True)
             try:
-                folder.mkdir(parents=True)
-                rgb = np.lib.format.open_memmap(folder / "rgb.npy", "w+", np.uint8, shape)
-                pts = np.lib.format.open_memmap(folder / "points.npy", "w+", np.float16, shape)
+                part.mkdir(parents=True)
+                rgb = np.lib.format.open_memmap(part / "rgb.npy", "w+", np.uint8, shape)
+                pts = np.lib.format.open_memmap(part / "points.npy", "w+", np.float16, shape)
             except OSError as exc:
                 raise DatasetError(
                     f"the frame cache needs {need / 2**30:.1f} GB, more than the {limit / 2**30:.1f} GB allowed in "
-                    f"memory, and {folder} cannot be written ({exc.strerror}); free disk space or raise "
+                    f"memory, and {part.parent} cannot be written ({exc.strerror}); free disk space or raise "
                     "KSTAR_FRAME_CACHE_GB"
                 ) from exc
             cls._fill(store, names, cameras, offsets, rgb, pts)
             rgb.flush()
             pts.flush()
             del rgb, pts
-            (folder / "complete").write_text(json.dumps({"episodes": list(names), "cameras": list(cameras)}))
+            (part / "complete").write_text(json.dumps({"episodes": list(names), "cameras": list(cameras)}))
+            try:
+                os.rename(part, folder)
+            except OSError:  # another process finished first: use its copy
+                shutil.rmtree(part, ignore_errors=True)
         rgb = np.load(folder / "rgb.npy", mmap_mode="r")
         pts = np.load(folder / "points.npy", mmap_mode="r")
         if rgb.shape != shape or pts.shape != shape:
