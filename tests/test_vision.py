@@ -101,7 +101,7 @@ def test_frame_cache_on_disk_is_written_once_and_rebuilt_when_half_written(image
 
 
 def test_evaluation_builds_the_training_input_for_the_same_state(image_store, panda_pair):
-    """Rendering a stored state in closed loop gives exactly the images the dataset serves for it."""
+    """Restoring a stored state in closed loop gives exactly the images (and the state) the dataset serves."""
     ds = KeyframeDataset(image_store, _spec(), panda_pair)
     cfg = preset("cpu", "kstar", **VISION_TINY)
     policy = SimpleNamespace(config=cfg, normalizer=ds.normalizer)
@@ -118,6 +118,11 @@ def test_evaluation_builds_the_training_input_for_the_same_state(image_store, pa
     sample = ds[i]
     assert torch.equal(batch["rgb"][0], sample["rgb"])
     assert torch.equal(batch["points"][0], sample["points"])
+    # the low-dim state too (stored as float32, hence the tolerance), so lowdim policies see the same input
+    torch.testing.assert_close(batch["state"][0], sample["state"], atol=1e-4, rtol=0)
+    lowdim = KeyframeDataset(image_store, DataSpec(history=2, chunk=2), panda_pair)
+    j = lowdim.index.index((1, step))
+    torch.testing.assert_close(lowdim[j]["state"], sample["state"])
 
 
 def test_random_shift_moves_rgb_and_points_together():
