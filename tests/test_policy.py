@@ -167,6 +167,29 @@ def test_eval_reports_feasibility_and_workers_agree(trained):
         assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-6)
 
 
+def test_eval_ik_seed_current_keeps_the_predicted_joints_out_of_the_ik(trained, monkeypatch):
+    from kstar.evaluate import evaluate
+    from kstar.exceptions import KStarError
+    from kstar.sim.executor import PoseExecutor
+
+    seeds = []
+    real = PoseExecutor.execute
+
+    def spy(self, commands, joint_seed=None):  # records what the evaluation hands the executor
+        seeds.append(joint_seed)
+        return real(self, commands, joint_seed=joint_seed)
+
+    monkeypatch.setattr(PoseExecutor, "execute", spy)
+    fair = evaluate(trained, "lift_ball", episodes=1, ik_seed="current")
+    assert fair["ik_seed"] == "current" and fair["results_file"].endswith("_n1_ikcurrent.json")
+    assert seeds and all(s is None for s in seeds)
+    seeds.clear()
+    own = evaluate(trained, "lift_ball", episodes=1)
+    assert own["ik_seed"] == "predicted" and seeds and all(s is not None and len(s) == 14 for s in seeds)
+    with pytest.raises(KStarError, match="unknown --ik-seed"):
+        evaluate(trained, "lift_ball", episodes=1, ik_seed="random")
+
+
 def test_eval_denoising_steps_override(trained):
     from kstar.evaluate import evaluate
 

@@ -76,6 +76,7 @@ class BenchmarkPlan:
     eval_seed: int = EVAL_SEED
     workers: int = 2
     denoising_steps: int | None = None  # evaluate with this many DDIM steps instead of each checkpoint's own
+    ik_seed: str = "predicted"  # "current": the IK is not seeded by KStar's predicted joints (kstar.evaluate)
     overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
 
     def cells(self) -> list[tuple[str, int, str, int]]:
@@ -107,7 +108,7 @@ def cell_dir(out: Path, task: str, demos: int, policy: str, seed: int) -> Path:
 
 
 def _eval_file(run: Path, plan: BenchmarkPlan, task: str) -> Path:
-    return eval_file(run, task, plan.eval_seed, plan.episodes, plan.denoising_steps)
+    return eval_file(run, task, plan.eval_seed, plan.episodes, plan.denoising_steps, plan.ik_seed)
 
 
 def run_benchmark(
@@ -165,6 +166,7 @@ def run_benchmark(
                 seed=plan.eval_seed,
                 workers=plan.workers,
                 denoising_steps=plan.denoising_steps,
+                ik_seed=plan.ik_seed,
             )
             log(f"{tag}: {s['success_rate']:.0%} success")
         write_report(out, plan)
@@ -228,6 +230,11 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
             f"{plan.denoising_steps} DDIM steps per decision."
             if plan.denoising_steps
             else "each checkpoint's own DDIM steps per decision."
+        )
+        + (
+            " The IK is seeded by KStar's predicted joints first."
+            if plan.ik_seed == "predicted"
+            else " The IK is seeded by the current joints only, for every policy."
         )
         + f" Checkpoints chosen by closed-loop success on {plan.validate} "
         f"validation seeds ({VALIDATION_SEED} upward) per task. Success in %, mean ± std over training seeds; "

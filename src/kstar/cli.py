@@ -270,6 +270,7 @@ def _eval(args: argparse.Namespace) -> int:
         video_dir=args.video,
         on_episode=tick,
         denoising_steps=args.denoising_steps,
+        ik_seed=args.ik_seed,
     )
     bar.close()
     if args.json:
@@ -313,6 +314,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         workers=args.workers,
         denoising_steps=args.denoising_steps,
         overrides=parse_overrides(args.set),
+        ik_seed=args.ik_seed,
     )
     summary = run_benchmark(plan, args.out, progress=not args.quiet, log=(lambda m: None) if args.json else print)
     if args.json:
@@ -470,6 +472,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision (default: the checkpoint's)"
     )
+    ev.add_argument(
+        "--ik-seed",
+        choices=("predicted", "current"),
+        default="predicted",
+        help="what seeds the IK: the policy's predicted joints first (default), or the current joints only",
+    )
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
@@ -497,6 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument(
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision in evaluation (default: each run's)"
     )
+    bm.add_argument("--ik-seed", choices=("predicted", "current"), default="predicted", help="as for kstar eval")
     bm.add_argument(
         "--set", action="append", metavar="FIELD=VALUE", help="override a config field in every cell (repeatable)"
     )

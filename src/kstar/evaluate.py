@@ -29,7 +29,7 @@ import torch
 
 from kstar.data.dataset import state_vector
 from kstar.data.frames import camera_arrays, image_input
-from kstar.exceptions import CheckpointError, ensure_writable_dir
+from kstar.exceptions import CheckpointError, KStarError, ensure_writable_dir
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, eval_file
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
@@ -157,9 +157,20 @@ def run_joint_trajectory_episode(policy, env: MujocoTask, seed: int, recorder=No
     return _finish_episode(ev, env, policy_seconds, start)
 
 
+IK_SEEDS = ("predicted", "current")
+
+
 def run_policy_episode(
-    policy, env: MujocoTask, seed: int, recorder=None, max_decisions: int = MAX_DECISIONS
+    policy,
+    env: MujocoTask,
+    seed: int,
+    recorder=None,
+    max_decisions: int = MAX_DECISIONS,
+    ik_seed: str = "predicted",
 ) -> EpisodeEval:
+    """One closed-loop episode. ``ik_seed="predicted"``: the policy's predicted joints (KStar's
+    regularizer) seed the IK first; ``"current"``: only the current joints and the fixed fallbacks,
+    as for a policy without joint predictions (a fair comparison of the policies alone)."""
     if policy.config.action_space == "joint_trajectory":
         return run_joint_trajectory_episode(policy, env, seed, recorder)
     start = time.perf_counter()
@@ -192,7 +203,7 @@ def run_policy_episode(
                 ArmCommand(pos[a], quat[a] / np.linalg.norm(quat[a]), bool(pred["gripper_open"][0, 0, a]))
                 for a in range(2)
             ]
-            report = executor.execute(commands, joint_seed=joints)
+            report = executor.execute(commands, joint_seed=joints if ik_seed == "predicted" else None)
             ev.ik_failures += report.ik_failures
             ev.ik_failure_decisions += int(report.ik_failures > 0)
             ev.arm_contact_decisions += int(report.arm_contact)
@@ -228,17 +239,18 @@ def _check(run: Path, task: str) -> None:
 _w: dict = {}  # per worker process: the loaded policy and environment
 
 
-def _init_worker(run: str, task: str, denoising_steps: int | None = None) -> None:
+def _init_worker(run: str, task: str, denoising_steps: int | None = None, ik_seed: str = "predicted") -> None:
     from kstar.policy import load_policy
     from kstar.sim.tasks import make_env
 
     torch.set_num_threads(1)
     _w["policy"] = policy = load_policy(run, denoising_steps)
     _w["env"] = make_env(task, image_size=policy.config.image_size)
+    _w["ik_seed"] = ik_seed
 
 
 def _episode_in_worker(seed: int) -> EpisodeEval:
-    return run_policy_episode(_w["policy"], _w["env"], seed)
+    return run_policy_episode(_w["policy"], _w["env"], seed, ik_seed=_w["ik_seed"])
 
 
 def phase_rates(phases: Sequence[str], furthest: Sequence[int]) -> dict[str, float]:
@@ -281,15 +293,19 @@ def evaluate(
     video_episodes: int = 2,
     on_episode=None,
     denoising_steps: int | None = None,
+    ik_seed: str = "predicted",
 ) -> dict:
     """Roll the run's policy out on ``episodes`` seeds from ``seed``; the summary (also written to RUN).
 
-    ``denoising_steps`` overrides the checkpoint's ``inference_steps`` (the results file then says so).
+    ``denoising_steps`` overrides the checkpoint's ``inference_steps``, ``ik_seed`` chooses what seeds
+    the IK (:func:`run_policy_episode`); the results file's name says when either differs from the default.
     """
     from kstar.policy import load_policy
     from kstar.sim.tasks import make_env, task_class
 
     task_class(task)
+    if ik_seed not in IK_SEEDS:
+        raise KStarError(f"unknown --ik-seed {ik_seed!r}; use {' or '.join(IK_SEEDS)}")
     run = Path(run)
     _check(run, task)
     ensure_writable_dir(run, "checkpoint directory (the evaluation is written there)")
@@ -308,7 +324,7 @@ def evaluate(
                 from kstar.sim.video import VideoRecorder
 
                 recorder = VideoRecorder(env)
-            results.append(run_policy_episode(policy, env, s, recorder))
+            results.append(run_policy_episode(policy, env, s, recorder, ik_seed=ik_seed))
             if recorder is not None and recorder.frames:
                 tag = "success" if results[-1].success else "failure"
                 videos.append(str(recorder.save(Path(video_dir) / f"{task}_seed{s}_{tag}.mp4")))
@@ -317,7 +333,7 @@ def evaluate(
         env.close()
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(str(run), task, denoising_steps)) as pool:
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(str(run), task, denoising_steps, ik_seed)) as pool:
             for r in pool.imap(_episode_in_worker, seeds):
                 results.append(r)
                 if on_episode is not None:
@@ -327,9 +343,10 @@ def evaluate(
     summary["policy"] = policy.config.policy
     summary["seed"] = seed
     summary["denoising_steps"] = policy.config.inference_steps
+    summary["ik_seed"] = ik_seed
     summary["videos"] = videos
     summary["per_episode"] = [asdict(r) for r in results]
-    out = eval_file(run, task, seed, episodes, denoising_steps)
+    out = eval_file(run, task, seed, episodes, denoising_steps, ik_seed)
     out.write_text(json.dumps(summary, indent=1))
     summary["results_file"] = str(out)
     return summary

@@ -16,7 +16,15 @@ EVAL_SEED = 100_000
 MAX_DECISIONS = 25
 
 
-def eval_file(run: str | Path, task: str, seed: int, episodes: int, denoising_steps: int | None = None) -> Path:
+def eval_file(
+    run: str | Path,
+    task: str,
+    seed: int,
+    episodes: int,
+    denoising_steps: int | None = None,
+    ik_seed: str = "predicted",
+) -> Path:
     """Where ``kstar eval`` writes the results of ``episodes`` episodes of ``task`` from ``seed``."""
     tag = f"_k{denoising_steps}" if denoising_steps is not None else ""
+    tag += f"_ik{ik_seed}" if ik_seed != "predicted" else ""
     return Path(run) / f"eval_{task}_seed{seed}_n{episodes}{tag}.json"
