@@ -222,6 +222,166 @@ def _to(batch: dict, device) -> dict:
     return {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
 
+def _resolve_config(config: PolicyConfig, dataset, out: Path, steps: int, resume: bool):
+    """The run's config (the saved one when resuming) and its training state (None for a new run)."""
+    if config.tasks and sorted(config.tasks) != dataset.tasks:
+        raise DatasetError(
+            f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}"
+        )
+    config = dataclasses.replace(config, tasks=tuple(dataset.tasks), steps=steps)
+    state = load_train_state(out) if resume else None
+    if resume and state is None and (out / "config.json").exists():
+        raise KStarError(f"{out} has no training state to resume; start a new run with another --out")
+    if not resume and (out / "train_state").exists():
+        raise KStarError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    if state is not None:
+        saved = PolicyConfig.load(out / "config.json")
+        if saved.policy != config.policy or saved.obs_mode != config.obs_mode:
+            raise KStarError(f"{out} was a {saved.policy}/{saved.obs_mode} run; resume it with the same config")
+        config = dataclasses.replace(saved, steps=steps)
+    return config, state
+
+
+@dataclass
+class Optimisation:
+    """The model, its EMA copy, AdamW and the learning-rate schedule of one run (appendix B.3)."""
+
+    model: torch.nn.Module  # as prepared by accelerate (DDP-wrapped when data-parallel)
+    unwrapped: torch.nn.Module
+    ema: torch.nn.Module
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LambdaLR
+    start_step: int
+    ema_decay: float
+
+    @classmethod
+    def build(cls, config: PolicyConfig, dataset, text_dim: int, state, steps: int, accel) -> Optimisation:
+        model = build_policy(config, dataset, text_dim)
+        ema = copy.deepcopy(model).requires_grad_(False)
+        opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(config.warmup_steps, steps, config.lr_schedule))
+        start_step = 0
+        if state is not None:  # exact resume: weights, EMA, optimiser moments, schedule and RNG
+            m, e, o, trainer = state
+            model.load_state_dict(m)
+            ema.load_state_dict(e)
+            opt.load_state_dict(o)
+            start_step = int(trainer["step"])
+            sched.last_epoch = start_step - 1
+            sched.step()
+            torch.set_rng_state(torch.tensor(trainer["torch_rng"], dtype=torch.uint8))
+        model, opt = accel.prepare(model, opt)
+        ema.to(accel.device)
+        return cls(model, accel.unwrap_model(model), ema, opt, sched, start_step, config.ema_decay)
+
+    def step(self, losses: dict, accel, step: int, out: Path) -> None:
+        """One update from ``losses`` (``step`` is the one being taken, 1-based); stops on a NaN loss."""
+        loss = losses["loss"]
+        if not torch.isfinite(loss):
+            kept = (
+                f"the last good checkpoint in {out} is kept"
+                if (out / "train_state").exists()
+                else "no checkpoint was written yet"
+            )
+            raise TrainingDiverged(
+                f"the loss became {loss.item()} at step {step}; {kept} "
+                "(lower the learning rate or check the data for NaNs)"
+            )
+        self.opt.zero_grad(set_to_none=True)
+        accel.backward(loss)
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0, foreach=True)
+        self.opt.step()
+        self.sched.step()
+        decay = min(self.ema_decay, (1 + step) / (10 + step))
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.ema.parameters()), list(self.unwrapped.parameters()), 1 - decay)
+
+    def save_state(self, out: Path, step: int) -> None:
+        save_train_state(
+            out,
+            self.unwrapped.state_dict(),
+            self.ema.state_dict(),
+            self.opt.state_dict(),
+            {"step": step, "torch_rng": torch.get_rng_state().tolist()},
+        )
+
+
+def _run_info(dataset, paths, seed: int, robot, text, episodes, accel) -> dict:
+    """What ``run.json`` records about a run (besides the step and the checkpoint choice)."""
+    return {
+        "tasks": dataset.tasks,
+        "data": [str(p) for p in paths],
+        "seed": seed,
+        "robot": robot.name,
+        "state_dim": len(dataset.normalizer.state_mean),
+        "text_dim": text.dim,
+        "text_encoder": text.kind,
+        "instructions": sorted({e.instruction for e in dataset.episodes}),
+        "episodes": len(dataset.episodes),
+        "samples": len(dataset),
+        "kstar_version": __version__,
+        "train_episodes": list(episodes) if episodes is not None else None,
+        "max_demo_steps": int(max(e.length for e in dataset.episodes)),
+        "world_size": accel.num_processes,
+    }
+
+
+class RunLog:
+    """TensorBoard (``out/logs``) and ``out/metrics.jsonl``; silent outside the main process."""
+
+    def __init__(self, out: Path, enabled: bool):
+        self.writer = self.metrics = None
+        if enabled:
+            from torch.utils.tensorboard import SummaryWriter  # slow to import: only where it writes
+
+            self.writer = SummaryWriter(str(out / "logs"))
+            self.metrics = (out / "metrics.jsonl").open("a")
+
+    def scalars(self, step: int, values: dict, prefix: str = "train", jsonl: bool = True) -> None:
+        if self.writer is None:
+            return
+        for k, v in values.items():
+            self.writer.add_scalar(f"{prefix}/{k}", v, step)
+        if jsonl:
+            self.metrics.write(json.dumps({"step": step, **values}) + "\n")
+            self.metrics.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.metrics.close()
+            self.writer.close()
+
+
+class Checkpointer:
+    """Exports every checkpoint (``out/checkpoints/step_N``), validates it, keeps the best (or the
+    latest) at the top level of ``out``, and saves the resumable training state."""
+
+    def __init__(self, out: Path, config, normalizer, info: dict, validator, log: RunLog, say: Callable):
+        self.out, self.config, self.normalizer, self.info = out, config, normalizer, info
+        self.validator, self.log, self.say = validator, log, say
+        self.validation_seconds = 0.0
+
+    def __call__(self, step: int, optim: Optimisation) -> None:
+        out, ema = self.out, optim.ema.state_dict()
+        step_dir = out / "checkpoints" / f"step_{step:07d}"
+        export_policy(step_dir, ema, self.config, self.normalizer, {**self.info, "step": step})
+        if self.validator is None:
+            export_policy(out, ema, self.config, self.normalizer, {**self.info, "step": step})
+        else:
+            v0 = time.perf_counter()
+            record = self.validator(step, step_dir)
+            self.validation_seconds += time.perf_counter() - v0
+            values = {k: record[k] for k in ("success_rate", "decisions_per_episode")}
+            self.log.scalars(step, values, prefix="validation", jsonl=False)
+            self.say(f"step {step}: validation success {record['success_rate']:.0%} over {record['episodes']} episodes")
+            best = self.validator.best()
+            if best["step"] == step or not (out / "model.safetensors").exists():
+                selected = {**self.info, "step": best["step"], "selected_by": {"validation": best}}
+                weights, _, _, _ = load_export(out / "checkpoints" / f"step_{best['step']:07d}")
+                export_policy(out, weights, self.config, self.normalizer, selected)
+        optim.save_state(out, step)
+
+
 def train(
     config: PolicyConfig,
     data: Sequence[str | Path] | str | Path,
@@ -241,198 +401,75 @@ def train(
     ``threads``: torch's intra-op threads (default: torch's own choice, i.e. ``OMP_NUM_THREADS`` or
     every core); batches are built in this process, so no loader worker competes for the cores.
     """
-    from accelerate import Accelerator
+    from accelerate import Accelerator  # slow to import: only when training
     from tqdm import tqdm
 
-    out = Path(out)
-    ensure_writable_dir(out, "run directory")
+    out = ensure_writable_dir(out, "run directory")
     paths = [data] if isinstance(data, str | Path) else list(data)
     steps = int(steps or config.steps)
     accel = Accelerator(cpu=not torch.cuda.is_available())
-    robot = load_robot(config.robot)
     if threads:
         torch.set_num_threads(threads)
     d0 = time.perf_counter()
-    dataset = make_dataset(paths, config.data_spec(), robot, episodes=episodes)
+    dataset = make_dataset(paths, config.data_spec(), load_robot(config.robot), episodes=episodes)
     data_seconds = time.perf_counter() - d0
-    if config.tasks and sorted(config.tasks) != dataset.tasks:
-        raise DatasetError(
-            f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}"
-        )
-    config = dataclasses.replace(config, tasks=tuple(dataset.tasks), steps=steps)
-    state = load_train_state(out) if resume else None
-    if resume and state is None and (out / "config.json").exists():
-        raise KStarError(f"{out} has no training state to resume; start a new run with another --out")
-    if not resume and (out / "train_state").exists():
-        raise KStarError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-    if state is not None:
-        saved = PolicyConfig.load(out / "config.json")
-        if saved.policy != config.policy or saved.obs_mode != config.obs_mode:
-            raise KStarError(f"{out} was a {saved.policy}/{saved.obs_mode} run; resume it with the same config")
-        config = dataclasses.replace(saved, steps=steps)
+    config, state = _resolve_config(config, dataset, out, steps, resume)
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
     text = TextEncoder(config.text_encoder)
-    model = build_policy(config, dataset, text.dim)
-    ema = copy.deepcopy(model).requires_grad_(False)
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(config.warmup_steps, steps, config.lr_schedule))
-    start_step = 0
-    if state is not None:
-        m, e, o, trainer = state
-        model.load_state_dict(m)
-        ema.load_state_dict(e)
-        opt.load_state_dict(o)
-        start_step = int(trainer["step"])
-        sched.last_epoch = start_step - 1
-        sched.step()
-        torch.set_rng_state(torch.tensor(trainer["torch_rng"], dtype=torch.uint8))
-    model, opt = accel.prepare(model, opt)
-    device = accel.device
-    ema.to(device)
+    optim = Optimisation.build(config, dataset, text.dim, state, steps, accel)
     sampler = EpochSampler(len(dataset), config.batch_size, seed, accel.process_index, accel.num_processes)
-    bpe = sampler.batches_per_epoch()
-    sampler.epoch, sampler.skip = divmod(start_step, bpe)
+    sampler.epoch, sampler.skip = divmod(optim.start_step, sampler.batches_per_epoch())
     loader = InMemoryLoader(dataset, sampler, config.batch_size)
-    info = {
-        "tasks": dataset.tasks,
-        "data": [str(p) for p in paths],
-        "seed": seed,
-        "robot": robot.name,
-        "state_dim": len(dataset.normalizer.state_mean),
-        "text_dim": text.dim,
-        "text_encoder": text.kind,
-        "instructions": sorted({e.instruction for e in dataset.episodes}),
-        "episodes": len(dataset.episodes),
-        "samples": len(dataset),
-        "kstar_version": __version__,
-        "train_episodes": list(episodes) if episodes is not None else None,
-        "max_demo_steps": int(max(e.length for e in dataset.episodes)),
-        "world_size": accel.num_processes,
-    }
-    if accel.is_main_process:
-        out.mkdir(parents=True, exist_ok=True)
+    main = accel.is_main_process
+    if main:
         config.save(out / "config.json")
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(out / "logs"))
-    unwrapped = accel.unwrap_model(model)
-    ema_params = list(ema.parameters())
+    log = RunLog(out, main)
+    bar = tqdm(total=steps, initial=optim.start_step, desc=f"train {config.policy}", unit="step",
+               disable=not (progress and main))  # fmt: skip
     validator = Validator(out, dataset.tasks, validate, validate_seed) if validate > 0 else None
-    timing = {"validation": 0.0}
-
-    def checkpoint(step: int) -> None:
-        if not accel.is_main_process:
-            return
-        # every checkpoint stays as its own exported policy, for choosing one or plotting a curve
-        step_dir = out / "checkpoints" / f"step_{step:07d}"
-        export_policy(step_dir, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
-        if validator is None:
-            export_policy(out, ema.state_dict(), config, dataset.normalizer, {**info, "step": step})
-        else:
-            v0 = time.perf_counter()
-            record = validator(step, step_dir)
-            timing["validation"] += time.perf_counter() - v0
-            writer.add_scalar("validation/success_rate", record["success_rate"], step)
-            writer.add_scalar("validation/decisions_per_episode", record["decisions_per_episode"], step)
-            bar.write(
-                f"step {step}: validation success {record['success_rate']:.0%} over {record['episodes']} episodes"
-            )
-            best = validator.best()
-            if best["step"] == step or not (out / "model.safetensors").exists():
-                selected = {**info, "step": best["step"], "selected_by": {"validation": best}}
-                best_dir = out / "checkpoints" / f"step_{best['step']:07d}"
-                weights, _, _, _ = load_export(best_dir)
-                export_policy(out, weights, config, dataset.normalizer, selected)
-        save_train_state(
-            out,
-            unwrapped.state_dict(),
-            ema.state_dict(),
-            opt.state_dict(),
-            {"step": step, "torch_rng": torch.get_rng_state().tolist()},
-        )
-
-    bar = tqdm(
-        total=steps,
-        initial=start_step,
-        desc=f"train {config.policy}",
-        unit="step",
-        disable=not (progress and accel.is_main_process),
-    )
-    step, last_loss, t0 = start_step, float("nan"), time.perf_counter()
-    metrics = (out / "metrics.jsonl").open("a") if accel.is_main_process else None
+    info = _run_info(dataset, paths, seed, dataset.robot, text, episodes, accel)
+    checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write)
+    step, last_loss, t0 = optim.start_step, float("nan"), time.perf_counter()
     meter = ThroughputMeter(config.batch_size * accel.num_processes)
     while step < steps:
         batches = iter(loader)
-        while True:
+        while step < steps:
             w0 = time.perf_counter()
             batch = next(batches, None)
             if batch is None:
                 break
-            batch = _to(batch, device)
-            feats = text.encode(list(batch["instruction"])).to(device)
+            batch = _to(batch, accel.device)
+            feats = text.encode(list(batch["instruction"])).to(accel.device)
             meter.waited(time.perf_counter() - w0)
-            losses = model(batch, feats)
-            loss = losses["loss"]
-            if not torch.isfinite(loss):
-                kept = (
-                    f"the last good checkpoint in {out} is kept"
-                    if (out / "train_state").exists()
-                    else "no checkpoint was written yet"
-                )
-                raise TrainingDiverged(
-                    f"the loss became {loss.item()} at step {step + 1}; {kept} "
-                    "(lower the learning rate or check the data for NaNs)"
-                )
-            opt.zero_grad(set_to_none=True)
-            accel.backward(loss)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0, foreach=True)
-            opt.step()
-            sched.step()
+            losses = optim.model(batch, feats)
             step += 1
-            decay = min(config.ema_decay, (1 + step) / (10 + step))
-            with torch.no_grad():
-                torch._foreach_lerp_(ema_params, list(unwrapped.parameters()), 1 - decay)
-            last_loss = float(loss.item())
+            optim.step(losses, accel, step, out)
+            last_loss = float(losses["loss"].item())
             meter.stepped()
-            if accel.is_main_process:
-                scalars = {k: float(v.item()) for k, v in losses.items()} | {"lr": sched.get_last_lr()[0]}
+            if main:
+                scalars = {k: float(v.item()) for k, v in losses.items()} | {"lr": optim.sched.get_last_lr()[0]}
                 if step % LOG_EVERY == 0 or step == steps:
-                    scalars |= meter.interval()
-                    for k, v in scalars.items():
-                        writer.add_scalar(f"train/{k}", v, step)
-                    metrics.write(json.dumps({"step": step, **scalars}) + "\n")
-                    metrics.flush()
+                    log.scalars(step, scalars | meter.interval())
                 bar.update(1)
                 bar.set_postfix(loss=f"{last_loss:.4f}")
                 if on_step is not None:
                     on_step(step, scalars)
             if step % config.checkpoint_every == 0 or step == steps:
-                checkpoint(step)
+                if main:
+                    checkpoint(step, optim)
                 meter.pause()  # checkpoints and validation are not training time
-            if step >= steps:
-                break
         sampler.epoch += 1
         sampler.skip = 0
     bar.close()
     seconds = time.perf_counter() - t0
     if validator is not None:
         validator.close()
-    if accel.is_main_process:
-        metrics.close()
-        writer.close()
+    log.close()
     best = validator.best() if validator is not None else None
     return TrainReport(
-        out=str(out),
-        steps=step,
-        final_loss=last_loss,
-        seconds=seconds,
-        samples_per_second=meter.total()["samples_per_second"],
-        data_wait_fraction=meter.total()["data_wait_fraction"],
-        data_seconds=data_seconds,
-        resumed_from=start_step,
-        validation_seconds=timing["validation"],
-        selected_step=best["step"] if best else None,
-        validation_success=best["success_rate"] if best else None,
-    )
+        str(out), step, last_loss, seconds, resumed_from=optim.start_step, data_seconds=data_seconds,
+        validation_seconds=checkpoint.validation_seconds, selected_step=best["step"] if best else None,
+        validation_success=best["success_rate"] if best else None, **meter.total(),
+    )  # fmt: skip
