@@ -12,7 +12,7 @@ import torch
 
 from kstar.data.collect import collect
 from kstar.data.dataset import KeyframeDataset
-from kstar.exceptions import CheckpointError, DatasetError
+from kstar.exceptions import CheckpointError, DatasetError, KStarError
 from kstar.policy import load_policy, preset
 from kstar.policy.text import TextEncoder
 from kstar.train import TrainingDiverged, build_policy, train
@@ -55,6 +55,31 @@ def test_tiny_kstar_overfits_a_tiny_dataset(store, tmp_path):
     train(cfg, store, tmp_path / "run", steps=400, on_step=lambda s, m: losses.append(m["loss"]), progress=False)
     first, last = np.mean(losses[:10]), np.mean(losses[-20:])
     assert last < first / 10, f"loss {first:.4f} -> {last:.4f}"
+
+
+@pytest.mark.parametrize("policy", ["kstar", "dp-j"])
+def test_flow_head_overfits_samples_finite_actions_and_round_trips(store, tmp_path, text, policy):
+    losses = []
+    cfg = preset("lowdim", policy, **{**TINY, "head": "flow"})
+    run = tmp_path / "flow"
+    train(cfg, store, run, steps=300, on_step=lambda s, m: losses.append(m["loss"]), progress=False)
+    first, last = np.mean(losses[:10]), np.mean(losses[-20:])
+    assert last < first / 10, f"loss {first:.4f} -> {last:.4f}"
+    policy_ = load_policy(run)
+    assert policy_.config.head == "flow" and json.loads((run / "config.json").read_text())["head"] == "flow"
+    from kstar.data.dataset import make_dataset
+
+    ds = make_dataset(store, policy_.config.data_spec(), policy_.robot, normalizer=policy_.normalizer)
+    batch = _batch(ds, 4)
+    feats = text.encode(list(batch["instruction"]))
+    key = "pos" if policy == "kstar" else "joints"
+    for steps in (1, 10):
+        out = policy_.model.predict_action(batch, feats, steps=steps, generator=torch.Generator().manual_seed(0))
+        assert torch.isfinite(out[key]).all()
+    again = load_policy(run).model.predict_action(batch, feats, steps=10, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(again[key], out[key])
+    with pytest.raises(KStarError, match="unknown head 'gan'"):
+        build_policy(preset("lowdim", "kstar", **{**TINY, "head": "gan"}), ds, text.dim)
 
 
 def test_ee_loss_reaches_the_projection_through_fk(store, panda_pair, text):

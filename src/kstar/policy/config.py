@@ -65,7 +65,8 @@ class PolicyConfig:
     gcn_hidden: int = 128
     gcn_layers: int = 4
     temporal: str = "all_pairs"
-    # diffusion head
+    # generative head (Sec. 3.4): "ddpm" (DDPM training, DDIM sampling) or "flow" (rectified flow, Euler)
+    head: str = "ddpm"
     train_timesteps: int = 100
     inference_steps: int = 10  # DDIM; 1 step (a regression to the mean) halved transfer-cube success
     head_hidden: int = 512

@@ -4,8 +4,15 @@ The action ``a`` is ``[B, m, 2, 10]``: per keyframe and arm, the tool-tip positi
 workspace box), its rotation (6-D) and the gripper (+1 open, -1 closed; binarised by sign at
 inference, so the gripper is learned by the same denoising objective). Training follows DDPM with
 ``train_timesteps`` (100) steps and the network predicts ``a_0`` (diffusers' ``prediction_type="sample"``);
-inference runs DDIM with ``k`` steps (1 by default, as in the paper) and trailing timestep spacing, so
-one step denoises from pure noise at t = 99.
+inference runs DDIM with ``k`` steps (the paper uses 1; kstar's default is 10) and trailing timestep
+spacing, so one step denoises from pure noise at t = 99.
+
+``head: flow`` (:class:`FlowHead`) replaces DDPM by rectified flow / conditional flow matching (Liu et
+al. 2023, Lipman et al. 2023) over the same action vector, network and conditioning C: the straight
+path x_t = (1 - t) a_0 + t eps with t ~ U(0, 1); the network predicts a_0 as under DDPM (the velocity
+is then (x_t - a_0) / t; velocity regression trained ten times slower on the tiny test set), and
+sampling integrates the path from t = 1 (noise) to 0 in ``k`` Euler steps. :func:`make_head` picks the
+head from the config.
 """
 
 from __future__ import annotations
@@ -67,6 +74,67 @@ def make_schedulers(train_timesteps: int):
         clip_sample_range=1.0,
     )
     return DDPMScheduler(**common), DDIMScheduler(**common, timestep_spacing="trailing", set_alpha_to_one=True)
+
+
+class DDPMHead:
+    """DDPM training (``a_0`` prediction) and DDIM sampling (diffusers' schedulers)."""
+
+    kind = "ddpm"
+
+    def __init__(self, train_timesteps: int):
+        self.train_timesteps = train_timesteps
+        self.train_scheduler, self.sample_scheduler = make_schedulers(train_timesteps)
+
+    def training_pair(self, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Network input, timestep and regression target for clean actions ``a0 [B, D]``."""
+        noise = torch.randn_like(a0)
+        t = torch.randint(0, self.train_timesteps, (a0.shape[0],), device=a0.device)
+        return self.train_scheduler.add_noise(a0, noise, t), t, a0
+
+    def sample(self, denoiser: Denoiser, cond: torch.Tensor, action_dim: int, steps: int, generator=None):
+        return sample(denoiser, self.sample_scheduler, cond, action_dim, steps, generator)
+
+
+class FlowHead:
+    """Rectified flow: straight paths from the action (t = 0) to noise (t = 1), ``a_0`` prediction.
+
+    The denoiser's timestep input is ``t * train_timesteps`` so that its sinusoidal embedding covers the
+    same range as under DDPM.
+    """
+
+    kind = "flow"
+
+    def __init__(self, train_timesteps: int):
+        self.scale = float(train_timesteps)
+
+    def training_pair(self, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        noise = torch.randn_like(a0)
+        t = torch.rand(a0.shape[0], device=a0.device, dtype=a0.dtype)
+        x_t = (1 - t[:, None]) * a0 + t[:, None] * noise
+        return x_t, t * self.scale, a0
+
+    @torch.no_grad()
+    def sample(self, denoiser: Denoiser, cond: torch.Tensor, action_dim: int, steps: int, generator=None):
+        """Euler steps of the velocity (x_t - a_0_hat) / t from t = 1 to t = 0 in ``steps`` equal steps."""
+        b = cond.shape[0]
+        x = torch.randn(b, action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+        ts = torch.linspace(1.0, 0.0, steps + 1, device=cond.device, dtype=cond.dtype)
+        for t0, t1 in zip(ts[:-1], ts[1:], strict=True):
+            a0 = denoiser(x, torch.full((b,), float(t0) * self.scale, device=cond.device), cond)
+            x = x + (t1 - t0) * (x - a0) / t0  # t0 >= 1 / steps > 0
+        return x
+
+
+HEADS = {"ddpm": DDPMHead, "flow": FlowHead}
+
+
+def make_head(config) -> DDPMHead | FlowHead:
+    """The generative head a :class:`~kstar.policy.config.PolicyConfig` names (``head``)."""
+    if config.head not in HEADS:
+        from kstar.exceptions import KStarError
+
+        raise KStarError(f"unknown head {config.head!r}; heads: {', '.join(HEADS)}")
+    return HEADS[config.head](config.train_timesteps)
 
 
 @torch.no_grad()

@@ -27,7 +27,7 @@ from kstar.data.normalize import Normalizer
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
-from kstar.policy.diffusion import Denoiser, make_schedulers, sample
+from kstar.policy.diffusion import Denoiser, make_head
 from kstar.robots import BimanualRobot
 
 
@@ -51,7 +51,7 @@ class JointTrajectoryPolicy(nn.Module):
         self.per_step = robot.n_joints + 2
         self.action_dim = c.pred_horizon * self.per_step
         self.denoiser = Denoiser(self.action_dim, cond_dim, c.head_hidden, c.head_layers)
-        self.train_scheduler, self.sample_scheduler = make_schedulers(c.train_timesteps)
+        self.head = make_head(c)
 
     def condition(self, batch: dict, text: torch.Tensor) -> torch.Tensor:
         parts = [self.lowdim(batch["state_history"][..., : self.obs_dim].flatten(1), text)]
@@ -73,10 +73,8 @@ class JointTrajectoryPolicy(nn.Module):
         """The denoising loss on the dense joint + gripper trajectory (``a_0`` prediction)."""
         cond = self.condition(batch, text)
         a0 = self._target_action(batch)
-        noise = torch.randn_like(a0)
-        t = torch.randint(0, self.config.train_timesteps, (a0.shape[0],), device=a0.device)
-        pred = self.denoiser(self.train_scheduler.add_noise(a0, noise, t), t, cond)
-        loss = nn.functional.mse_loss(pred, a0)
+        noisy, t, target = self.head.training_pair(a0)
+        loss = nn.functional.mse_loss(self.denoiser(noisy, t, cond), target)
         return {"loss": loss, "loss_action": loss}
 
     @torch.no_grad()
@@ -86,7 +84,7 @@ class JointTrajectoryPolicy(nn.Module):
         steps = steps or self.config.inference_steps
         cond = self.condition(batch, text)
         b = cond.shape[0]
-        x = sample(self.denoiser, self.sample_scheduler, cond, self.action_dim, steps, generator)
+        x = self.head.sample(self.denoiser, cond, self.action_dim, steps, generator)
         a = x.clamp(-1, 1).reshape(b, self.config.pred_horizon, self.per_step)
         j = self.robot.n_joints
         return {"joints": self.normalizer.unjoints(a[..., :j]), "gripper_open": a[..., j:] > 0}

@@ -27,7 +27,7 @@ from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
-from kstar.policy.diffusion import Denoiser, make_schedulers, sample
+from kstar.policy.diffusion import Denoiser, make_head
 from kstar.policy.kinematics import KinematicsRegularizer
 from kstar.robots import BimanualRobot
 
@@ -60,7 +60,7 @@ class KStarPolicy(nn.Module):
             cond_dim += self.regularizer.reference_dim
         self.action_dim = c.chunk * 2 * ACTION_PER_ARM
         self.denoiser = Denoiser(self.action_dim, cond_dim, c.head_hidden, c.head_layers)
-        self.train_scheduler, self.sample_scheduler = make_schedulers(c.train_timesteps)
+        self.head = make_head(c)
 
     # ------------------------------------------------------------------ conditioning C = [H_B, H_G, H_R]
     def condition(
@@ -96,11 +96,8 @@ class KStarPolicy(nn.Module):
         """``lam * L_EE + (1 - lam) * L_joint`` (paper Eq. 9); L_EE alone without the regularizer."""
         cond, joints_norm, _ = self.condition(batch, text)
         a0 = self._target_action(batch)
-        noise = torch.randn_like(a0)
-        t = torch.randint(0, self.config.train_timesteps, (a0.shape[0],), device=a0.device)
-        noisy = self.train_scheduler.add_noise(a0, noise, t)
-        pred = self.denoiser(noisy, t, cond)
-        loss_ee = nn.functional.mse_loss(pred, a0)
+        noisy, t, target = self.head.training_pair(a0)
+        loss_ee = nn.functional.mse_loss(self.denoiser(noisy, t, cond), target)
         out = {"loss_ee": loss_ee}
         if joints_norm is not None:
             loss_joint = nn.functional.mse_loss(joints_norm, batch["target_joints"])
@@ -118,7 +115,7 @@ class KStarPolicy(nn.Module):
         steps = steps or self.config.inference_steps
         cond, _, joints = self.condition(batch, text)
         b = cond.shape[0]
-        x = sample(self.denoiser, self.sample_scheduler, cond, self.action_dim, steps, generator)
+        x = self.head.sample(self.denoiser, cond, self.action_dim, steps, generator)
         a = x.clamp(-1, 1).reshape(b, self.config.chunk, 2, ACTION_PER_ARM)
         rot = rot6d_to_matrix(a[..., 3:9])
         return {
