@@ -269,7 +269,9 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
                 cells.append(_fmt(vals) + (f" [{paper:.1f}]" if paper is not None else ""))
                 table[f"{policy}/{task}"] = _mean_std(vals)[:2] if vals else None
             overall = [np.mean(v) for v in per_seed.values() if len(v) == len(plan.tasks)]
-            paper = PAPER_TABLE1.get(demos, {}).get(policy, {}).get("overall")
+            # the paper's overall is over its five tasks: beside ours only when ours covers the same five
+            five = set(plan.tasks) == set(PAPER_TABLE1[100]["kstar"]) - {"overall"}
+            paper = PAPER_TABLE1.get(demos, {}).get(policy, {}).get("overall") if five else None
             cells.append(_fmt(overall) + (f" [{paper:.1f}]" if paper is not None else ""))
             table[f"{policy}/overall"] = _mean_std(overall)[:2] if overall else None
             lines.append(f"| {policy} | " + " | ".join(cells) + " |")
