@@ -16,20 +16,7 @@ from kstar.exceptions import CheckpointError, DatasetError, KStarError
 from kstar.policy import load_policy, preset
 from kstar.policy.text import TextEncoder
 from kstar.train import TrainingDiverged, build_policy, train
-
-TINY = dict(
-    backbone_dim=64,
-    lowdim_hidden=64,
-    gcn_hidden=32,
-    gcn_layers=2,
-    head_hidden=128,
-    head_layers=2,
-    batch_size=16,
-    warmup_steps=10,
-    lr=1e-3,
-    checkpoint_every=1000,
-    ema_decay=0.9,
-)
+from tiny import TINY
 
 
 @pytest.fixture(scope="module")

@@ -20,27 +20,11 @@ from kstar.policy.augment import random_shift
 from kstar.sim.cameras import depth_to_points
 from kstar.sim.tasks import make_env
 from kstar.train import build_policy, train
+from tiny import TINY, TINY_VIT
 
 CAMS = ("front", "wrist_left")
 SIZE = 32
-VISION_TINY = dict(
-    cameras=CAMS,
-    image_size=SIZE,
-    vit_hidden=32,
-    vit_layers=1,
-    vit_heads=2,
-    vit_mlp=32,
-    backbone_dim=64,
-    gcn_hidden=32,
-    gcn_layers=2,
-    head_hidden=128,
-    head_layers=2,
-    batch_size=16,
-    warmup_steps=10,
-    lr=1e-3,
-    checkpoint_every=1000,
-    ema_decay=0.9,
-)
+VISION_TINY = dict(TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
 
 
 @pytest.fixture(scope="module")
