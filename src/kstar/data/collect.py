@@ -157,6 +157,56 @@ class CollectReport:
         }
 
 
+def _open_store(out: Path, task: str, robot: str, cameras, image_size: int, frame_stride: int, seed: int,
+                resume: bool, visual_mesh_ratio: float):  # fmt: skip
+    """The store to fill, the next seed, and (on resume) what its repair removed and must be recollected."""
+    if not (resume and out.exists() and (out / "zarr.json").exists()):
+        store = EpisodeStore.create(out, task, robot, cameras, image_size, frame_stride)
+        store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
+        return store, seed, {"incomplete": [], "damaged": []}, []
+    store = EpisodeStore.open(out, mode="a")
+    expected = {"task": task, "robot": robot, "cameras": list(cameras), "image_size": image_size,
+                "frame_stride": frame_stride}  # fmt: skip
+    for key, value in expected.items():
+        if store.meta.get(key) != value:
+            raise DatasetError(
+                f"{out} was collected with {key}={store.meta.get(key)!r}, not {value!r}; "
+                "resume with the same settings or choose another --out"
+            )
+    repaired = store.repair()
+    redo = [(n, sd) for n, sd, _ in repaired["damaged"] if sd is not None]
+    seeds = store.seeds() + [sd for _, sd in redo]
+    return store, (max(seeds) + 1 if seeds else seed), repaired, redo
+
+
+class _Collector:
+    """Stores each successful expert episode, logs every try, counts towards ``demos``."""
+
+    def __init__(self, store: EpisodeStore, report: CollectReport, demos: int, on_progress):
+        self.store, self.report, self.demos, self.on_progress = store, report, demos, on_progress
+        self.log_path = store.path / "collect_log.jsonl"
+
+    @property
+    def done(self) -> bool:
+        return self.report.demos >= self.demos
+
+    def __call__(self, episode: Episode | None, result: EpisodeResult, name: str | None = None) -> None:
+        report = self.report
+        with self.log_path.open("a") as log:
+            log.write(json.dumps({"seed": result.seed, "success": result.success, "reason": result.reason}) + "\n")
+        if episode is None:
+            report.failures.append({"seed": result.seed, "reason": result.reason})
+            return
+        self.store.write(episode, name)
+        if name is not None:
+            report.recollected.append(name)
+        report.demos += 1
+        report.new_demos += 1
+        report.seeds.append(result.seed)
+        if self.on_progress is not None:
+            self.on_progress(report.demos, self.demos)
+
+
 def collect(
     task: str,
     demos: int,
@@ -172,10 +222,9 @@ def collect(
     visual_mesh_ratio: float = DEFAULT_RATIO,
 ) -> CollectReport:
     """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
-    from kstar.sim.tasks import task_class
+    from kstar.sim.tasks import make_env, task_class
 
     cls = task_class(task)
-    robot = cls.robot_name
     if not cls.lightens_visual_meshes:
         visual_mesh_ratio = 1.0  # gym-aloha's meshes are drawn as they are
     unknown = [c for c in cameras if c not in CAMERA_NAMES]
@@ -185,87 +234,43 @@ def collect(
         raise KStarError("--demos, --workers and the frame stride must be positive and --image-size at least 8")
     out = Path(out)
     ensure_writable_dir(out.parent if not out.exists() else out, "store folder")
-    if resume and out.exists() and (out / "zarr.json").exists():
-        store = EpisodeStore.open(out, mode="a")
-        expected = {
-            "task": task,
-            "robot": robot,
-            "cameras": list(cameras),
-            "image_size": image_size,
-            "frame_stride": frame_stride,
-        }
-        for key, value in expected.items():
-            if store.meta.get(key) != value:
-                raise DatasetError(
-                    f"{out} was collected with {key}={store.meta.get(key)!r}, not {value!r}; "
-                    "resume with the same settings or choose another --out"
-                )
-        repaired = store.repair()
-        redo = [(n, sd) for n, sd, _ in repaired["damaged"] if sd is not None]
-        seeds = store.seeds() + [sd for _, sd in redo]
-        next_seed = max(seeds) + 1 if seeds else seed
-    else:
-        store = EpisodeStore.create(out, task, robot, cameras, image_size, frame_stride)
-        store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
-        next_seed, repaired, redo = seed, {"incomplete": [], "damaged": []}, []
+    cams = tuple(cameras)
+    store, s, repaired, redo = _open_store(
+        out, task, cls.robot_name, cams, image_size, frame_stride, seed, resume, visual_mesh_ratio
+    )
     have = len(store)
     report = CollectReport(task=task, out=str(out), demos=have, new_demos=0, workers=workers)
     report.dropped_incomplete = list(repaired["incomplete"])
     report.dropped_damaged = [{"episode": n, "seed": sd, "problem": why} for n, sd, why in repaired["damaged"]]
-    log_path = out / "collect_log.jsonl"
+    handle = _Collector(store, report, demos, on_progress)
     start = time.perf_counter()
     attempts_left = max_attempts_factor * max(demos - have, 1) + 10
-
-    def handle(episode: Episode | None, result: EpisodeResult, name: str | None = None) -> None:
-        with log_path.open("a") as log:
-            log.write(json.dumps({"seed": result.seed, "success": result.success, "reason": result.reason}) + "\n")
-        if episode is None:
-            report.failures.append({"seed": result.seed, "reason": result.reason})
-            return
-        store.write(episode, name)
-        if name is not None:
-            report.recollected.append(name)
-        report.demos += 1
-        report.new_demos += 1
-        report.seeds.append(result.seed)
-        if on_progress is not None:
-            on_progress(report.demos, demos)
-
-    from kstar.sim.tasks import make_env
-
-    if redo or workers == 1:
-        env = make_env(task, image_size=image_size, visual_mesh_ratio=visual_mesh_ratio)
-        for name, sd in redo:  # damaged episodes first, each under its own name and seed
-            if report.demos < demos:
-                handle(*record_demo(env, sd, tuple(cameras), image_size, frame_stride), name=name)
-        if workers > 1:
-            env.close()
+    env = make_env(task, image_size=image_size, visual_mesh_ratio=visual_mesh_ratio) if redo or workers == 1 else None
+    for name, sd in redo:  # damaged episodes first, each under its own name and seed
+        if not handle.done:
+            handle(*record_demo(env, sd, cams, image_size, frame_stride), name=name)
     if workers == 1:
-        s = next_seed
-        while report.demos < demos and attempts_left > 0:
-            handle(*record_demo(env, s, tuple(cameras), image_size, frame_stride))
-            s += 1
-            attempts_left -= 1
-        env.close()
+        while not handle.done and attempts_left > 0:
+            handle(*record_demo(env, s, cams, image_size, frame_stride))
+            s, attempts_left = s + 1, attempts_left - 1
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(
-            workers,
-            initializer=_init_worker,
-            initargs=(task, image_size, tuple(cameras), frame_stride, visual_mesh_ratio),
-        ) as pool:
-            s = next_seed
+        args = (task, image_size, cams, frame_stride, visual_mesh_ratio)
+        with ctx.Pool(workers, initializer=_init_worker, initargs=args) as pool:
             pending = []
-            while report.demos < demos and attempts_left > 0:
+            while not handle.done and attempts_left > 0:
                 while len(pending) < 2 * workers:
                     pending.append(pool.apply_async(_record_in_worker, (s,)))
                     s += 1
                 handle(*pending.pop(0).get())  # in seed order: the same episodes as one process
                 attempts_left -= 1
             pool.terminate()
+    if env is not None:
+        env.close()
     report.seconds = time.perf_counter() - start
     if report.demos < demos:
         raise KStarError(
-            f"{task}: only {report.demos} of {demos} demos after {len(report.failures)} expert failures; see {log_path}"
+            f"{task}: only {report.demos} of {demos} demos after {len(report.failures)} expert failures; "
+            f"see {handle.log_path}"
         )
     return report
