@@ -252,6 +252,30 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
             + ".",
             "",
         ]
+    lines += _success_lines(plan, rows, summary["tables"])
+    lines += _feasibility_lines(plan, rows)
+    lines += _phase_lines(plan, rows)
+    lines += ["## Cells", "", "| task | demos | policy | seed | success | selected step (validation) | episodes/min |"]
+    lines += ["|---|---|---|---|---|---|---|"]
+    for r in rows:
+        v = r["validation"]
+        sel = f"{r['selected_step']}" + (f" ({v['success_rate']:.0%} of {v['episodes']})" if v else "")
+        lines.append(
+            f"| {r['task']} | {r['demos']} | {r['policy']} | {r['seed']} | {r['success_rate']:.0%} | {sel} | "
+            f"{r['episodes_per_minute']:.1f} |"
+        )
+    plots = _plots(out, plan, rows)
+    if plots:
+        lines += ["", "## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    (out / "report.json").write_text(json.dumps(summary, indent=1))
+    summary["report"] = str(out / "report.md")
+    return summary
+
+
+def _success_lines(plan: BenchmarkPlan, rows: list[dict], tables: dict) -> list[str]:
+    """The success table per demo count (mean ± std over seeds, the paper's figures in brackets)."""
+    lines: list[str] = []
     for demos in plan.demos:
         lines += [f"## Success rate, {demos} demonstrations", ""]
         lines += ["| policy | " + " | ".join(plan.tasks) + " | overall |", "|---" * (len(plan.tasks) + 2) + "|"]
@@ -278,8 +302,14 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
         if any(t in PUBLISHED_ALOHA for t in plan.tasks):
             act = [f"[{PUBLISHED_ALOHA[t]:.0f}]" if t in PUBLISHED_ALOHA else "-" for t in plan.tasks]
             lines.append("| ACT, published (scripted demos, images) | " + " | ".join(act) + " | - |")
-        summary["tables"][str(demos)] = table
+        tables[str(demos)] = table
         lines.append("")
+    return lines
+
+
+def _feasibility_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
+    """The kinematic-feasibility table per demo count (BENCHMARK.md)."""
+    lines: list[str] = []
     lines += [
         "## Kinematic feasibility (per decision during evaluation, mean over cells)",
         "",
@@ -303,23 +333,7 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
                 name = f"**{task}**" if task == "all" else task
                 lines.append(f"| {policy} | {name} | " + " | ".join(vals) + " |")
         lines.append("")
-    lines += _phase_lines(plan, rows)
-    lines += ["## Cells", "", "| task | demos | policy | seed | success | selected step (validation) | episodes/min |"]
-    lines += ["|---|---|---|---|---|---|---|"]
-    for r in rows:
-        v = r["validation"]
-        sel = f"{r['selected_step']}" + (f" ({v['success_rate']:.0%} of {v['episodes']})" if v else "")
-        lines.append(
-            f"| {r['task']} | {r['demos']} | {r['policy']} | {r['seed']} | {r['success_rate']:.0%} | {sel} | "
-            f"{r['episodes_per_minute']:.1f} |"
-        )
-    plots = _plots(out, plan, rows)
-    if plots:
-        lines += ["", "## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps(summary, indent=1))
-    summary["report"] = str(out / "report.md")
-    return summary
+    return lines
 
 
 def _phase_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
