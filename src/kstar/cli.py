@@ -355,13 +355,7 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"error: {self.prog}: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
-    parser.add_argument(
-        "--verbose", action="store_true", help="also print library messages (e.g. the URDF parser's warnings)"
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def _add_robot(sub) -> None:
     robot = sub.add_parser("robot", help="inspect bimanual robots", description="Inspect bimanual robots.")
     robot_sub = robot.add_subparsers(dest="robot_command", required=True, metavar="SUBCOMMAND")
     info = robot_sub.add_parser(
@@ -380,6 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=_robot_info)
 
+
+def _add_expert(sub) -> None:
     expert = sub.add_parser(
         "expert",
         help="run a task's scripted expert",
@@ -394,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     expert.add_argument("--quiet", action="store_true", help="no progress bar")
     expert.set_defaults(func=_expert)
 
+
+def _add_collect(sub) -> None:
     from kstar.sim.cameras import CAMERA_NAMES
 
     col = sub.add_parser(
@@ -418,6 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--quiet", action="store_true")
     col.set_defaults(func=_collect)
 
+
+def _add_dataset(sub) -> None:
     ds = sub.add_parser("dataset", help="inspect episode stores", description="Inspect episode stores.")
     ds_sub = ds.add_subparsers(dest="dataset_command", required=True, metavar="SUBCOMMAND")
     dsi = ds_sub.add_parser("info", help="summary of an episode store", description="Summary of an episode store.")
@@ -426,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
     dsi.add_argument("--json", action="store_true")
     dsi.set_defaults(func=_dataset_info)
 
+
+def _add_train(sub) -> None:
     from kstar.policy.config import POLICIES, PRESETS
 
     tr = sub.add_parser("train", help="train a policy", description="Train KStar Diffuser or a baseline.")
@@ -458,6 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true")
     tr.set_defaults(func=_train)
 
+
+def _add_eval(sub) -> None:
     ev = sub.add_parser(
         "eval",
         help="evaluate a checkpoint in closed loop",
@@ -482,6 +486,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
 
+
+def _add_benchmark(sub) -> None:
+    from kstar.policy.config import POLICIES, PRESETS
     from kstar.sim.tasks import RLBENCH2_TASKS
 
     bm = sub.add_parser(
@@ -514,6 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--quiet", action="store_true")
     bm.set_defaults(func=_benchmark)
 
+
+def _add_quickstart(sub) -> None:
     from kstar.quickstart import DEFAULTS
 
     qs = sub.add_parser(
@@ -531,6 +540,22 @@ def build_parser() -> argparse.ArgumentParser:
     qs.add_argument("--json", action="store_true")
     qs.add_argument("--quiet", action="store_true")
     qs.set_defaults(func=_quickstart)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="kstar", description="KStar Diffuser: bimanual manipulation learning.")
+    parser.add_argument(
+        "--verbose", action="store_true", help="also print library messages (e.g. the URDF parser's warnings)"
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_robot(sub)
+    _add_expert(sub)
+    _add_collect(sub)
+    _add_dataset(sub)
+    _add_train(sub)
+    _add_eval(sub)
+    _add_benchmark(sub)
+    _add_quickstart(sub)
     return parser
 
 
