@@ -91,12 +91,19 @@ def quickstart(
         "results_file": summary["results_file"],
     }
     (out / "report.json").write_text(json.dumps(report, indent=1))
+    _write_markdown(out / "report.md", report, phases=summary["phase_rates"])
+    report["report"] = str(out / "report.md")
+    return report
+
+
+def _write_markdown(path: Path, report: dict, phases: dict) -> None:
+    """The quickstart's ``report.md`` from its ``report.json`` content."""
     lines = [
-        f"# kstar quickstart: {task}",
+        f"# kstar quickstart: {report['task']}",
         "",
-        f"KStar Diffuser (lowdim config) trained on {demos} scripted demonstrations for {steps} steps,",
-        f"evaluated in closed loop on {episodes} unseen seeds ({EVAL_SEED} upward), at most {MAX_DECISIONS} "
-        "decisions each.",
+        f"KStar Diffuser (lowdim config) trained on {report['demos']} scripted demonstrations for "
+        f"{report['train_steps']} steps, evaluated in closed loop on {report['eval_episodes']} unseen seeds "
+        f"({EVAL_SEED} upward), at most {MAX_DECISIONS} decisions each.",
         f"Checkpoint of step {report['selected_step']}"
         + (
             f", chosen by {report['validation']['success_rate']:.0%} success on {report['validation']['episodes']} "
@@ -115,8 +122,9 @@ def quickstart(
         f"| minutes: collect / train / eval | {report['minutes']['collect']:.1f} / {report['minutes']['train']:.1f} / "
         f"{report['minutes']['eval']:.1f} |",
         "",
-        f"Checkpoint: `{run}`. Video: `{report['video']}`. Per-episode results: `{summary['results_file']}`.",
+        "Phases reached: " + ", ".join(f"{k} {v:.0%}" for k, v in phases.items()) + ".",
+        "",
+        f"Checkpoint: `{report['checkpoint']}`. Video: `{report['video']}`. "
+        f"Per-episode results: `{report['results_file']}`.",
     ]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    report["report"] = str(out / "report.md")
-    return report
+    path.write_text("\n".join(lines) + "\n")
