@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kstar.exceptions import KStarError, ensure_writable_dir
+from kstar.exceptions import KStarError
+from kstar.paths import ensure_writable_dir
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
 
 # The paper's Table 1 (RLBench2, success %, mean over 3 seeds), for the report's side-by-side columns.

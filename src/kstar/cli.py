@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kstar.exceptions import KStarError, ensure_writable_dir
+from kstar.exceptions import KStarError
+from kstar.paths import ensure_writable_dir
 from kstar.protocol import EVAL_SEED, VALIDATION_SEED
 
 

@@ -29,7 +29,8 @@ import torch
 
 from kstar.data.dataset import state_vector
 from kstar.data.frames import camera_arrays, image_input
-from kstar.exceptions import CheckpointError, KStarError, ensure_writable_dir
+from kstar.exceptions import CheckpointError, KStarError
+from kstar.paths import ensure_writable_dir
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, eval_file
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable

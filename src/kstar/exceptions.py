@@ -68,21 +68,3 @@ class OutputError(KStarError, OSError):
 
 class TrainingDiverged(KStarError):
     """The loss became NaN or infinite."""
-
-
-def ensure_writable_dir(path, what: str = "output folder"):
-    """Create ``path`` (and parents) and check a file can be written there, before any work starts."""
-    import os
-    import tempfile
-    from pathlib import Path
-
-    path = Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".kstar_write_check_", dir=path)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise OutputError(f"the {what} {path} cannot be written ({reason}); choose another path") from None
-    return path

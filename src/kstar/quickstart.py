@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from kstar.data.store import EpisodeStore
-from kstar.exceptions import ensure_writable_dir
+from kstar.paths import ensure_writable_dir
 from kstar.policy.checkpoint import read_run, trained_steps
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED
 

@@ -30,7 +30,8 @@ from torch.utils.data import default_collate
 
 from kstar import __version__
 from kstar.data.dataset import KeyframeDataset, make_dataset
-from kstar.exceptions import DatasetError, KStarError, TrainingDiverged, ensure_writable_dir
+from kstar.exceptions import DatasetError, KStarError, TrainingDiverged
+from kstar.paths import ensure_writable_dir
 from kstar.policy import build_model
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
@@ -254,6 +255,9 @@ class Optimisation:
     start_step: int
     ema_decay: float
 
+    def __post_init__(self) -> None:
+        self._pairs = (list(self.ema.parameters()), list(self.unwrapped.parameters()))  # for the EMA update
+
     @classmethod
     def build(cls, config: PolicyConfig, dataset, text_dim: int, state, steps: int, accel) -> Optimisation:
         model = build_policy(config, dataset, text_dim)
@@ -294,7 +298,7 @@ class Optimisation:
         self.sched.step()
         decay = min(self.ema_decay, (1 + step) / (10 + step))
         with torch.no_grad():
-            torch._foreach_lerp_(list(self.ema.parameters()), list(self.unwrapped.parameters()), 1 - decay)
+            torch._foreach_lerp_(*self._pairs, 1 - decay)
 
     def save_state(self, out: Path, step: int) -> None:
         save_train_state(

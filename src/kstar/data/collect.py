@@ -24,7 +24,8 @@ import numpy as np
 
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import STEP_ARRAYS, Episode, EpisodeStore
-from kstar.exceptions import DatasetError, KStarError, ensure_writable_dir
+from kstar.exceptions import DatasetError, KStarError
+from kstar.paths import ensure_writable_dir
 from kstar.sim.cameras import CAMERA_NAMES
 from kstar.sim.expert import EpisodeResult, run_expert_episode
 from kstar.sim.light_meshes import DEFAULT_RATIO

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from kstar.data.frames import FrameCache, image_input, points_from_depth
+from kstar.data.frames import FrameCache, image_input, stack_views
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
 from kstar.data.store import Episode, EpisodeStore
@@ -226,14 +226,8 @@ class KeyframeDataset(Dataset):
         """Uncached: ``rgb [C, 3, H, W]`` uint8 and ``points`` float16 of one stored frame, read from the store."""
         k, name = self._sources[e_idx]
         frames = self.stores[k].read_frames(name, self.spec.cameras, frame=self._frame_pos[e_idx][step])
-        rgb = np.stack([frames[c]["rgb"].transpose(2, 0, 1) for c in self.spec.cameras])
-        pts = np.stack(
-            [
-                points_from_depth(frames[c]["depth"], frames[c]["intrinsics"], frames[c]["extrinsics"])[0]
-                for c in self.spec.cameras
-            ]
-        )
-        return rgb, pts.transpose(0, 3, 1, 2)
+        keys = ("rgb", "depth", "intrinsics", "extrinsics")
+        return stack_views([tuple(frames[c][key] for key in keys) for c in self.spec.cameras])
 
     def images(self, indices) -> dict[str, torch.Tensor]:
         """``rgb``, ``points`` ``[B, (h+1) C, 3, H, W]`` of samples ``indices`` (oldest frame first)."""

@@ -31,6 +31,7 @@ import torch
 
 from kstar.data.store import EpisodeStore
 from kstar.exceptions import DatasetError
+from kstar.sim.cameras import depth_to_points
 
 CACHE_DIR = "frame_cache"
 
@@ -46,30 +47,25 @@ def points_from_depth(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.
         depth = depth[None]
     ext = np.asarray(extrinsics).astype(np.float32).astype(np.float64)
     ext = np.broadcast_to(ext, (depth.shape[0], 4, 4)) if ext.ndim == 2 else ext
-    h, w = depth.shape[-2:]
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    rays = np.stack([u, v, np.ones_like(u)], axis=-1).astype(np.float64) @ np.linalg.inv(intrinsics).T
-    cam = rays[None] * depth[..., None]  # [F, H, W, 3]
-    world = np.einsum("fhwj,fij->fhwi", cam, ext[:, :3, :3]) + ext[:, None, None, :3, 3]
-    return world.astype(np.float16)
+    return depth_to_points(depth, intrinsics, ext, dtype=np.float16)
 
 
 def image_input(rgb: torch.Tensor, points: torch.Tensor, normalizer) -> tuple[torch.Tensor, torch.Tensor]:
     """Policy input from ``uint8`` RGB and float16 world points, both ``[..., 3, H, W]`` (see module doc)."""
-    lo = torch.as_tensor(normalizer.position_low, dtype=torch.float32).view(3, 1, 1)
-    hi = torch.as_tensor(normalizer.position_high, dtype=torch.float32).view(3, 1, 1)
-    scale = 2 / (hi - lo)  # p -> 2 (p - lo) / (hi - lo) - 1, channels first
-    pts = torch.addcmul(-lo * scale - 1, points.float(), scale)
-    return rgb.float().mul_(1 / 255), pts
+    return rgb.float().mul_(1 / 255), normalizer.positions(points.float(), dim=-3)
+
+
+def stack_views(views: Sequence[tuple]) -> tuple[np.ndarray, np.ndarray]:
+    """``rgb [C, 3, H, W]`` uint8 and ``points [C, 3, H, W]`` float16 of one frame of C cameras, each
+    given as ``(rgb [H, W, 3], depth [H, W], intrinsics, extrinsics [4, 4])``."""
+    rgb = np.stack([v[0].transpose(2, 0, 1) for v in views])
+    pts = np.stack([points_from_depth(v[1], v[2], v[3])[0] for v in views]).transpose(0, 3, 1, 2)
+    return rgb, np.ascontiguousarray(pts)
 
 
 def camera_arrays(frames: dict, cameras: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """``rgb [C, 3, H, W]`` uint8 and ``points [C, 3, H, W]`` float16 of freshly rendered ``CameraFrame`` s."""
-    rgb = np.stack([frames[c].rgb.transpose(2, 0, 1) for c in cameras])
-    pts = np.stack(
-        [points_from_depth(frames[c].depth, frames[c].intrinsics, frames[c].extrinsics)[0] for c in cameras]
-    ).transpose(0, 3, 1, 2)
-    return rgb, np.ascontiguousarray(pts)
+    """:func:`stack_views` of freshly rendered ``CameraFrame`` s (closed loop)."""
+    return stack_views([(f.rgb, f.depth, f.intrinsics, f.extrinsics) for f in (frames[c] for c in cameras)])
 
 
 def default_memory_limit() -> int:

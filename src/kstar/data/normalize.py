@@ -34,8 +34,14 @@ class Normalizer:
     def _t(self, values, like: torch.Tensor) -> torch.Tensor:
         return torch.as_tensor(values, dtype=like.dtype, device=like.device)
 
-    def positions(self, p: torch.Tensor) -> torch.Tensor:
-        lo, hi = self._t(self.position_low, p), self._t(self.position_high, p)
+    def _box(self, p: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+        shape = [1] * p.ndim
+        shape[dim] = 3
+        return self._t(self.position_low, p).view(shape), self._t(self.position_high, p).view(shape)
+
+    def positions(self, p: torch.Tensor, dim: int = -1) -> torch.Tensor:
+        """Positions (xyz along ``dim``: last, or e.g. -3 for channel-first point maps) to [-1, 1]."""
+        lo, hi = self._box(p, dim)
         return 2 * (p - lo) / (hi - lo) - 1
 
     def unpositions(self, p: torch.Tensor) -> torch.Tensor:

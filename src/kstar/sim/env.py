@@ -143,6 +143,7 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
             if np.abs(link0 - pos).max() > 1e-6:
                 raise RuntimeError(f"robot{i}_link0 is at {link0}, the scene says {pos}; robosuite's mount changed")
         self.object_bodies = {n: m.body(self._object_body(n)).id for n in self.object_names}
+        self._body_geoms: dict[str, set[int]] = {}  # body name -> geom ids, filled by body_geoms
         grippers = [r.gripper["right"] for r in self.robots]
         #: per arm: the geoms of each finger (robosuite's pads included), and of the whole gripper
         self.finger_geoms = [
@@ -151,11 +152,13 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
         self.gripper_geoms = [{m.geom(g).id for g in gr.contact_geoms} for gr in grippers]
 
     def body_geoms(self, body: str) -> set[int]:
-        """Geoms of a body and of the bodies below it."""
-        m = self.mj_model
-        root = m.body(body).id
-        below = {b for b in range(m.nbody) if self._below(b, root)}
-        return {g for g in range(m.ngeom) if m.geom_bodyid[g] in below}
+        """Geoms of a body and of the bodies below it (computed once per model: phase checks ask every step)."""
+        if body not in self._body_geoms:
+            m = self.mj_model
+            root = m.body(body).id
+            below = {b for b in range(m.nbody) if self._below(b, root)}
+            self._body_geoms[body] = {g for g in range(m.ngeom) if m.geom_bodyid[g] in below}
+        return self._body_geoms[body]
 
     def _below(self, b: int, root: int) -> bool:
         while b > 0:
