@@ -12,8 +12,8 @@ import torch
 from kstar.benchmark import _fmt, _mean_std
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.normalize import Normalizer
-from kstar.evaluate import EpisodeEval, summarize
 from kstar.exceptions import DatasetError, KStarError
+from kstar.protocol import EpisodeEval, summarize
 from kstar.sim.executor import PoseExecutor
 from kstar.sim.ik import IK_POS_TOL
 from kstar.sim.tasks import make_env

@@ -45,7 +45,7 @@ def _robot_info(args: argparse.Namespace) -> int:
 def _expert(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from kstar.evaluate import phase_rates
+    from kstar.protocol import phase_rates
     from kstar.sim.expert import run_expert_episode
     from kstar.sim.tasks import make_env, task_class
 

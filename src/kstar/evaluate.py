@@ -20,8 +20,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -31,27 +30,9 @@ from kstar.data.dataset import state_vector
 from kstar.data.frames import camera_arrays, image_input
 from kstar.exceptions import CheckpointError, KStarError
 from kstar.paths import ensure_writable_dir
-from kstar.protocol import EVAL_SEED, MAX_DECISIONS, eval_file
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, EpisodeEval, eval_file, summarize
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
-
-
-@dataclass
-class EpisodeEval:
-    seed: int
-    success: bool
-    decisions: int
-    invalid_decisions: int
-    ik_failure_decisions: int
-    ik_failures: int
-    arm_contact_decisions: int
-    arm_contact_steps: int
-    min_joint_margin: float
-    policy_ms: float
-    wall_seconds: float
-    reason: str = ""
-    furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
-    phases_hit: list[int] = field(default_factory=list)
 
 
 def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list | None = None) -> dict:
@@ -252,36 +233,6 @@ def _init_worker(run: str, task: str, denoising_steps: int | None = None, ik_see
 
 def _episode_in_worker(seed: int) -> EpisodeEval:
     return run_policy_episode(_w["policy"], _w["env"], seed, ik_seed=_w["ik_seed"])
-
-
-def phase_rates(phases: Sequence[str], furthest: Sequence[int]) -> dict[str, float]:
-    """Share of episodes whose furthest phase is at least each phase (progress through the task)."""
-    n = max(len(furthest), 1)
-    return {name: sum(f >= k for f in furthest) / n for k, name in enumerate(phases)}
-
-
-def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: int, phases: Sequence[str] = ()) -> dict:
-    decisions = sum(e.decisions for e in episodes)
-    margins = [e.min_joint_margin for e in episodes if np.isfinite(e.min_joint_margin)]
-    return {
-        "task": task,
-        "episodes": len(episodes),
-        "success_rate": float(np.mean([e.success for e in episodes])),
-        "decisions_per_episode": decisions / len(episodes),
-        "ik_failure_rate": sum(e.ik_failure_decisions for e in episodes) / max(decisions, 1),
-        "ik_failures_per_episode": sum(e.ik_failures for e in episodes) / len(episodes),
-        "arm_contact_rate": sum(e.arm_contact_decisions for e in episodes) / max(decisions, 1),
-        "arm_contact_episode_rate": float(np.mean([e.arm_contact_decisions > 0 for e in episodes])),
-        "invalid_decision_rate": sum(e.invalid_decisions for e in episodes) / max(decisions, 1),
-        "min_joint_margin": float(min(margins)) if margins else float("nan"),
-        "mean_min_joint_margin": float(np.mean(margins)) if margins else float("nan"),
-        "ms_per_decision": float(np.mean([e.policy_ms for e in episodes])),
-        "wall_seconds": seconds,
-        "episodes_per_minute": 60 * len(episodes) / max(seconds, 1e-9),
-        "workers": workers,
-        "phases": list(phases),
-        "phase_rates": phase_rates(phases, [e.furthest_phase for e in episodes]),
-    }
 
 
 def evaluate(

@@ -1,14 +1,20 @@
-"""The evaluation protocol's constants and file names, in one place (``BENCHMARK.md``).
+"""The evaluation protocol in one place (``BENCHMARK.md``): constants, file names and the summariser.
 
 Seed bands: demonstrations are collected from seed 0 upward, closed-loop validation (checkpoint
 choice) uses seeds from :data:`VALIDATION_SEED`, evaluation seeds from :data:`EVAL_SEED`, so no
 evaluation episode ever starts from a scene a demonstration or a validation saw. An episode gets at
-most :data:`MAX_DECISIONS` policy decisions (RLBench2's budget).
+most :data:`MAX_DECISIONS` policy decisions (RLBench2's budget). :func:`summarize` turns the
+:class:`EpisodeEval` records of `kstar eval` into the figures every report shows (success, kinematic
+feasibility per decision and per episode, phases reached).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 DEMO_SEED = 0
 VALIDATION_SEED = 50_000
@@ -28,3 +34,53 @@ def eval_file(
     tag = f"_k{denoising_steps}" if denoising_steps is not None else ""
     tag += f"_ik{ik_seed}" if ik_seed != "predicted" else ""
     return Path(run) / f"eval_{task}_seed{seed}_n{episodes}{tag}.json"
+
+
+@dataclass
+class EpisodeEval:
+    """One closed-loop episode as `kstar eval` and `kstar expert` record it."""
+
+    seed: int
+    success: bool
+    decisions: int
+    invalid_decisions: int
+    ik_failure_decisions: int
+    ik_failures: int
+    arm_contact_decisions: int
+    arm_contact_steps: int
+    min_joint_margin: float
+    policy_ms: float
+    wall_seconds: float
+    reason: str = ""
+    furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
+    phases_hit: list[int] = field(default_factory=list)
+
+
+def phase_rates(phases: Sequence[str], furthest: Sequence[int]) -> dict[str, float]:
+    """Share of episodes whose furthest phase is at least each phase (progress through the task)."""
+    n = max(len(furthest), 1)
+    return {name: sum(f >= k for f in furthest) / n for k, name in enumerate(phases)}
+
+
+def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: int, phases: Sequence[str] = ()) -> dict:
+    decisions = sum(e.decisions for e in episodes)
+    margins = [e.min_joint_margin for e in episodes if np.isfinite(e.min_joint_margin)]
+    return {
+        "task": task,
+        "episodes": len(episodes),
+        "success_rate": float(np.mean([e.success for e in episodes])),
+        "decisions_per_episode": decisions / len(episodes),
+        "ik_failure_rate": sum(e.ik_failure_decisions for e in episodes) / max(decisions, 1),
+        "ik_failures_per_episode": sum(e.ik_failures for e in episodes) / len(episodes),
+        "arm_contact_rate": sum(e.arm_contact_decisions for e in episodes) / max(decisions, 1),
+        "arm_contact_episode_rate": float(np.mean([e.arm_contact_decisions > 0 for e in episodes])),
+        "invalid_decision_rate": sum(e.invalid_decisions for e in episodes) / max(decisions, 1),
+        "min_joint_margin": float(min(margins)) if margins else float("nan"),
+        "mean_min_joint_margin": float(np.mean(margins)) if margins else float("nan"),
+        "ms_per_decision": float(np.mean([e.policy_ms for e in episodes])),
+        "wall_seconds": seconds,
+        "episodes_per_minute": 60 * len(episodes) / max(seconds, 1e-9),
+        "workers": workers,
+        "phases": list(phases),
+        "phase_rates": phase_rates(phases, [e.furthest_phase for e in episodes]),
+    }

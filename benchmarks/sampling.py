@@ -1,0 +1,139 @@
+"""Success against denoising steps: the DDPM head (DDIM sampling) and the flow head (Euler), issue 16.
+
+    python benchmarks/sampling.py --out outputs/sampling [--heads ddpm,flow] [--tasks ...]
+        [--steps-list 1,2,5,10] [--train-steps 3000] [--episodes 100] [--report docs/results/sampling]
+
+For each head, one ``kstar benchmark`` per task (``lowdim`` KStar, one training seed, 100 demos or 50 for
+gym-aloha's tasks, checkpoint chosen by validation with the config's own 10 steps) under ``OUT/HEAD``,
+then the same checkpoint evaluated at every step count on the same evaluation seeds (100000 upward),
+``--ik-seed current``. Everything resumes: rerun the same command to continue; ``--report-only``
+rebuilds ``REPORT.md`` / ``REPORT.json`` from what is done. Rows: task, policy, head, steps,
+success_rate, ms_per_decision, episodes. ``--config cpu`` runs the image rows the same way (its
+stores must hold the ``cpu`` cameras).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+from pathlib import Path
+
+from kstar.benchmark import BenchmarkPlan, cell_dir, run_benchmark
+from kstar.protocol import EVAL_SEED, eval_file
+
+ALOHA_DEMOS = 50
+
+
+def demos_for(task: str) -> int:
+    return ALOHA_DEMOS if task.startswith("aloha") else 100
+
+
+def plan_for(args, task: str, head: str, steps: int) -> BenchmarkPlan:
+    return BenchmarkPlan(
+        tasks=(task,),
+        demos=(demos_for(task),),
+        policies=(args.policy,),
+        seeds=1,
+        config=args.config,
+        steps=args.train_steps,
+        checkpoint_every=args.checkpoint_every,
+        validate=args.validate,
+        episodes=args.episodes,
+        workers=args.workers,
+        denoising_steps=steps,
+        ik_seed="current",
+        overrides={"head": head, **({"vit_attention_dropout": 0.1} if args.config == "cpu" else {})},
+    )
+
+
+def head_dir(args, head: str) -> Path:
+    out = Path(args.out) / head
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "data"
+    if not data.exists():  # one episode store per task, shared by the heads
+        (Path(args.out) / "data").mkdir(parents=True, exist_ok=True)
+        data.symlink_to(Path("..") / "data")
+    return out
+
+
+def rows(args) -> list[dict]:
+    found = []
+    for task in args.tasks:
+        for head in args.heads:
+            run = cell_dir(Path(args.out) / head, task, demos_for(task), args.policy, 0)
+            for k in args.steps_list:
+                f = eval_file(run, task, EVAL_SEED, args.episodes, k, "current")
+                if not f.exists():
+                    continue
+                ev = json.loads(f.read_text())
+                info = json.loads((run / "run.json").read_text())
+                found.append(
+                    {
+                        "task": task,
+                        "policy": args.policy,
+                        "config": args.config,
+                        "head": head,
+                        "steps": k,
+                        "success_rate": ev["success_rate"],
+                        "ms_per_decision": ev["ms_per_decision"],
+                        "decisions_per_episode": ev["decisions_per_episode"],
+                        "episodes": ev["episodes"],
+                        "demos": demos_for(task),
+                        "selected_step": info.get("step"),
+                    }
+                )
+    return found
+
+
+def write_report(args, table: list[dict]) -> None:
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    lines = [
+        "| task | head | " + " | ".join(f"{k} step{'s' if k > 1 else ''}" for k in args.steps_list) + " |",
+        "|---|---" + "|---" * len(args.steps_list) + "|",
+    ]
+    for task in args.tasks:
+        for head in args.heads:
+            cells = []
+            for k in args.steps_list:
+                r = [x for x in table if (x["task"], x["head"], x["steps"]) == (task, head, k)]
+                cells.append(f"{100 * r[0]['success_rate']:.0f}% ({r[0]['ms_per_decision']:.1f} ms)" if r else "-")
+            lines.append(f"| {task} | {head} | " + " | ".join(cells) + " |")
+    report = Path(args.report)
+    report.parent.mkdir(parents=True, exist_ok=True)
+    report.with_suffix(".json").write_text(json.dumps({"commit": commit, "rows": table}, indent=1) + "\n")
+    report.with_suffix(".table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="outputs/sampling")
+    ap.add_argument("--tasks", default="push_box,lift_ball,aloha_transfer_cube,aloha_insertion")
+    ap.add_argument("--heads", default="ddpm,flow")
+    ap.add_argument("--steps-list", default="1,2,5,10")
+    ap.add_argument("--policy", default="kstar")
+    ap.add_argument("--config", default="lowdim")
+    ap.add_argument("--train-steps", type=int, default=3000)
+    ap.add_argument("--checkpoint-every", type=int, default=1000)
+    ap.add_argument("--validate", type=int, default=10)
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--report", default="docs/results/sampling", help="writes REPORT.json and REPORT.table.md")
+    ap.add_argument("--report-only", action="store_true")
+    args = ap.parse_args()
+    args.tasks = [t for t in args.tasks.split(",") if t]
+    args.heads = [h for h in args.heads.split(",") if h]
+    args.steps_list = [int(k) for k in args.steps_list.split(",") if k]
+    if not args.report_only:
+        for task in args.tasks:
+            for head in args.heads:
+                out = head_dir(args, head)
+                for k in args.steps_list:
+                    run_benchmark(plan_for(args, task, head, k), out, progress=False)
+                    write_report(args, rows(args))
+    write_report(args, rows(args))
+
+
+if __name__ == "__main__":
+    main()

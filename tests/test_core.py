@@ -1,0 +1,324 @@
+"""Exact-value tests of the core numerics: rotations, keyframes, the generative heads, the kinematics
+regularizer and the protocol's file names (what `make mutation` measures these modules against)."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from kstar.data.keyframes import keyframe_discovery
+from kstar.data.normalize import Normalizer
+from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
+from kstar.exceptions import KStarError
+from kstar.policy import preset
+from kstar.policy.diffusion import DDPMHead, Denoiser, FlowHead, make_head, timestep_embedding
+from kstar.policy.kinematics import KinematicsRegularizer
+from kstar.protocol import eval_file
+from kstar.robots import transforms
+from kstar.sim.ik import IKResult, rotation_error
+
+
+def _random_quats(n: int, seed: int = 0) -> np.ndarray:
+    q = np.random.default_rng(seed).normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _mujoco_matrix(q: np.ndarray) -> np.ndarray:
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, q)
+    return out.reshape(3, 3)
+
+
+# ---------------------------------------------------------------- rotations
+
+
+def test_quaternion_to_matrix_equals_mujoco_in_torch_and_numpy():
+    quats = _random_quats(20)
+    ref = np.stack([_mujoco_matrix(q) for q in quats])
+    got = quat_to_matrix(torch.as_tensor(quats * 3.0)).numpy()  # unnormalised input is normalised
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    for q, r in zip(quats, ref, strict=True):
+        np.testing.assert_allclose(transforms.quat_to_matrix(q * 0.5), r, atol=1e-12)
+    assert quat_to_matrix(torch.as_tensor(quats).reshape(4, 5, 4)).shape == (4, 5, 3, 3)
+
+
+def test_rot6d_is_the_first_two_columns_and_gram_schmidt_inverts_it():
+    m = quat_to_matrix(torch.as_tensor(_random_quats(10, seed=1)))
+    r6 = matrix_to_rot6d(m)
+    assert r6.shape == (10, 6)
+    torch.testing.assert_close(r6[:, :3], m[:, :, 0])
+    torch.testing.assert_close(r6[:, 3:], m[:, :, 1])
+    torch.testing.assert_close(rot6d_to_matrix(r6), m, atol=1e-12, rtol=0)
+
+
+def test_rot6d_of_any_input_is_a_rotation_keeping_the_first_direction():
+    r = torch.tensor([[2.0, 0.0, 0.0, 1.0, 3.0, 0.0], [0.0, 0.0, -5.0, 0.0, 2.0, 1.0]], dtype=torch.float64)
+    m = rot6d_to_matrix(r)
+    eye = torch.eye(3, dtype=torch.float64).expand(2, 3, 3)
+    torch.testing.assert_close(m.transpose(-1, -2) @ m, eye)
+    torch.testing.assert_close(torch.linalg.det(m), torch.ones(2, dtype=torch.float64))
+    torch.testing.assert_close(m[0], eye[0])  # x along a; y = b minus its x part, normalised
+    torch.testing.assert_close(m[1, :, 0], torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64))
+    torch.testing.assert_close(m[1, :, 1], torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64))
+
+
+def test_matrix_to_quaternion_round_trips_with_a_non_negative_w():
+    quats = _random_quats(30, seed=2)
+    mats = np.stack([_mujoco_matrix(q) for q in quats])
+    back = matrix_to_quat(mats.reshape(5, 6, 3, 3))
+    assert back.shape == (5, 6, 4)
+    back = back.reshape(30, 4)
+    assert np.all(back[:, 0] >= 0)
+    np.testing.assert_allclose(back, quats * np.sign(quats[:, :1]), atol=1e-9)
+
+
+def test_pose_matrix_and_geodesic_angle():
+    p = transforms.pose_matrix([1.0, 2.0, 3.0], [math.cos(0.3), 0.0, 0.0, math.sin(0.3)])  # 0.6 rad about z
+    np.testing.assert_allclose(p[:3, 3], [1, 2, 3])
+    np.testing.assert_allclose(p[3], [0, 0, 0, 1])
+    np.testing.assert_allclose(p[:3, :3], _mujoco_matrix(np.array([math.cos(0.3), 0, 0, math.sin(0.3)])))
+    np.testing.assert_allclose(transforms.pose_matrix([0, 0, 0]), np.eye(4))
+    eye = torch.eye(3, dtype=torch.float64)
+    for angle in (1e-6, 0.6, 2.0, math.pi - 1e-3):
+        c, s = math.cos(angle), math.sin(angle)
+        for rot in (
+            torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64),
+            torch.tensor([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]], dtype=torch.float64),
+            torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=torch.float64),
+        ):
+            assert float(transforms.rotation_angle(eye, rot)) == pytest.approx(angle, rel=1e-6)
+            assert float(transforms.rotation_angle(rot, eye)) == pytest.approx(angle, rel=1e-6)
+
+
+def test_ik_rotation_error_is_the_world_axis_angle_from_current_to_target():
+    rz = _mujoco_matrix(np.array([math.cos(0.2), 0.0, 0.0, math.sin(0.2)]))  # 0.4 rad about z
+    rx = _mujoco_matrix(np.array([math.cos(0.5), math.sin(0.5), 0.0, 0.0]))  # 1.0 rad about x
+    np.testing.assert_allclose(rotation_error(rz, np.eye(3)), [0, 0, 0.4], atol=1e-12)
+    np.testing.assert_allclose(rotation_error(np.eye(3), rz), [0, 0, -0.4], atol=1e-12)
+    # from rx to rx * rz: 0.4 rad about rx's z axis, expressed in the world frame
+    np.testing.assert_allclose(rotation_error(rx @ rz, rx), rx @ [0, 0, 0.4], atol=1e-12)
+    ok = IKResult(q=np.zeros(7), pos_error=0.01, rot_error=0.05)
+    assert ok.success
+    assert not IKResult(q=np.zeros(7), pos_error=0.0101, rot_error=0.0).success
+    assert not IKResult(q=np.zeros(7), pos_error=0.0, rot_error=0.0501).success
+
+
+# ---------------------------------------------------------------- keyframes
+
+
+def _demo(steps: int, moving=(), grip_changes=(), dof=(7, 7)) -> tuple[np.ndarray, np.ndarray]:
+    """Velocities [T, sum(dof)] (1 rad/s on the ``moving`` (frame, joint) pairs) and open grippers."""
+    vel = np.zeros((steps, sum(dof)))
+    for i, j in moving:
+        vel[i, j] = 1.0
+    grip = np.ones((steps, 2), dtype=bool)
+    for i, arm in grip_changes:
+        grip[i:, arm] = ~grip[i, arm]
+    return vel, grip
+
+
+def test_stops_are_keyframes_at_most_every_five_frames_from_frame_two():
+    vel, grip = _demo(20)
+    # still everywhere: stops at 2 (first eligible frame), then 7, 12, 17 (buffer), and the last frame 19
+    assert keyframe_discovery(vel, grip) == [2, 7, 12, 17, 19]
+
+
+def test_a_moving_joint_of_either_arm_prevents_a_stop():
+    arm0 = [(i, 3) for i in range(20)]  # arm 0's joint 3 moves at every frame
+    arm1 = [(i, 10) for i in range(20)]  # arm 1's joint 3
+    vel, grip = _demo(20, moving=[m for m in arm0 if m[0] != 9] + arm1)  # arm 0 still at 9, arm 1 not
+    assert keyframe_discovery(vel, grip) == [19]
+    vel, grip = _demo(20, moving=arm1)  # arm 0 always still, arm 1 never
+    assert keyframe_discovery(vel, grip) == [19]
+    vel, grip = _demo(20, moving=[m for m in arm0 + arm1 if m[0] != 9])  # both still at frame 9 only
+    assert keyframe_discovery(vel, grip) == [9, 19]
+
+
+def test_the_stopping_threshold_is_inclusive():
+    vel, grip = _demo(12)
+    vel[:] = 0.5
+    vel[6] = 0.1
+    assert keyframe_discovery(vel, grip) == [6, 11]
+    vel[6] = -0.1
+    assert keyframe_discovery(vel, grip) == [6, 11]
+    vel[6] = 0.1001
+    assert keyframe_discovery(vel, grip) == [11]
+    assert keyframe_discovery(vel, grip, stopping_delta=0.2) == [6, 11]
+
+
+def test_gripper_changes_are_keyframes_and_block_stops_around_them():
+    vel, grip = _demo(20, moving=[(i, 0) for i in range(20)], grip_changes=[(8, 1)])
+    assert keyframe_discovery(vel, grip) == [8, 19]
+    vel = np.zeros((20, 14))
+    # still, but a gripper changes at 8: no stop where frames i-2..i+1 see the change (7, 8, 9)
+    assert keyframe_discovery(vel, grip) == [2, 8, 10, 15, 19]
+
+
+def test_the_last_two_frames_cannot_stop_and_an_adjacent_last_keyframe_is_merged():
+    vel, grip = _demo(9, moving=[(i, 0) for i in range(9) if i != 7])
+    assert keyframe_discovery(vel, grip) == [8]  # 7 is one of the last two frames: no stop there
+    vel, grip = _demo(9, moving=[(i, 0) for i in range(9)], grip_changes=[(7, 0)])
+    assert keyframe_discovery(vel, grip) == [8]  # 7 (gripper) and 8 (last) adjacent: 7 dropped
+    vel, grip = _demo(9, moving=[(i, 0) for i in range(9)], grip_changes=[(6, 0)])
+    assert keyframe_discovery(vel, grip) == [6, 8]
+
+
+def test_keyframes_split_the_joints_by_arm_dof_and_refuse_bad_shapes():
+    vel, grip = _demo(12, moving=[(i, 6) for i in range(12)], dof=(6, 6))  # joint 6 is arm 1's first
+    vel[5, 6] = 0.0
+    assert keyframe_discovery(vel, grip, arm_dof=(6, 6)) == [5, 11]
+    assert keyframe_discovery(vel, grip, arm_dof=(7, 5)) == [5, 11]  # a stop needs every joint still
+    with pytest.raises(ValueError, match=r"\[T, 14\]"):
+        keyframe_discovery(np.zeros((10, 12)), np.ones((10, 2)))
+    with pytest.raises(ValueError):
+        keyframe_discovery(np.zeros((10, 14)), np.ones((9, 2)))
+    with pytest.raises(ValueError):
+        keyframe_discovery(np.zeros((10, 14)), np.ones((10, 3)))
+
+
+# ---------------------------------------------------------------- normaliser along other axes
+
+
+def test_positions_normalise_along_a_channel_axis():
+    norm = Normalizer([-1.0, 0.0, 1.0], [1.0, 2.0, 3.0], [0.0], [1.0], [0.0], [1.0])
+    pts = torch.tensor([[-1.0, 0.0, 1.0], [1.0, 2.0, 3.0], [0.0, 1.0, 2.0]])  # rows: points, xyz last
+    want = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]])
+    torch.testing.assert_close(norm.positions(pts), want)
+    maps = pts.T.reshape(1, 3, 3, 1)  # [B, xyz, H, W]
+    torch.testing.assert_close(norm.positions(maps, dim=-3), want.T.reshape(1, 3, 3, 1))
+    torch.testing.assert_close(norm.unpositions(norm.positions(pts)), pts)
+
+
+# ---------------------------------------------------------------- generative heads
+
+
+def test_timestep_embedding_is_sin_then_cos_of_geometric_frequencies():
+    emb = timestep_embedding(torch.tensor([0, 3]), 8)
+    assert emb.shape == (2, 8)
+    torch.testing.assert_close(emb[0], torch.tensor([0.0] * 4 + [1.0] * 4))
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(4) / 4)
+    torch.testing.assert_close(emb[1], torch.cat([(3 * freqs).sin(), (3 * freqs).cos()]))
+
+
+class _Oracle(torch.nn.Module):
+    """A denoiser that knows the answer: it predicts ``a0`` whatever its input."""
+
+    def __init__(self, a0: torch.Tensor):
+        super().__init__()
+        self.a0 = a0
+        self.calls: list[torch.Tensor] = []
+
+    def forward(self, x, t, cond):
+        self.calls.append(t.clone())
+        return self.a0.expand_as(x)
+
+
+@pytest.mark.parametrize("steps", [1, 2, 5, 10])
+def test_both_heads_sample_what_a_perfect_denoiser_predicts_in_k_calls(steps):
+    a0 = torch.tensor([[0.5, -0.25, 0.9, 0.0]])
+    cond = torch.zeros(3, 7)
+    for head in (DDPMHead(100), FlowHead(100)):
+        oracle = _Oracle(a0)
+        out = head.sample(oracle, cond, 4, steps, generator=torch.Generator().manual_seed(0))
+        assert out.shape == (3, 4)
+        torch.testing.assert_close(out, a0.expand(3, 4), atol=1e-5, rtol=0)
+        assert len(oracle.calls) == steps
+        first = float(oracle.calls[0][0])
+        assert first == pytest.approx(99.0 if head.kind == "ddpm" else 100.0)  # from pure noise
+        ts = [float(c[0]) for c in oracle.calls]
+        assert ts == sorted(ts, reverse=True) and len(set(ts)) == steps
+
+
+def test_flow_euler_steps_follow_the_straight_path():
+    """With a denoiser that predicts 0, x_t = t * eps: each step scales the sample by t1 / t0."""
+    head = FlowHead(100)
+    g = torch.Generator().manual_seed(3)
+    eps = torch.randn(2, 5, generator=torch.Generator().manual_seed(3))
+    out = head.sample(_Oracle(torch.zeros(1, 5)), torch.zeros(2, 1), 5, 4, generator=g)
+    torch.testing.assert_close(out, torch.zeros(2, 5))
+    oracle = _Oracle(torch.zeros(1, 5))
+
+    class Half(torch.nn.Module):  # predicts x / 2: the velocity is x / (2 t)
+        def forward(self, x, t, cond):
+            oracle.calls.append(t)
+            return x / 2
+
+    out = head.sample(Half(), torch.zeros(2, 1), 5, 2, generator=torch.Generator().manual_seed(3))
+    # t: 1 -> 0.5: x += -0.5 * (x / 2) / 1 = 0.75 x; 0.5 -> 0: x += -0.5 * (x / 2) / 0.5 = 0.5 x
+    torch.testing.assert_close(out, eps * 0.75 * 0.5)
+    torch.testing.assert_close(torch.stack([c[0] for c in oracle.calls]), torch.tensor([100.0, 50.0]))
+
+
+def test_training_pairs_regress_the_clean_action_at_valid_times():
+    a0 = torch.rand(4000, 3) * 2 - 1
+    torch.manual_seed(0)
+    x, t, target = DDPMHead(100).training_pair(a0)
+    assert target is a0 and x.shape == a0.shape and t.dtype == torch.long
+    assert int(t.min()) == 0 and int(t.max()) == 99
+    noise_share = (x - a0).abs().mean(1)  # larger t, noisier input
+    assert float(noise_share[t > 80].mean()) > 2 * float(noise_share[t < 20].mean())
+    torch.manual_seed(0)
+    x, t, target = FlowHead(100).training_pair(a0)
+    assert target is a0 and t.dtype == a0.dtype
+    assert 0.0 <= float(t.min()) < 1.0 and 99.0 < float(t.max()) <= 100.0
+    s = (t / 100)[:, None]
+    eps = (x - (1 - s) * a0) / s  # the straight path x_t = (1 - t) a0 + t eps with eps ~ N(0, 1)
+    assert abs(float(eps.mean())) < 0.05 and abs(float(eps.std()) - 1) < 0.05
+
+
+def test_make_head_follows_the_config_and_refuses_unknown_heads():
+    assert make_head(preset("lowdim")).kind == "ddpm"
+    flow = make_head(preset("lowdim", head="flow", train_timesteps=50))
+    assert flow.kind == "flow" and flow.scale == 50.0
+    assert make_head(preset("lowdim", train_timesteps=50)).train_timesteps == 50
+    with pytest.raises(KStarError, match="unknown head 'ode'"):
+        make_head(preset("lowdim", head="ode"))
+
+
+def test_denoiser_maps_actions_to_actions_and_depends_on_all_inputs():
+    torch.manual_seed(0)
+    net = Denoiser(action_dim=6, cond_dim=5, hidden=32, layers=2, time_dim=16)
+    x, t, c = torch.randn(3, 6), torch.tensor([0, 50, 99]), torch.randn(3, 5)
+    out = net(x, t, c)
+    assert out.shape == (3, 6)
+    assert not torch.allclose(out, net(x + 1, t, c))
+    assert not torch.allclose(out, net(x, t + 1, c))
+    assert not torch.allclose(out, net(x, t, c + 1))
+
+
+# ---------------------------------------------------------------- kinematics regularizer
+
+
+def test_regularizer_joints_stay_within_limits_and_references_are_their_fk(panda_pair):
+    robot = panda_pair
+    lo, hi = torch.as_tensor(robot.lower), torch.as_tensor(robot.upper)
+    norm = Normalizer([-1.0, -1.0, 0.5], [1.0, 1.0, 2.0], lo.tolist(), hi.tolist(), [0.0], [1.0])
+    torch.manual_seed(0)
+    reg = KinematicsRegularizer(robot, in_dim=8, chunk=2, hidden=16).double()
+    assert reg.reference_dim == 2 * 2 * 9
+    feats = torch.randn(3, 8, dtype=torch.float64) * 50  # saturate the tanh: joints at the limits
+    joints_norm, joints, ref = reg(feats, norm)
+    assert joints_norm.shape == joints.shape == (3, 2, robot.n_joints) and ref.shape == (3, 36)
+    assert float(joints_norm.detach().abs().max()) <= 1.0
+    assert torch.all(joints >= lo - 1e-9) and torch.all(joints <= hi + 1e-9)
+    torch.testing.assert_close(norm.joints(joints), joints_norm)
+    tool = robot.forward_kinematics(joints).tool_poses  # [3, 2, 2, 4, 4]
+    ref = ref.reshape(3, 2, 2, 9)
+    torch.testing.assert_close(ref[..., :3], norm.positions(tool[..., :3, 3]))
+    torch.testing.assert_close(ref[..., 3:], matrix_to_rot6d(tool[..., :3, :3]))
+    ref.sum().backward()  # differentiable through FK to the projection
+    assert reg.proj[0].weight.grad is not None and float(reg.proj[0].weight.grad.abs().sum()) > 0
+
+
+# ---------------------------------------------------------------- protocol file names
+
+
+def test_eval_file_names_encode_steps_and_ik_seed(tmp_path):
+    assert eval_file(tmp_path, "push_box", 100000, 50) == tmp_path / "eval_push_box_seed100000_n50.json"
+    assert eval_file(tmp_path, "push_box", 7, 5, 2).name == "eval_push_box_seed7_n5_k2.json"
+    assert eval_file(tmp_path, "push_box", 7, 5, None, "current").name == "eval_push_box_seed7_n5_ikcurrent.json"
+    assert eval_file(str(tmp_path), "t", 1, 1, 10, "current").name == "eval_t_seed1_n1_k10_ikcurrent.json"
