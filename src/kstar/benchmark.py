@@ -22,9 +22,17 @@ from pathlib import Path
 
 import numpy as np
 
+from kstar.data.collect import collect
+from kstar.data.store import EpisodeStore
+from kstar.evaluate import evaluate
 from kstar.exceptions import KStarError
 from kstar.paths import ensure_writable_dir
+from kstar.policy import preset
+from kstar.policy.checkpoint import trained_steps
+from kstar.policy.config import POLICIES, PRESETS
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
+from kstar.sim.tasks import task_class, task_robot
+from kstar.train import train
 
 # The paper's Table 1 (RLBench2, success %, mean over 3 seeds), for the report's side-by-side columns.
 PAPER_TABLE1 = {
@@ -85,8 +93,6 @@ class BenchmarkPlan:
 
 
 def check_plan(plan: BenchmarkPlan) -> None:
-    from kstar.policy.config import POLICIES, PRESETS
-    from kstar.sim.tasks import task_class
 
     for t in plan.tasks:
         task_class(t)
@@ -115,13 +121,6 @@ def _eval_file(run: Path, plan: BenchmarkPlan, task: str) -> Path:
 def run_benchmark(
     plan: BenchmarkPlan, out: str | Path, progress: bool = True, log: Callable[[str], None] = print
 ) -> dict:
-    from kstar.data.collect import collect
-    from kstar.data.store import EpisodeStore
-    from kstar.evaluate import evaluate
-    from kstar.policy import preset
-    from kstar.policy.checkpoint import trained_steps
-    from kstar.sim.tasks import task_robot
-    from kstar.train import train
 
     check_plan(plan)
     out = ensure_writable_dir(out, "benchmark directory")
@@ -339,7 +338,6 @@ def _feasibility_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
 
 def _phase_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
     """Per task, the share of episodes that reached each of its phases (mean over training seeds)."""
-    from kstar.sim.tasks import task_class
 
     lines = [
         "## Phases reached (% of evaluation episodes whose furthest phase is at least this one)",

@@ -30,9 +30,12 @@ from kstar.data.dataset import state_vector
 from kstar.data.frames import camera_arrays, image_input
 from kstar.exceptions import CheckpointError, KStarError
 from kstar.paths import ensure_writable_dir
+from kstar.policy import load_policy
+from kstar.policy.checkpoint import read_run
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, EpisodeEval, eval_file, summarize
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
+from kstar.sim.tasks import make_env, task_class, task_robot
 
 
 def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list | None = None) -> dict:
@@ -200,7 +203,6 @@ def run_policy_episode(
 
 def _check(run: Path, task: str) -> None:
     """Refuse a checkpoint of another task or robot before loading anything heavy."""
-    from kstar.policy.checkpoint import read_run
 
     config, info = read_run(run)
     tasks = info.get("tasks") or list(config.tasks)
@@ -209,7 +211,6 @@ def _check(run: Path, task: str) -> None:
             f"the checkpoint was trained on {', '.join(tasks)}, not {task}; "
             "evaluate it on its task or train one for this task"
         )
-    from kstar.sim.tasks import task_robot
 
     if config.robot != task_robot(task):
         raise CheckpointError(
@@ -222,8 +223,6 @@ _w: dict = {}  # per worker process: the loaded policy and environment
 
 
 def _init_worker(run: str, task: str, denoising_steps: int | None = None, ik_seed: str = "predicted") -> None:
-    from kstar.policy import load_policy
-    from kstar.sim.tasks import make_env
 
     torch.set_num_threads(1)
     _w["policy"] = policy = load_policy(run, denoising_steps)
@@ -252,8 +251,6 @@ def evaluate(
     ``denoising_steps`` overrides the checkpoint's ``inference_steps``, ``ik_seed`` chooses what seeds
     the IK (:func:`run_policy_episode`); the results file's name says when either differs from the default.
     """
-    from kstar.policy import load_policy
-    from kstar.sim.tasks import make_env, task_class
 
     task_class(task)
     if ik_seed not in IK_SEEDS:

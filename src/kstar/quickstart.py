@@ -12,10 +12,14 @@ import json
 import time
 from pathlib import Path
 
+from kstar.data.collect import collect
 from kstar.data.store import EpisodeStore
+from kstar.evaluate import evaluate
 from kstar.paths import ensure_writable_dir
+from kstar.policy import preset
 from kstar.policy.checkpoint import read_run, trained_steps
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED
+from kstar.train import train
 
 DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20, "validate": 20}
 
@@ -29,10 +33,6 @@ def quickstart(
     progress: bool = True,
     log=print,
 ) -> dict:
-    from kstar.data.collect import collect
-    from kstar.evaluate import evaluate
-    from kstar.policy import preset
-    from kstar.train import train
 
     out = ensure_writable_dir(out, "quickstart folder")
     task = DEFAULTS["task"]

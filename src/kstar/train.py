@@ -30,14 +30,16 @@ from torch.utils.data import default_collate
 
 from kstar import __version__
 from kstar.data.dataset import KeyframeDataset, make_dataset
+from kstar.evaluate import run_policy_episode
 from kstar.exceptions import DatasetError, KStarError, TrainingDiverged
 from kstar.paths import ensure_writable_dir
-from kstar.policy import build_model
+from kstar.policy import build_model, load_policy
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
 from kstar.policy.text import TextEncoder
 from kstar.protocol import VALIDATION_SEED
 from kstar.robots import load_robot
+from kstar.sim.tasks import make_env
 
 LOG_EVERY = 10  # steps between TensorBoard / metrics.jsonl records
 
@@ -65,9 +67,6 @@ class Validator:
         return max(self.records, key=lambda r: (r["success_rate"], -r["decisions_per_episode"], r["step"]))
 
     def __call__(self, step: int, export: Path) -> dict:
-        from kstar.evaluate import run_policy_episode
-        from kstar.policy import load_policy
-        from kstar.sim.tasks import make_env
 
         policy = load_policy(export)
         results = []

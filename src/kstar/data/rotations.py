@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import torch
 
@@ -44,7 +45,6 @@ def rot6d_to_matrix(r: torch.Tensor) -> torch.Tensor:
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     """``[..., 3, 3]`` numpy rotation matrices -> ``[..., 4]`` wxyz (w >= 0)."""
-    import mujoco
 
     flat = np.asarray(m, dtype=np.float64).reshape(-1, 3, 3)
     out = np.zeros((len(flat), 4))

@@ -5,9 +5,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from kstar.exceptions import CheckpointError
+from kstar.policy.checkpoint import load_export
 from kstar.policy.config import POLICIES, PRESETS, PolicyConfig, preset
 from kstar.policy.dp_joint import JointTrajectoryPolicy
 from kstar.policy.kstar import KStarPolicy
+from kstar.policy.text import TextEncoder
+from kstar.robots import load_robot
 
 __all__ = [
     "POLICIES",
@@ -46,10 +50,6 @@ class LoadedPolicy:
 
 def load_policy(run: str | Path, denoising_steps: int | None = None) -> LoadedPolicy:
     """The exported policy of a run; ``denoising_steps`` overrides the config's ``inference_steps``."""
-    from kstar.exceptions import CheckpointError
-    from kstar.policy.checkpoint import load_export
-    from kstar.policy.text import TextEncoder
-    from kstar.robots import load_robot
 
     weights, config, normalizer, info = load_export(run)
     if denoising_steps is not None:

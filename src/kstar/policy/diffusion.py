@@ -20,8 +20,10 @@ from __future__ import annotations
 import math
 
 import torch
+from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
+from kstar.exceptions import KStarError
 from kstar.policy.backbone import FiLM
 
 
@@ -64,7 +66,6 @@ class Denoiser(nn.Module):
 
 def make_schedulers(train_timesteps: int):
     """The DDPM scheduler used for training and the DDIM scheduler used for inference."""
-    from diffusers import DDIMScheduler, DDPMScheduler
 
     common = dict(
         num_train_timesteps=train_timesteps,
@@ -131,8 +132,6 @@ HEADS = {"ddpm": DDPMHead, "flow": FlowHead}
 def make_head(config) -> DDPMHead | FlowHead:
     """The generative head a :class:`~kstar.policy.config.PolicyConfig` names (``head``)."""
     if config.head not in HEADS:
-        from kstar.exceptions import KStarError
-
         raise KStarError(f"unknown head {config.head!r}; heads: {', '.join(HEADS)}")
     return HEADS[config.head](config.train_timesteps)
 

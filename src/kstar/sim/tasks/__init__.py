@@ -1,28 +1,50 @@
 """The task registry: ``make_env(task, ...)`` builds a task by name.
 
-The five RLBench2 tasks (two Pandas, robosuite) and the two gym-aloha tasks (ALOHA, 12 joints).
+The five RLBench2 tasks (two Pandas, robosuite) and the two gym-aloha tasks (ALOHA, 12 joints), one
+module each; a new task is a new module here whose class carries :func:`register_task`.
 """
 
 from __future__ import annotations
 
+import functools
+import importlib
+import pkgutil
+
 from kstar.exceptions import KStarError, UnknownTaskError
 
-__all__ = ["UnknownTaskError"]  # defined with every other user error in kstar.exceptions
+# UnknownTaskError is defined with every other user error in kstar.exceptions
+__all__ = ["UnknownTaskError", "make_env", "register_task", "task_class"]
 
 
-def _registry() -> dict:
-    from kstar.sim.tasks.aloha_insertion import AlohaInsertion
-    from kstar.sim.tasks.aloha_transfer_cube import AlohaTransferCube
-    from kstar.sim.tasks.handover_item_easy import HandoverItemEasy
-    from kstar.sim.tasks.lift_ball import LiftBall
-    from kstar.sim.tasks.pick_laptop import PickLaptop
-    from kstar.sim.tasks.push_box import PushBox
-    from kstar.sim.tasks.sweep_dustpan import SweepDustpan
+_REGISTRY: dict[str, type] = {}
 
-    return {
-        cls.task_name: cls
-        for cls in (PushBox, LiftBall, HandoverItemEasy, PickLaptop, SweepDustpan, AlohaTransferCube, AlohaInsertion)
-    }
+
+def register_task(cls: type) -> type:
+    """Class decorator: make a task class (with ``task_name`` and ``robot_name``) known by its name.
+
+    A task is one module in this package that defines its class under this decorator; every module
+    here is imported on the first lookup. Code outside the package registers its own tasks the same
+    way, before the first ``make_env``.
+    """
+    name = getattr(cls, "task_name", None)
+    if not name or not getattr(cls, "robot_name", None):
+        raise KStarError(f"task class {cls.__name__} needs the class attributes task_name and robot_name")
+    if _REGISTRY.get(name, cls) is not cls:
+        raise KStarError(f"task {name!r} is registered twice ({_REGISTRY[name].__name__} and {cls.__name__})")
+    _REGISTRY[name] = cls
+    return cls
+
+
+@functools.cache
+def _import_task_modules() -> None:
+    """Import every module of this package once (robosuite and gym-aloha load here, not at import)."""
+    for module in pkgutil.iter_modules(__path__):
+        importlib.import_module(f"{__name__}.{module.name}")
+
+
+def _registry() -> dict[str, type]:
+    _import_task_modules()
+    return _REGISTRY
 
 
 RLBENCH2_TASKS = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
@@ -33,7 +55,7 @@ TASK_NAMES = RLBENCH2_TASKS + ALOHA_TASKS
 def task_class(name: str):
     reg = _registry()
     if name not in reg:
-        raise UnknownTaskError(name, [t for t in TASK_NAMES if t in reg])
+        raise UnknownTaskError(name, [*[t for t in TASK_NAMES if t in reg], *sorted(set(reg) - set(TASK_NAMES))])
     return reg[name]
 
 

@@ -23,6 +23,7 @@ from kstar.sim.aloha import AlohaTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.mujoco_task import pose7
 from kstar.sim.poses import tool_quat
+from kstar.sim.tasks import register_task
 
 #: each arm approaches pitched 60 deg down toward the middle, fingers closing along y
 APPROACH = (
@@ -42,6 +43,7 @@ def _matrix(pose: np.ndarray) -> np.ndarray:
     return pose_matrix(pose[:3], pose[3:])
 
 
+@register_task
 class AlohaInsertion(AlohaTaskEnv):
     task_name = "aloha_insertion"
     phases = ("both_touched", "both_grasped", "peg_touches_socket", "inserted")

@@ -20,6 +20,7 @@ import numpy as np
 from kstar.sim.aloha import AlohaTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.poses import tool_quat
+from kstar.sim.tasks import register_task
 
 #: right arm: approach pitched 60 deg down toward -x, fingers closing along y (as at its start pose)
 APPROACH_RIGHT = np.array([-np.cos(np.pi / 3), 0.0, -np.sin(np.pi / 3)])
@@ -34,6 +35,7 @@ LEFT_DEPTH = 0.045
 PAD_OFFSET = 0.01
 
 
+@register_task
 class AlohaTransferCube(AlohaTaskEnv):
     task_name = "aloha_transfer_cube"
     phases = ("touched_by_right", "lifted_by_right", "touched_by_left", "transferred")

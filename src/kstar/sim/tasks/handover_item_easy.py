@@ -28,6 +28,7 @@ from kstar import scene
 from kstar.sim.env import BimanualTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.poses import TaskFrame, rot_z, tool_quat, yaw_quat
+from kstar.sim.tasks import register_task
 
 HALF = np.array([0.02, 0.02, 0.04])
 MASS = 0.128
@@ -36,6 +37,7 @@ DOWN_Y = tool_quat((0, 0, -1), (0, 1, 0))
 TOWARD_LEFT = tool_quat((-1, 0, 0), (0, -1, 0))
 
 
+@register_task
 class HandoverItemEasy(BimanualTaskEnv):
     task_name = "handover_item_easy"
     instructions = ("hand over the object", "bring me the item")

@@ -24,6 +24,7 @@ from kstar import scene
 from kstar.sim.env import BimanualTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.poses import TaskFrame, tool_quat
+from kstar.sim.tasks import register_task
 
 RADIUS = 0.15
 MASS = 1.0
@@ -31,6 +32,7 @@ DOWN_LEFT = tool_quat((0, 0, -1), (0, 1, 0))
 DOWN_RIGHT = tool_quat((0, 0, -1), (0, -1, 0))
 
 
+@register_task
 class LiftBall(BimanualTaskEnv):
     task_name = "lift_ball"
     instructions = ("lift the ball",)

@@ -28,6 +28,7 @@ from kstar import scene
 from kstar.sim.env import BimanualTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.poses import TaskFrame, tool_quat, yaw_quat
+from kstar.sim.tasks import register_task
 from kstar.sim.xml_object import xml_object
 
 HOLDER = np.array([0.20, 0.15, 0.05])  # half sizes
@@ -54,6 +55,7 @@ _HOLDER = f"""<body name="object">
 </body>"""
 
 
+@register_task
 class PickLaptop(BimanualTaskEnv):
     task_name = "pick_laptop"
     instructions = ("pick up the laptop", "pick up the notebook")

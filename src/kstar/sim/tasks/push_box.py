@@ -25,6 +25,7 @@ from kstar import scene
 from kstar.sim.env import BimanualTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.poses import TaskFrame, rot_z, tool_quat, yaw_quat
+from kstar.sim.tasks import register_task
 
 HALF = np.array([0.192, 0.096, 0.064])
 MASS = 1.5
@@ -33,6 +34,7 @@ TARGET = np.array([0.0, 0.30, 0.0])
 PUSH = 0.55
 
 
+@register_task
 class PushBox(BimanualTaskEnv):
     task_name = "push_box"
     instructions = ("push the box to the red area",)

@@ -34,6 +34,7 @@ from kstar import scene
 from kstar.sim.env import BimanualTaskEnv
 from kstar.sim.executor import ArmCommand
 from kstar.sim.poses import tool_quat
+from kstar.sim.tasks import register_task
 from kstar.sim.xml_object import xml_object
 
 T = scene.TABLE_TOP_Z
@@ -106,6 +107,7 @@ def _rack() -> str:
     )
 
 
+@register_task
 class SweepDustpan(BimanualTaskEnv):
     task_name = "sweep_dustpan"
     instructions = ("sweep dirt to dustpan", "sweep the dirt into the dustpan")
