@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test lint bench quickstart clean
+.PHONY: setup test test-fast lint bench quickstart mutation clean
 
 setup: $(VENV)/.installed
 
@@ -18,6 +18,16 @@ $(VENV)/.installed: pyproject.toml
 test: setup
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest
+
+test-fast: setup
+	$(BIN)/python -m pytest -m "not slow"
+
+# mutation testing of the core modules against the fast unit tests ([tool.mutmut] in pyproject.toml);
+# about 40 minutes on two cores; results in mutants/ and docs/results/mutation.md
+mutation: setup
+	$(BIN)/pip install -q -e '.[test,mutation]'
+	OMP_NUM_THREADS=1 $(BIN)/mutmut run --max-children 2 || true
+	$(BIN)/python benchmarks/mutation_report.py --out docs/results/mutation.json
 
 lint: setup
 	$(BIN)/ruff check src tests benchmarks

@@ -21,9 +21,8 @@ import time
 
 import torch
 
-from kstar.data.dataset import make_dataset
 from kstar.data.store import EpisodeStore
-from kstar.policy import preset
+from kstar.policy import make_dataset, preset
 from kstar.policy.config import parse_overrides
 from kstar.policy.text import TextEncoder
 from kstar.robots import load_robot
@@ -48,7 +47,7 @@ def main() -> None:
     cfg = preset(args.config, args.policy, robot=task_robot(task), **parse_overrides(args.set))
     robot = load_robot(cfg.robot)
     t0 = time.perf_counter()
-    ds = make_dataset(args.data, cfg.data_spec(), robot)
+    ds = make_dataset(cfg, args.data, robot)
     build = time.perf_counter() - t0
     sampler = EpochSampler(len(ds), cfg.batch_size, seed=0)
     t0 = time.perf_counter()

@@ -6,10 +6,10 @@
 For each head, one ``kstar benchmark`` per task (``lowdim`` KStar, one training seed, 100 demos or 50 for
 gym-aloha's tasks, checkpoint chosen by validation with the config's own 10 steps) under ``OUT/HEAD``,
 then the same checkpoint evaluated at every step count on the same evaluation seeds (100000 upward),
-``--ik-seed current``. Everything resumes: rerun the same command to continue; ``--report-only``
-rebuilds ``REPORT.md`` / ``REPORT.json`` from what is done. Rows: task, policy, head, steps,
-success_rate, ms_per_decision, episodes. ``--config cpu`` runs the image rows the same way (its
-stores must hold the ``cpu`` cameras).
+``--ik-seed current`` unless ``--ik-seed predicted``. Everything resumes (rerun the same command);
+``--report-only`` rebuilds ``REPORT.table.md`` / ``REPORT.json`` from what is done. Rows: task,
+policy, head, steps, success_rate, ms_per_decision, episodes. ``--config cpu`` runs the image rows the
+same way (its stores must hold the ``cpu`` cameras).
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def plan_for(args, task: str, head: str, steps: int) -> BenchmarkPlan:
         episodes=args.episodes,
         workers=args.workers,
         denoising_steps=steps,
-        ik_seed="current",
+        ik_seed=args.ik_seed,
         overrides={"head": head, **({"vit_attention_dropout": 0.1} if args.config == "cpu" else {})},
     )
 
@@ -63,7 +63,7 @@ def rows(args) -> list[dict]:
         for head in args.heads:
             run = cell_dir(Path(args.out) / head, task, demos_for(task), args.policy, 0)
             for k in args.steps_list:
-                f = eval_file(run, task, EVAL_SEED, args.episodes, k, "current")
+                f = eval_file(run, task, EVAL_SEED, args.episodes, k, args.ik_seed)
                 if not f.exists():
                     continue
                 ev = json.loads(f.read_text())
@@ -75,6 +75,7 @@ def rows(args) -> list[dict]:
                         "config": args.config,
                         "head": head,
                         "steps": k,
+                        "ik_seed": args.ik_seed,
                         "success_rate": ev["success_rate"],
                         "ms_per_decision": ev["ms_per_decision"],
                         "decisions_per_episode": ev["decisions_per_episode"],
@@ -119,6 +120,7 @@ def main() -> None:
     ap.add_argument("--validate", type=int, default=10)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--ik-seed", default="current", choices=("current", "predicted"))
     ap.add_argument("--report", default="docs/results/sampling", help="writes REPORT.json and REPORT.table.md")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()

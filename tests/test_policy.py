@@ -54,9 +54,9 @@ def test_flow_head_overfits_samples_finite_actions_and_round_trips(store, tmp_pa
     assert last < first / 10, f"loss {first:.4f} -> {last:.4f}"
     policy_ = load_policy(run)
     assert policy_.config.head == "flow" and json.loads((run / "config.json").read_text())["head"] == "flow"
-    from kstar.data.dataset import make_dataset
+    from kstar.policy import make_dataset
 
-    ds = make_dataset(store, policy_.config.data_spec(), policy_.robot, normalizer=policy_.normalizer)
+    ds = make_dataset(policy_.config, store, policy_.robot, normalizer=policy_.normalizer)
     batch = _batch(ds, 4)
     feats = text.encode(list(batch["instruction"]))
     key = "pos" if policy == "kstar" else "joints"
@@ -235,12 +235,12 @@ def test_eval_refuses_bad_checkpoints(trained, tmp_path):
 
 
 def test_dense_dataset_serves_the_commanded_joint_trajectory(store, panda_pair):
-    from kstar.data.dataset import make_dataset
     from kstar.data.dense import DenseJointDataset
     from kstar.data.store import EpisodeStore
+    from kstar.policy import make_dataset
 
     cfg = preset("lowdim", "dp-j")
-    ds = make_dataset(store, cfg.data_spec(), panda_pair)
+    ds = make_dataset(cfg, store, panda_pair)
     assert isinstance(ds, DenseJointDataset)
     ep = EpisodeStore.open(store).read(EpisodeStore.open(store).episode_names()[0], cameras=False)
     assert len([i for i in ds.index if i[0] == 0]) == ep.length - 1  # every step but the last
@@ -264,9 +264,9 @@ def test_tiny_dp_j_overfits_and_round_trips(store, tmp_path, text):
     first, last = np.mean(losses[:10]), np.mean(losses[-20:])
     assert last < first / 10, f"loss {first:.4f} -> {last:.4f}"
     policy = load_policy(run)
-    from kstar.data.dataset import make_dataset
+    from kstar.policy import make_dataset
 
-    ds = make_dataset(store, policy.config.data_spec(), policy.robot, normalizer=policy.normalizer)
+    ds = make_dataset(policy.config, store, policy.robot, normalizer=policy.normalizer)
     batch = _batch(ds, 4)
     feats = text.encode(list(batch["instruction"]))
     a = policy.model.predict_action(batch, feats, generator=torch.Generator().manual_seed(0))
@@ -278,7 +278,8 @@ def test_tiny_dp_j_overfits_and_round_trips(store, tmp_path, text):
 
 
 def test_dp_j_evaluates_in_receding_horizon(store, tmp_path):
-    from kstar.evaluate import dense_budget, evaluate
+    from kstar.evaluate import evaluate
+    from kstar.policy.dp_joint import dense_budget
 
     run = tmp_path / "dpj_eval"
     train(preset("lowdim", "dp-j", **TINY), store, run, steps=20, progress=False)

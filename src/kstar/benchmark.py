@@ -29,7 +29,8 @@ from kstar.exceptions import KStarError
 from kstar.paths import ensure_writable_dir
 from kstar.policy import preset
 from kstar.policy.checkpoint import trained_steps
-from kstar.policy.config import POLICIES, PRESETS
+from kstar.policy.config import PRESETS
+from kstar.policy.registry import BUILTIN_ORDER, policy_names
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
 from kstar.sim.tasks import task_class, task_robot
 from kstar.train import train
@@ -75,7 +76,7 @@ FEASIBILITY = (
 class BenchmarkPlan:
     tasks: tuple[str, ...]
     demos: tuple[int, ...] = (20, 100)
-    policies: tuple[str, ...] = ("kstar", "dp-ee", "st-only", "dp-j")
+    policies: tuple[str, ...] = BUILTIN_ORDER
     seeds: int = 3
     config: str = "lowdim"
     steps: int | None = None
@@ -96,9 +97,9 @@ def check_plan(plan: BenchmarkPlan) -> None:
 
     for t in plan.tasks:
         task_class(t)
-    bad = [p for p in plan.policies if p not in POLICIES]
+    bad = [p for p in plan.policies if p not in policy_names()]
     if bad:
-        raise KStarError(f"unknown policy {bad[0]!r}; policies: {', '.join(POLICIES)}")
+        raise KStarError(f"unknown policy {bad[0]!r}; policies: {', '.join(policy_names())}")
     if plan.config not in PRESETS:
         raise KStarError(f"unknown config {plan.config!r}; configs: {', '.join(PRESETS)}")
     if not plan.demos or min(plan.demos) < 1 or plan.seeds < 1 or plan.episodes < 1:

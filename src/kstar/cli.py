@@ -45,7 +45,7 @@ def _robot_info(args: argparse.Namespace) -> int:
 def _expert(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from kstar.protocol import phase_rates
+    from kstar.protocol import summarize
     from kstar.sim.expert import run_expert_episode
     from kstar.sim.tasks import make_env, task_class
 
@@ -73,19 +73,14 @@ def _expert(args: argparse.Namespace) -> int:
         results.append(run_expert_episode(env, seed, on_step=hook))
         bar.set_postfix(success=f"{np.mean([r.success for r in results]):.0%}")
     env.close()
-    summary = {
-        "task": args.task,
-        "episodes": len(results),
+    phases = task_class(args.task).phases
+    summary = summarize(args.task, results, sum(r.wall_seconds for r in results), workers=1, phases=phases)
+    del summary["ms_per_decision"]  # no policy
+    summary |= {
         "seed": args.seed,
-        "success_rate": float(np.mean([r.success for r in results])),
         "seconds_per_episode": float(np.mean([r.wall_seconds for r in results])),
         "sim_seconds_per_episode": float(np.mean([r.sim_seconds for r in results])),
-        "decisions_per_episode": float(np.mean([r.decisions for r in results])),
-        "ik_failures": int(sum(r.ik_failures for r in results)),
-        "arm_contacts": int(sum(r.arm_contact_decisions for r in results)),
         "failures": [{"seed": r.seed, "reason": r.reason} for r in results if not r.success],
-        "phases": list(task_class(args.task).phases),
-        "phase_rates": phase_rates(task_class(args.task).phases, [r.furthest_phase for r in results]),
     }
     if recorder is not None:
         summary["video"] = str(recorder.save(args.video))
@@ -97,7 +92,8 @@ def _expert(args: argparse.Namespace) -> int:
             f"{args.task}: {summary['success_rate']:.0%} success over {len(results)} episodes "
             f"(seeds {args.seed}..{args.seed + args.episodes - 1}), "
             f"{summary['seconds_per_episode']:.2f} s per episode, "
-            f"{summary['ik_failures']} IK failures, {summary['arm_contacts']} decisions with arm-arm contact"
+            f"{summary['ik_failures_per_episode']:.2f} IK failures per episode, "
+            f"arm-arm contact in {summary['arm_contact_rate']:.0%} of decisions"
         )
         print("  phases reached: " + ", ".join(f"{k} {v:.0%}" for k, v in summary["phase_rates"].items()))
         for f in summary["failures"]:
@@ -429,13 +425,14 @@ def _add_dataset(sub) -> None:
 
 
 def _add_train(sub) -> None:
-    from kstar.policy.config import POLICIES, PRESETS
+    from kstar.policy.config import PRESETS
+    from kstar.policy.registry import policy_names
 
     tr = sub.add_parser("train", help="train a policy", description="Train KStar Diffuser or a baseline.")
     tr.add_argument("--task", required=True, help="task, or comma-separated tasks for multi-task training")
     tr.add_argument("--data", required=True, help="episode store(s), one per task, comma-separated")
     tr.add_argument("--config", choices=tuple(PRESETS), default="lowdim")
-    tr.add_argument("--policy", choices=POLICIES, default="kstar")
+    tr.add_argument("--policy", choices=policy_names(), default="kstar")
     tr.add_argument("--out", required=True, help="run directory")
     tr.add_argument("--steps", type=int, help="training steps (default: the config's)")
     tr.add_argument("--seed", type=int, default=0)
@@ -489,7 +486,8 @@ def _add_eval(sub) -> None:
 
 
 def _add_benchmark(sub) -> None:
-    from kstar.policy.config import POLICIES, PRESETS
+    from kstar.policy.config import PRESETS
+    from kstar.policy.registry import policy_names
     from kstar.sim.tasks import RLBENCH2_TASKS
 
     bm = sub.add_parser(
@@ -501,7 +499,9 @@ def _add_benchmark(sub) -> None:
         "--tasks", default=",".join(RLBENCH2_TASKS), help="comma-separated tasks (default: the five RLBench2 tasks)"
     )
     bm.add_argument("--demos", default="20,100", help="demonstration counts (default 20,100)")
-    bm.add_argument("--policies", default=",".join(POLICIES), help=f"comma-separated, of {', '.join(POLICIES)}")
+    bm.add_argument(
+        "--policies", default=",".join(policy_names()), help=f"comma-separated, of {', '.join(policy_names())}"
+    )
     bm.add_argument("--seeds", type=int, default=3, help="training seeds per cell (default 3)")
     bm.add_argument("--config", choices=tuple(PRESETS), default="lowdim")
     bm.add_argument("--steps", type=int, help="training steps per cell (default: the config's)")

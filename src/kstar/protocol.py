@@ -11,7 +11,7 @@ feasibility per decision and per episode, phases reached).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,8 @@ DEMO_SEED = 0
 VALIDATION_SEED = 50_000
 EVAL_SEED = 100_000
 MAX_DECISIONS = 25
+#: what seeds the IK of a keyframe decision: the policy's predicted joints first, or the current joints only
+IK_SEEDS = ("predicted", "current")
 
 
 def eval_file(
@@ -38,7 +40,7 @@ def eval_file(
 
 @dataclass
 class EpisodeEval:
-    """One closed-loop episode as `kstar eval` and `kstar expert` record it."""
+    """One closed-loop episode as `kstar eval` (a policy) and `kstar expert` (the scripted expert) record it."""
 
     seed: int
     success: bool
@@ -54,6 +56,10 @@ class EpisodeEval:
     reason: str = ""
     furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
     phases_hit: list[int] = field(default_factory=list)
+    sim_seconds: float = float("nan")  # simulated time of the episode
+
+    def to_dict(self) -> dict:
+        return asdict(self)
 
 
 def phase_rates(phases: Sequence[str], furthest: Sequence[int]) -> dict[str, float]:

@@ -29,11 +29,11 @@ import torch
 from torch.utils.data import default_collate
 
 from kstar import __version__
-from kstar.data.dataset import KeyframeDataset, make_dataset
+from kstar.data.dataset import KeyframeDataset
 from kstar.evaluate import run_policy_episode
 from kstar.exceptions import DatasetError, KStarError, TrainingDiverged
 from kstar.paths import ensure_writable_dir
-from kstar.policy import build_model, load_policy
+from kstar.policy import build_model, load_policy, make_dataset
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
 from kstar.policy.text import TextEncoder
@@ -385,6 +385,62 @@ class Checkpointer:
         optim.save_state(out, step)
 
 
+@dataclass
+class TrainLoop:
+    """The optimisation loop of :func:`train`: batches -> loss -> step, with logging, checkpoints and
+    validation at the configured steps (on the main process only)."""
+
+    config: PolicyConfig
+    steps: int
+    out: Path
+    accel: object
+    optim: Optimisation
+    text: TextEncoder
+    log: RunLog
+    bar: object
+    checkpoint: Checkpointer
+    meter: ThroughputMeter
+    on_step: Callable[[int, dict], None] | None = None
+
+    def run(self, loader: InMemoryLoader, sampler: EpochSampler) -> tuple[int, float]:
+        """Train from ``optim.start_step`` to ``steps``; the last step and its loss."""
+        step, last_loss = self.optim.start_step, float("nan")
+        while step < self.steps:
+            batches = iter(loader)
+            while step < self.steps:
+                w0 = time.perf_counter()
+                batch = next(batches, None)
+                if batch is None:
+                    break
+                batch = _to(batch, self.accel.device)
+                feats = self.text.encode(list(batch["instruction"])).to(self.accel.device)
+                self.meter.waited(time.perf_counter() - w0)
+                losses = self.optim.model(batch, feats)
+                step += 1
+                self.optim.step(losses, self.accel, step, self.out)
+                last_loss = float(losses["loss"].item())
+                self.meter.stepped()
+                self._after_step(step, losses, last_loss)
+            sampler.epoch += 1
+            sampler.skip = 0
+        return step, last_loss
+
+    def _after_step(self, step: int, losses: dict, last_loss: float) -> None:
+        main = self.accel.is_main_process
+        if main:
+            scalars = {k: float(v.item()) for k, v in losses.items()} | {"lr": self.optim.sched.get_last_lr()[0]}
+            if step % LOG_EVERY == 0 or step == self.steps:
+                self.log.scalars(step, scalars | self.meter.interval())
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{last_loss:.4f}")
+            if self.on_step is not None:
+                self.on_step(step, scalars)
+        if step % self.config.checkpoint_every == 0 or step == self.steps:
+            if main:
+                self.checkpoint(step, self.optim)
+            self.meter.pause()  # checkpoints and validation are not training time
+
+
 def train(
     config: PolicyConfig,
     data: Sequence[str | Path] | str | Path,
@@ -414,7 +470,7 @@ def train(
     if threads:
         torch.set_num_threads(threads)
     d0 = time.perf_counter()
-    dataset = make_dataset(paths, config.data_spec(), load_robot(config.robot), episodes=episodes)
+    dataset = make_dataset(config, paths, load_robot(config.robot), episodes=episodes)
     data_seconds = time.perf_counter() - d0
     config, state = _resolve_config(config, dataset, out, steps, resume)
     random.seed(seed)
@@ -434,37 +490,10 @@ def train(
     validator = Validator(out, dataset.tasks, validate, validate_seed) if validate > 0 else None
     info = _run_info(dataset, paths, seed, dataset.robot, text, episodes, accel)
     checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write)
-    step, last_loss, t0 = optim.start_step, float("nan"), time.perf_counter()
     meter = ThroughputMeter(config.batch_size * accel.num_processes)
-    while step < steps:
-        batches = iter(loader)
-        while step < steps:
-            w0 = time.perf_counter()
-            batch = next(batches, None)
-            if batch is None:
-                break
-            batch = _to(batch, accel.device)
-            feats = text.encode(list(batch["instruction"])).to(accel.device)
-            meter.waited(time.perf_counter() - w0)
-            losses = optim.model(batch, feats)
-            step += 1
-            optim.step(losses, accel, step, out)
-            last_loss = float(losses["loss"].item())
-            meter.stepped()
-            if main:
-                scalars = {k: float(v.item()) for k, v in losses.items()} | {"lr": optim.sched.get_last_lr()[0]}
-                if step % LOG_EVERY == 0 or step == steps:
-                    log.scalars(step, scalars | meter.interval())
-                bar.update(1)
-                bar.set_postfix(loss=f"{last_loss:.4f}")
-                if on_step is not None:
-                    on_step(step, scalars)
-            if step % config.checkpoint_every == 0 or step == steps:
-                if main:
-                    checkpoint(step, optim)
-                meter.pause()  # checkpoints and validation are not training time
-        sampler.epoch += 1
-        sampler.skip = 0
+    t0 = time.perf_counter()
+    loop = TrainLoop(config, steps, out, accel, optim, text, log, bar, checkpoint, meter, on_step)
+    step, last_loss = loop.run(loader, sampler)
     bar.close()
     seconds = time.perf_counter() - t0
     if validator is not None:

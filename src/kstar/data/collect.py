@@ -26,8 +26,9 @@ from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import STEP_ARRAYS, Episode, EpisodeStore
 from kstar.exceptions import DatasetError, KStarError
 from kstar.paths import ensure_writable_dir
+from kstar.protocol import EpisodeEval
 from kstar.sim.cameras import CAMERA_NAMES
-from kstar.sim.expert import EpisodeResult, run_expert_episode
+from kstar.sim.expert import run_expert_episode
 from kstar.sim.light_meshes import DEFAULT_RATIO
 from kstar.sim.mujoco_task import MujocoTask
 
@@ -77,7 +78,7 @@ def render_frames(env: MujocoTask, sim_states: np.ndarray, steps: Sequence[int],
 
 def record_demo(
     env: MujocoTask, seed: int, cameras=CAMERA_NAMES, image_size: int = 128, frame_stride: int = 10
-) -> tuple[Episode | None, EpisodeResult]:
+) -> tuple[Episode | None, EpisodeEval]:
     """Run the expert on ``seed``; the recorded episode when it succeeded, else None."""
     recorder = EpisodeRecorder(env)
     result = run_expert_episode(env, seed, stop_on_success=False, on_step=recorder.capture, on_reset=recorder.reset)
@@ -191,7 +192,7 @@ class _Collector:
     def done(self) -> bool:
         return self.report.demos >= self.demos
 
-    def __call__(self, episode: Episode | None, result: EpisodeResult, name: str | None = None) -> None:
+    def __call__(self, episode: Episode | None, result: EpisodeEval, name: str | None = None) -> None:
         report = self.report
         with self.log_path.open("a") as log:
             log.write(json.dumps({"seed": result.seed, "success": result.success, "reason": result.reason}) + "\n")

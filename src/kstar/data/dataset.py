@@ -281,20 +281,3 @@ class KeyframeDataset(Dataset):
         if self.spec.obs_mode == "rgbd":
             sample.update({k: v[0] for k, v in self.images([idx]).items()})
         return sample
-
-
-def make_dataset(
-    stores: Sequence[str | Path] | str | Path,
-    spec: DataSpec,
-    robot,
-    episodes: Sequence[int] | None = None,
-    normalizer: Normalizer | None = None,
-) -> Dataset:
-    """The dataset a policy's :class:`DataSpec` asks for: keyframe targets, or dense joint trajectories."""
-    if spec.action_space == "joint_trajectory":
-        from kstar.data.dense import DenseJointDataset
-
-        return DenseJointDataset(stores, spec, robot, episodes=episodes, normalizer=normalizer)
-    if spec.action_space != "keyframe_pose":
-        raise DatasetError(f"unknown action space {spec.action_space!r}; use keyframe_pose or joint_trajectory")
-    return KeyframeDataset(stores, spec, robot, episodes=episodes, normalizer=normalizer)

@@ -1,4 +1,4 @@
-"""KStar Diffuser: configuration, model parts, the policy, checkpoints."""
+"""KStar Diffuser: configuration, model parts, the policies (registered by name), checkpoints."""
 
 from __future__ import annotations
 
@@ -7,29 +7,39 @@ from pathlib import Path
 
 from kstar.exceptions import CheckpointError
 from kstar.policy.checkpoint import load_export
-from kstar.policy.config import POLICIES, PRESETS, PolicyConfig, preset
+from kstar.policy.config import PRESETS, PolicyConfig, preset
 from kstar.policy.dp_joint import JointTrajectoryPolicy
 from kstar.policy.kstar import KStarPolicy
+from kstar.policy.registry import PolicySpec, policy_names, policy_spec, register_policy
 from kstar.policy.text import TextEncoder
 from kstar.robots import load_robot
 
 __all__ = [
-    "POLICIES",
     "PRESETS",
     "JointTrajectoryPolicy",
     "KStarPolicy",
     "LoadedPolicy",
     "PolicyConfig",
+    "PolicySpec",
     "build_model",
     "load_policy",
+    "make_dataset",
+    "policy_names",
+    "policy_spec",
     "preset",
+    "register_policy",
 ]
 
 
 def build_model(config: PolicyConfig, robot, normalizer, state_dim: int, text_dim: int):
-    """The policy network a config describes: KStar / ST-only / DP-EE, or DP-J for joint trajectories."""
-    cls = JointTrajectoryPolicy if config.action_space == "joint_trajectory" else KStarPolicy
-    return cls(config, robot, normalizer, state_dim, text_dim)
+    """The policy network a config describes (the model its policy registered)."""
+    return policy_spec(config.policy).model(config, robot, normalizer, state_dim, text_dim)
+
+
+def make_dataset(config: PolicyConfig, stores, robot, episodes=None, normalizer=None):
+    """The dataset serving what the config's policy trains on (its :meth:`PolicyConfig.data_spec`)."""
+    spec = policy_spec(config.policy)
+    return spec.dataset(stores, config.data_spec(), robot, episodes=episodes, normalizer=normalizer)
 
 
 class LoadedPolicy:

@@ -21,9 +21,9 @@ from pathlib import Path
 
 from kstar.data.dataset import DataSpec
 from kstar.exceptions import KStarError
+from kstar.policy.registry import policy_spec
 from kstar.sim.cameras import CAMERA_NAMES
 
-POLICIES = ("kstar", "dp-ee", "st-only", "dp-j")
 #: config keys of earlier versions that no longer change anything (``workers``: image batches now come
 #: from the in-process frame cache, not DataLoader workers); dropped when an old config.json is read
 RETIRED_KEYS = ("workers",)
@@ -123,12 +123,8 @@ class PolicyConfig:
 
 
 def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
-    if policy not in POLICIES:
-        raise KStarError(f"unknown policy {policy!r}; policies: {', '.join(POLICIES)}")
-    switches = {"kstar": (True, True), "st-only": (True, False), "dp-ee": (False, False), "dp-j": (False, False)}
-    graph, regularizer = switches[policy]
-    space = "joint_trajectory" if policy == "dp-j" else "keyframe_pose"
-    return replace(cfg, policy=policy, use_graph=graph, use_regularizer=regularizer, action_space=space)
+    """The config with the switches the policy registered (:mod:`kstar.policy.registry`)."""
+    return replace(cfg, policy=policy, **policy_spec(policy).switches)
 
 
 PRESETS = {

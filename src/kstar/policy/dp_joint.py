@@ -19,16 +19,24 @@ trajectory, not their 1-D temporal U-Net; observation features are the ``To`` st
 
 from __future__ import annotations
 
+import time
+
+import numpy as np
 import torch
 from torch import nn
 
-from kstar.data.dataset import proprio_dim
+from kstar.data.dataset import proprio_dim, state_vector
+from kstar.data.dense import DenseJointDataset
 from kstar.data.normalize import Normalizer
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_head
+from kstar.policy.registry import PolicySpec, register_policy
+from kstar.policy.rollout import finish_episode, observation
+from kstar.protocol import MAX_DECISIONS, EpisodeEval
 from kstar.robots import BimanualRobot
+from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
 
 
 class JointTrajectoryPolicy(nn.Module):
@@ -88,3 +96,84 @@ class JointTrajectoryPolicy(nn.Module):
         a = x.clamp(-1, 1).reshape(b, self.config.pred_horizon, self.per_step)
         j = self.robot.n_joints
         return {"joints": self.normalizer.unjoints(a[..., :j]), "gripper_open": a[..., j:] > 0}
+
+
+def dense_observation(policy, env: MujocoTask, states: list[np.ndarray], render: bool = True) -> dict:
+    """DP-J's input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded).
+
+    ``render=False`` only records the state (between decisions, where no camera frame is used).
+    """
+    cfg, norm = policy.config, policy.normalizer
+    s = env.lowdim_state()
+    states.append(state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"]))
+    hist = states[-cfg.obs_horizon :]
+    hist = [hist[0]] * (cfg.obs_horizon - len(hist)) + hist
+    batch = {"state_history": norm.state(torch.as_tensor(np.stack(hist))).unsqueeze(0)}
+    if cfg.obs_mode == "rgbd" and render:
+        batch.update({k: v for k, v in observation(policy, env, []).items() if k in ("rgb", "points")})
+    return batch
+
+
+def dense_budget(policy) -> int:
+    """DP-J's decisions per episode: 1.5x the longest training demonstration, in executed chunks."""
+    steps = int(policy.info.get("max_demo_steps") or MAX_DECISIONS * policy.config.action_horizon)
+    return int(np.ceil(1.5 * steps / policy.config.action_horizon))
+
+
+def run_joint_trajectory_episode(policy, env: MujocoTask, seed: int, recorder=None, **_) -> EpisodeEval:
+    """One receding-horizon episode: decide ``pred_horizon`` joint targets, execute ``action_horizon``.
+
+    Its budget is :func:`dense_budget` control-step chunks (not the 25 keyframe decisions) and it has no
+    IK, so the keyframe rollout's ``max_decisions`` and ``ik_seed`` do not apply.
+    """
+    start = time.perf_counter()
+    env.reset(seed)
+    text = policy.text.encode([env.instruction])
+    gen = torch.Generator().manual_seed(seed)
+    lo, hi = np.asarray(policy.robot.lower), np.asarray(policy.robot.upper)
+    states: list[np.ndarray] = []
+    ev = EpisodeEval(seed, False, 0, 0, 0, 0, 0, 0, float("inf"), 0.0, 0.0)
+    policy_seconds = 0.0
+    try:
+        for _ in range(dense_budget(policy)):
+            t0 = time.perf_counter()
+            pred = policy.model.predict_action(dense_observation(policy, env, states), text, generator=gen)
+            policy_seconds += time.perf_counter() - t0
+            ev.decisions += 1
+            joints = pred["joints"][0].double().numpy()
+            grip = pred["gripper_open"][0].numpy()
+            if not np.all(np.isfinite(joints)):
+                ev.invalid_decisions += 1
+                env.step_joints(env.q_target, env.gripper_cmd_open)
+                continue
+            contact = 0
+            for k in range(policy.config.action_horizon):
+                info = env.step_joints(joints[k], grip[k])
+                if recorder is not None:
+                    recorder.capture(info)
+                contact += int(info.arm_contact)
+                q = env.joint_positions()
+                ev.min_joint_margin = min(ev.min_joint_margin, float(np.min(np.minimum(q - lo, hi - q))))
+                if k < policy.config.action_horizon - 1:
+                    dense_observation(policy, env, states, render=False)  # the control-rate state history
+                if env.succeeded:
+                    break
+            ev.arm_contact_decisions += int(contact > 0)
+            ev.arm_contact_steps += contact
+            if env.succeeded:
+                break
+    except SimulationUnstable as exc:
+        ev.reason = str(exc)
+    return finish_episode(ev, env, policy_seconds, start)
+
+
+register_policy(
+    PolicySpec(
+        name="dp-j",
+        model=JointTrajectoryPolicy,
+        dataset=DenseJointDataset,
+        rollout=run_joint_trajectory_episode,
+        switches={"use_graph": False, "use_regularizer": False, "action_space": "joint_trajectory"},
+        description="Diffusion Policy over dense joint positions (the paper's DP-J baseline)",
+    )
+)

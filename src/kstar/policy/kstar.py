@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kstar.data.dataset import proprio_dim
+from kstar.data.dataset import KeyframeDataset, proprio_dim
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
@@ -29,6 +29,8 @@ from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_head
 from kstar.policy.kinematics import KinematicsRegularizer
+from kstar.policy.registry import PolicySpec, register_policy
+from kstar.policy.rollout import run_keyframe_episode
 from kstar.robots import BimanualRobot
 
 ACTION_PER_ARM = 10  # position 3 + rotation 6 + gripper 1
@@ -125,3 +127,21 @@ class KStarPolicy(nn.Module):
             "gripper_open": a[..., 9] > 0,
             "joints": joints,
         }
+
+
+# KStar Diffuser and the paper's two ablations (Sec. 4.3) are one model with its two switches
+for _name, _graph, _regularizer, _what in (
+    ("kstar", True, True, "KStar Diffuser: spatial-temporal graph + kinematics regularizer"),
+    ("st-only", True, False, "the ST-only ablation: the graph without the regularizer"),
+    ("dp-ee", False, False, "DP-EE: a diffusion policy over next-best end-effector poses"),
+):
+    register_policy(
+        PolicySpec(
+            name=_name,
+            model=KStarPolicy,
+            dataset=KeyframeDataset,
+            rollout=run_keyframe_episode,
+            switches={"use_graph": _graph, "use_regularizer": _regularizer, "action_space": "keyframe_pose"},
+            description=_what,
+        )
+    )

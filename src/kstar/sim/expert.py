@@ -10,32 +10,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from kstar.protocol import EpisodeEval
 from kstar.sim.executor import ExecutionReport, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable, StepInfo
-
-
-@dataclass
-class EpisodeResult:
-    task: str
-    seed: int
-    success: bool
-    decisions: int
-    ik_failures: int
-    arm_contact_decisions: int
-    arm_contact_steps: int
-    min_joint_margin: float
-    sim_seconds: float
-    wall_seconds: float
-    reason: str = ""
-    furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
-    phases_hit: list[int] = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def run_expert_episode(
@@ -45,7 +25,7 @@ def run_expert_episode(
     on_step: Callable[[StepInfo], None] | None = None,
     on_decision: Callable[[list, ExecutionReport], None] | None = None,
     on_reset: Callable[[], None] | None = None,
-) -> EpisodeResult:
+) -> EpisodeEval:
     """Reset ``env`` to ``seed`` and run the task's expert; never raises on a physics blow-up."""
     start = time.perf_counter()
     env.reset(seed)
@@ -53,7 +33,7 @@ def run_expert_episode(
         on_reset()
     executor = PoseExecutor(env, stop_on_success=stop_on_success)
     executor.on_step = on_step
-    decisions = ik_failures = contact_decisions = contact_steps = 0
+    decisions = ik_failures = ik_decisions = contact_decisions = contact_steps = 0
     margin = float("inf")
     reason = ""
     try:
@@ -61,6 +41,7 @@ def run_expert_episode(
             report = executor.execute(commands)
             decisions += 1
             ik_failures += report.ik_failures
+            ik_decisions += int(report.ik_failures > 0)
             contact_decisions += int(report.arm_contact)
             contact_steps += report.contact_steps
             margin = min(margin, report.min_joint_margin)
@@ -75,18 +56,20 @@ def run_expert_episode(
     success = bool(env.succeeded) and not reason
     if not success and not reason:
         reason = "the success condition did not hold at the end of the expert"
-    return EpisodeResult(
-        task=env.task_name,
+    return EpisodeEval(
         seed=seed,
         success=success,
         decisions=decisions,
+        invalid_decisions=0,
+        ik_failure_decisions=ik_decisions,
         ik_failures=ik_failures,
         arm_contact_decisions=contact_decisions,
         arm_contact_steps=contact_steps,
         min_joint_margin=float(margin) if np.isfinite(margin) else float("nan"),
-        sim_seconds=float(env.cur_time),
+        policy_ms=0.0,
         wall_seconds=time.perf_counter() - start,
         reason=reason,
         furthest_phase=env.furthest_phase,
         phases_hit=sorted(env.phases_hit),
+        sim_seconds=float(env.cur_time),
     )

@@ -1,0 +1,115 @@
+"""Closed-loop episodes of the keyframe-pose policies (KStar, ST-only, DP-EE): observation -> decision ->
+pose executor, with the per-decision feasibility figures of :class:`~kstar.protocol.EpisodeEval`.
+
+:func:`observation` builds the policy's input from the simulator exactly as
+:class:`~kstar.data.dataset.KeyframeDataset` builds it from a stored step (``docs/interfaces.md``);
+:func:`run_keyframe_episode` asks for at most 25 decisions, each the first element of the predicted
+chunk, executed through IK (seeded by the predicted joints when ``ik_seed="predicted"``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from kstar.data.dataset import state_vector
+from kstar.data.frames import camera_arrays, image_input
+from kstar.protocol import MAX_DECISIONS, EpisodeEval
+from kstar.sim.executor import ArmCommand, PoseExecutor
+from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
+
+
+def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list | None = None) -> dict:
+    """The policy's input batch (B = 1) from the simulator, as the dataset serves it in training.
+
+    ``history``: the joints at the previous decisions. ``frames`` (rgbd with ``image_history > 0``):
+    the raw camera arrays of the previous decisions; this decision's are appended to it.
+    """
+    cfg, norm = policy.config, policy.normalizer
+    s = env.lowdim_state()
+    state = state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"])
+    past = history[-cfg.history :] if cfg.history > 0 else []
+    first = history[0] if history else s["joint_positions"]  # the episode's first joints, as in training
+    past = [first] * (cfg.history - len(past)) + past
+    batch = {
+        "state": norm.state(torch.as_tensor(state)).unsqueeze(0),
+        "joint_history": torch.as_tensor(np.stack([*past, s["joint_positions"]]), dtype=torch.float32).unsqueeze(0),
+    }
+    if cfg.obs_mode == "rgbd":
+        now = camera_arrays(env.render(cfg.cameras, size=cfg.image_size), cfg.cameras)
+        n = cfg.image_history if cfg.action_space == "keyframe_pose" else 0
+        views = [now]
+        if n > 0:
+            frames = [] if frames is None else frames
+            earlier = frames[-n:]
+            views = [(frames or [now])[0]] * (n - len(earlier)) + earlier + [now]
+            frames.append(now)
+        rgb = torch.from_numpy(np.concatenate([v[0] for v in views]))
+        pts = torch.from_numpy(np.concatenate([v[1] for v in views]))
+        rgb, pts = image_input(rgb, pts, norm)
+        batch["rgb"], batch["points"] = rgb.unsqueeze(0), pts.unsqueeze(0)
+    return batch
+
+
+def finish_episode(ev: EpisodeEval, env: MujocoTask, policy_seconds: float, start: float) -> EpisodeEval:
+    ev.success = bool(env.succeeded) and not ev.reason
+    ev.furthest_phase, ev.phases_hit = env.furthest_phase, sorted(env.phases_hit)
+    ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
+    ev.wall_seconds = time.perf_counter() - start
+    return ev
+
+
+def run_keyframe_episode(
+    policy,
+    env: MujocoTask,
+    seed: int,
+    recorder=None,
+    max_decisions: int = MAX_DECISIONS,
+    ik_seed: str = "predicted",
+) -> EpisodeEval:
+    """One closed-loop episode of a keyframe-pose policy. ``ik_seed="predicted"``: the policy's
+    predicted joints (KStar's regularizer) seed the IK first; ``"current"``: only the current joints
+    and the fixed fallbacks, as for a policy without joint predictions (a fair comparison)."""
+    start = time.perf_counter()
+    env.reset(seed)
+    executor = PoseExecutor(env)
+    if recorder is not None:
+        executor.on_step = recorder.capture
+    text = policy.text.encode([env.instruction])
+    gen = torch.Generator().manual_seed(seed)
+    history: list[np.ndarray] = []
+    frames: list = []
+    ev = EpisodeEval(seed, False, 0, 0, 0, 0, 0, 0, float("inf"), 0.0, 0.0)
+    policy_seconds = 0.0
+    try:
+        for _ in range(max_decisions):
+            t0 = time.perf_counter()
+            batch = observation(policy, env, history, frames)
+            pred = policy.model.predict_action(batch, text, generator=gen)
+            policy_seconds += time.perf_counter() - t0
+            history.append(env.joint_positions().astype(np.float32))
+            ev.decisions += 1
+            pos, quat = pred["pos"][0, 0].double().numpy(), pred["quat"][0, 0].double().numpy()
+            joints = pred["joints"][0, 0].double().numpy() if pred["joints"] is not None else None
+            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))) or (
+                joints is not None and not np.all(np.isfinite(joints))
+            ):
+                ev.invalid_decisions += 1
+                continue
+            commands = [
+                ArmCommand(pos[a], quat[a] / np.linalg.norm(quat[a]), bool(pred["gripper_open"][0, 0, a]))
+                for a in range(2)
+            ]
+            report = executor.execute(commands, joint_seed=joints if ik_seed == "predicted" else None)
+            ev.ik_failures += report.ik_failures
+            ev.ik_failure_decisions += int(report.ik_failures > 0)
+            ev.arm_contact_decisions += int(report.arm_contact)
+            ev.arm_contact_steps += report.contact_steps
+            ev.min_joint_margin = min(ev.min_joint_margin, report.min_joint_margin)
+            if env.succeeded:
+                break
+    except SimulationUnstable as exc:
+        ev.reason = str(exc)
+    return finish_episode(ev, env, policy_seconds, start)
