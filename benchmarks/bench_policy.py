@@ -1,10 +1,11 @@
 """Policy speed on this machine: training samples/s per configuration and ms per decision.
 
-    python benchmarks/bench_policy.py [--configs lowdim,cpu,paper] [--json]
+    python benchmarks/bench_policy.py [--configs lowdim,cpu,paper] [--heads ddpm,flow] [--threads 1] [--json]
 
 Uses inputs of the right shapes (the cost does not depend on their values). ``paper`` is timed
 forward-only (its training step does not fit a CPU's memory at batch 64); the others time a full
-AdamW step. Inference: ``predict_action`` for one observation with 1, 10 and 100 denoising steps.
+AdamW step. Inference: ``predict_action`` for one observation with 1, 2, 5, 10 and 100 denoising steps
+(median of repeats), per generative head.
 """
 
 from __future__ import annotations
@@ -47,9 +48,22 @@ def timed(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats
 
 
-def measure(name: str, robot, norm: Normalizer) -> dict:
+STEPS = (1, 2, 5, 10, 100)
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return sorted(times)[len(times) // 2]
+
+
+def measure(name: str, robot, norm: Normalizer, head: str = "ddpm") -> dict:
     torch.manual_seed(0)
-    cfg = preset(name, "kstar")
+    cfg = preset(name, "kstar", head=head)
     model = KStarPolicy(cfg, robot, norm, STATE_DIM, TEXT_DIM)
     b = cfg.batch_size if name != "paper" else 8
     batch, text = fake_batch(cfg, robot, b), torch.randn(b, TEXT_DIM)
@@ -68,7 +82,7 @@ def measure(name: str, robot, norm: Normalizer) -> dict:
         sec, mode = timed(step, 5), "train step"
     one, t1 = fake_batch(cfg, robot, 1), torch.randn(1, TEXT_DIM)
     model.eval()
-    ms = {k: 1000 * timed(lambda k=k: model.predict_action(one, t1, steps=k), 3) for k in (1, 10, 100)}
+    ms = {k: 1000 * median_time(lambda k=k: model.predict_action(one, t1, steps=k), 7) for k in STEPS}
     return {
         "batch": b,
         "mode": mode,
@@ -82,8 +96,12 @@ def measure(name: str, robot, norm: Normalizer) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", default="lowdim,cpu,paper")
+    parser.add_argument("--heads", default="ddpm,flow")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (evaluation runs with 1)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     robot = load_robot("panda_pair")
     norm = Normalizer(
         robot.workspace_bounds[0].tolist(),
@@ -93,16 +111,20 @@ def main() -> None:
         [0.0] * STATE_DIM,
         [1.0] * STATE_DIM,
     )
-    out = {name: measure(name, robot, norm) for name in args.configs.split(",")}
+    out = {
+        f"{name}/{head}": measure(name, robot, norm, head)
+        for name in args.configs.split(",")
+        for head in args.heads.split(",")
+    }
     if args.json:
         print(json.dumps(out))
         return
     for name, r in out.items():
         ms = r["ms_per_decision"]
         print(
-            f"{name:>7}: {r['samples_per_second']:.0f} samples/s ({r['mode']}, batch {r['batch']}), "
-            f"{r['parameters'] / 1e6:.2f} M parameters, ms per decision: 1 step {ms[1]:.1f}, "
-            f"10 steps {ms[10]:.1f}, 100 steps {ms[100]:.1f}"
+            f"{name:>12}: {r['samples_per_second']:.0f} samples/s ({r['mode']}, batch {r['batch']}), "
+            f"{r['parameters'] / 1e6:.2f} M parameters, ms per decision: "
+            + ", ".join(f"{k} step{'s' if k > 1 else ''} {ms[k]:.1f}" for k in STEPS)
         )
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from kstar.data.keyframes import keyframe_discovery
+from kstar.data.keyframes import keyframe_discovery, merge_close_keyframes
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 from kstar.exceptions import KStarError
@@ -178,6 +178,25 @@ def test_keyframes_split_the_joints_by_arm_dof_and_refuse_bad_shapes():
         keyframe_discovery(np.zeros((10, 14)), np.ones((9, 2)))
     with pytest.raises(ValueError):
         keyframe_discovery(np.zeros((10, 14)), np.ones((10, 3)))
+
+
+def test_close_keyframes_merge_into_the_next_unless_a_gripper_changes():
+    pos = np.zeros((10, 2, 3))
+    pos[4:, 0, 0] = 0.015  # arm 0 moves 1.5 cm at step 4
+    pos[7:, 1, 2] = 0.10  # arm 1 moves 10 cm at step 7
+    grip = np.ones((10, 2), dtype=bool)
+    keys = [2, 4, 6, 8, 9]
+    assert merge_close_keyframes(keys, pos, grip, min_move=0.02) == [6, 9]  # 2 -> 4 -> 6 (< 2 cm), 8 ~ 9
+    assert merge_close_keyframes(keys, pos, grip, min_move=0.01) == [2, 6, 9]  # 1.5 cm counts as a move now
+    assert merge_close_keyframes(keys, pos, grip, min_move=0.015) == [2, 6, 9]  # the bar is inclusive
+    grip[4:, 1] = False  # arm 1 closes at 4: keyframes 2 and 4 differ in gripper state
+    assert merge_close_keyframes(keys, pos, grip, min_move=0.02) == [2, 6, 9]
+    grip[:] = True
+    grip[9:, 0] = False  # a change between the last two keyframes keeps 8
+    assert merge_close_keyframes(keys, pos, grip, min_move=0.02) == [6, 8, 9]
+    assert merge_close_keyframes([5], pos, grip, 0.02) == [5] and merge_close_keyframes([], pos, grip, 0.02) == []
+    with pytest.raises(ValueError, match=r"\[T, 2, 3\]"):
+        merge_close_keyframes(keys, np.zeros((10, 2, 7)), grip, 0.02)
 
 
 # ---------------------------------------------------------------- normaliser along other axes

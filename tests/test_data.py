@@ -224,3 +224,15 @@ def test_dataset_serves_what_the_spec_asks(store_dir, panda_pair, tmp_path):
     assert Normalizer.load(tmp_path / "stats.json") == ds.normalizer
     with pytest.raises(DatasetError, match="missing"):
         Normalizer.load(tmp_path / "none.json")
+
+
+def test_keyframe_merge_serves_a_subset_of_the_heuristic_keyframes(store_dir, panda_pair):
+    exact = KeyframeDataset(store_dir, DataSpec(), panda_pair, task="lift_ball")
+    merged = KeyframeDataset(store_dir, DataSpec(keyframe_merge=0.05), panda_pair, task="lift_ball")
+    for a, b in zip(exact.episodes, merged.episodes, strict=True):
+        assert set(b.keyframes) <= set(a.keyframes) and b.keyframes[-1] == a.keyframes[-1]
+        moves = np.linalg.norm(np.diff(b.steps["tool_poses"][b.keyframes, :, :3], axis=0), axis=-1).max(-1)
+        grip_changed = np.any(np.diff(b.steps["gripper_open"][b.keyframes].astype(int), axis=0) != 0, axis=-1)
+        assert np.all((moves >= 0.05) | grip_changed)  # no two kept keyframes are near-duplicates
+    assert sum(len(e.keyframes) for e in merged.episodes) < sum(len(e.keyframes) for e in exact.episodes)
+    assert len(merged) == len(exact)  # the same samples (every step before the last keyframe), other targets

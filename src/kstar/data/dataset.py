@@ -19,6 +19,7 @@ last keyframe (``rgbd``: keyframes and every k-th step, the PerAct-style samples
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ import torch
 from torch.utils.data import Dataset
 
 from kstar.data.frames import FrameCache, image_input, stack_views
+from kstar.data.keyframes import merge_close_keyframes
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
 from kstar.data.store import Episode, EpisodeStore
@@ -114,6 +116,7 @@ class DataSpec:
     obs_horizon: int = 2  # joint_trajectory only: observed steps To
     pred_horizon: int = 16  # joint_trajectory only: predicted steps Tp
     image_history: int = 0  # rgbd: images also at this many previous keyframes (paper Sec. 3.2)
+    keyframe_merge: float = 0.0  # > 0: merge keyframes closer than this (m) into the next (kstar.data.keyframes)
 
 
 class KeyframeDataset(Dataset):
@@ -160,6 +163,11 @@ class KeyframeDataset(Dataset):
                         f"{s.path}: episode {n} has {ep.steps['joint_positions'].shape[1]} joints, robot "
                         f"{robot.name} has {robot.n_joints}"
                     )
+                if spec.keyframe_merge > 0:
+                    keys = merge_close_keyframes(
+                        ep.keyframes, ep.steps["tool_poses"][..., :3], ep.steps["gripper_open"], spec.keyframe_merge
+                    )
+                    ep = dataclasses.replace(ep, keyframes=np.asarray(keys, dtype=ep.keyframes.dtype))
                 self.episodes.append(ep)
                 self._sources.append((k, n))
         if episodes is not None:

@@ -6,6 +6,12 @@ and i+1, i is not one of the last two frames, and the stop buffer has run out (i
 each stop and counts down by one per frame, so two stops are at least 5 frames apart). Frame i is a
 keyframe if either arm's gripper state changed since i-1, or i is the last frame, or the arms are
 stopped. If the last two keyframes are adjacent, the second-to-last is dropped.
+
+:func:`merge_close_keyframes` is a documented variant (off by default; ``keyframe_merge`` in the
+policy config): a keyframe is merged into the next one when neither tool tip moved more than
+``min_move`` metres between them and no gripper changed state, which removes the near-duplicate stops
+the heuristic finds while an arm waits for the other (17 keyframes in a handover demo where the
+expert makes 6 decisions).
 """
 
 from __future__ import annotations
@@ -46,3 +52,21 @@ def keyframe_discovery(
     if len(keyframes) > 1 and keyframes[-1] - 1 == keyframes[-2]:
         keyframes.pop(-2)
     return keyframes
+
+
+def merge_close_keyframes(
+    keyframes: Sequence[int], tool_positions: np.ndarray, gripper_open: np.ndarray, min_move: float
+) -> list[int]:
+    """Keyframes without those whose next keyframe is within ``min_move`` (m, both tool tips) and has the
+    same gripper states; the last keyframe is always kept. ``tool_positions [T, 2, 3]``, ``gripper_open [T, 2]``."""
+    keys = [int(k) for k in keyframes]
+    pos = np.asarray(tool_positions, dtype=float)
+    grip = np.asarray(gripper_open, dtype=bool)
+    if pos.ndim != 3 or pos.shape[1:] != (2, 3) or grip.shape != (len(pos), 2):
+        raise ValueError(f"expected tool positions [T, 2, 3] and gripper states [T, 2], got {pos.shape}, {grip.shape}")
+    kept = []
+    for k, nxt in zip(keys[:-1], keys[1:], strict=True):
+        moved = float(np.linalg.norm(pos[nxt] - pos[k], axis=-1).max())
+        if moved >= min_move or np.any(grip[nxt] != grip[k]):
+            kept.append(k)
+    return kept + keys[-1:]

@@ -37,6 +37,7 @@ class PolicyConfig:
     lam: float = 0.9  # L = lam * L_EE + (1 - lam) * L_joint (paper Eq. 9)
     history: int = 2  # n previous decision points in the graph (T = n + 1)
     chunk: int = 2  # m next keyframes predicted
+    keyframe_merge: float = 0.0  # > 0: merge keyframes whose tool tips moved less than this (m) into the next
     action_space: str = "keyframe_pose"  # "keyframe_pose" (KStar, ablations, DP-EE) or "joint_trajectory" (DP-J)
     obs_horizon: int = 2  # DP-J: observed control steps To
     pred_horizon: int = 16  # DP-J: predicted control steps Tp
@@ -99,6 +100,7 @@ class PolicyConfig:
             obs_horizon=self.obs_horizon,
             pred_horizon=self.pred_horizon,
             image_history=self.image_history if self.action_space == "keyframe_pose" else 0,
+            keyframe_merge=self.keyframe_merge,
         )
 
     def to_dict(self) -> dict:
