@@ -7,5 +7,5 @@ mkdir -p "$out"
 for task in ${TASKS:-push_box lift_ball handover_item_easy pick_laptop sweep_dustpan aloha_transfer_cube aloha_insertion}; do
   .venv/bin/kstar expert --task "$task" --episodes "${EPISODES:-50}" --seed 100000 --json --quiet \
     | tail -n 1 > "$out/$task.json"
-  python3 -c "import json,sys; d=json.load(open('$out/$task.json')); print(f\"{d['task']:>20}: {d['success_rate']:.0%} over {d['episodes']} ({d['seconds_per_episode']:.2f} s/episode, IK failures/episode {d['ik_failures_per_episode']:.2f}, arm contacts/decision {d['arm_contact_rate']:.1%})\")"
+  python3 -c "import json,sys; d=json.load(open('$out/$task.json')); print(f\"{d['task']:>20}: {d['success_rate']:.0%} over {d['episodes']} ({d['seconds_per_episode']:.2f} s/episode, IK failures {d['ik_failures']}, arm contacts {d['arm_contacts']})\")"
 done

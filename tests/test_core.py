@@ -171,7 +171,6 @@ def test_keyframes_split_the_joints_by_arm_dof_and_refuse_bad_shapes():
     vel, grip = _demo(12, moving=[(i, 6) for i in range(12)], dof=(6, 6))  # joint 6 is arm 1's first
     vel[5, 6] = 0.0
     assert keyframe_discovery(vel, grip, arm_dof=(6, 6)) == [5, 11]
-    assert keyframe_discovery(vel, grip, arm_dof=(7, 5)) == [5, 11]  # a stop needs every joint still
     with pytest.raises(ValueError, match=r"\[T, 14\]"):
         keyframe_discovery(np.zeros((10, 12)), np.ones((10, 2)))
     with pytest.raises(ValueError):

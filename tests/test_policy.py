@@ -165,6 +165,7 @@ def trained(store, tmp_path_factory):
     return run
 
 
+@pytest.mark.slow
 def test_eval_reports_feasibility_and_workers_agree(trained):
     from kstar.evaluate import evaluate
 
@@ -179,6 +180,7 @@ def test_eval_reports_feasibility_and_workers_agree(trained):
         assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-6)
 
 
+@pytest.mark.slow
 def test_eval_ik_seed_current_keeps_the_predicted_joints_out_of_the_ik(trained, monkeypatch):
     from kstar.evaluate import evaluate
     from kstar.exceptions import KStarError
@@ -202,6 +204,7 @@ def test_eval_ik_seed_current_keeps_the_predicted_joints_out_of_the_ik(trained, 
         evaluate(trained, "lift_ball", episodes=1, ik_seed="random")
 
 
+@pytest.mark.slow
 def test_eval_denoising_steps_override(trained):
     from kstar.evaluate import evaluate
 
@@ -212,6 +215,7 @@ def test_eval_denoising_steps_override(trained):
         load_policy(trained, denoising_steps=0)
 
 
+@pytest.mark.slow
 def test_eval_refuses_bad_checkpoints(trained, tmp_path):
     def run(*args):
         return subprocess.run(
@@ -322,6 +326,7 @@ def test_validator_prefers_success_then_fewer_decisions_then_the_later_step(tmp_
     assert Validator(tmp_path / "none", ["lift_ball"], 10).best() is None
 
 
+@pytest.mark.slow
 def test_validation_exports_the_best_checkpoint(store, tmp_path):
     run = tmp_path / "val"
     cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 10})
@@ -342,6 +347,7 @@ def test_validation_exports_the_best_checkpoint(store, tmp_path):
     assert chosen and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_two_accelerate_processes_train_on_gloo(store, tmp_path):
     """DDP through accelerate: two CPU processes (gloo) train a few steps with a finite loss."""
     import os
@@ -362,6 +368,7 @@ def test_two_accelerate_processes_train_on_gloo(store, tmp_path):
     assert metrics and all(np.isfinite(m["loss"]) for m in metrics)
 
 
+@pytest.mark.slow
 def test_benchmark_runs_resumes_and_reports(tmp_path):
     from kstar.benchmark import BenchmarkPlan, run_benchmark
 

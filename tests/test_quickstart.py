@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.slow
@@ -25,7 +26,7 @@ def test_quickstart_writes_its_report_and_reuses_its_outputs(tmp_path):
     report = json.loads(_quickstart(out, "--json", "--quiet").strip().splitlines()[-1])
     assert (report["task"], report["demos"], report["train_steps"], report["eval_episodes"]) == ("lift_ball", 2, 20, 2)
     assert report["selected_step"] == 20 and report["validation"]["episodes"] == 1
-    assert report["success_rate"] in (0.0, 0.5, 1.0) and 1 <= report["decisions_per_episode"] <= 25
+    assert 1 <= report["decisions_per_episode"] <= 25
     assert report["ms_per_decision"] > 0 and report["minutes"]["total"] >= report["minutes"]["train"] > 0
     on_disk = json.loads((out / "report.json").read_text())
     assert on_disk == {k: v for k, v in report.items() if k != "report"}
@@ -34,6 +35,8 @@ def test_quickstart_writes_its_report_and_reuses_its_outputs(tmp_path):
     assert Path(report["video"]).parent == out / "videos" and Path(report["video"]).stat().st_size > 10_000
     results = json.loads(Path(report["results_file"]).read_text())
     assert [e["seed"] for e in results["per_episode"]] == [100000, 100001]
+    assert report["success_rate"] == np.mean([e["success"] for e in results["per_episode"]])
+    assert report["decisions_per_episode"] == np.mean([e["decisions"] for e in results["per_episode"]])
     # a rerun finds the store and the trained run and only evaluates again, to the same figures
     log = _quickstart(out)
     assert "already holds 2 demonstrations" in log and "is already trained (20 steps)" in log

@@ -2,19 +2,37 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 import torch
 
+from kstar import scene
+from kstar.data.collect import collect
 from kstar.data.dataset import KeyframeDataset
-from kstar.data.normalize import Normalizer
+from kstar.evaluate import run_policy_episode
 from kstar.exceptions import KStarError, UnknownRobotError, UnknownTaskError
-from kstar.policy import KStarPolicy, PolicySpec, build_model, policy_names, preset, register_policy
+from kstar.policy import (
+    KStarPolicy,
+    PolicySpec,
+    build_model,
+    load_policy,
+    make_dataset,
+    policy_names,
+    preset,
+    register_policy,
+)
 from kstar.policy.rollout import run_keyframe_episode
-from kstar.robots import load_robot, register_robot
+from kstar.protocol import EpisodeEval
+from kstar.robots import BimanualRobot, load_robot, register_robot
+from kstar.robots.builtin import panda_pair_arms
+from kstar.robots.transforms import pose_matrix
 from kstar.sim.expert import run_expert_episode
 from kstar.sim.tasks import make_env, register_task, task_class, task_robot
 from kstar.sim.tasks.lift_ball import LiftBall
+from kstar.train import train
 from tiny import TINY
 
 # ---- a policy: the regularizer without the graph (an ablation the paper does not run)
@@ -40,24 +58,26 @@ class LiftBallHigh(LiftBall):
         return bool(self.object_poses()["ball"][2] >= self.rest_pos[2] + 0.5)  # the expert lifts 0.25 m
 
 
-def test_a_registered_policy_is_configured_built_and_trained_by_name(panda_pair):
+@pytest.mark.slow
+def test_a_registered_policy_is_configured_trained_and_evaluated_by_name(tmp_path, panda_pair):
     assert "reg-only" in policy_names() and policy_names()[:4] == ("kstar", "dp-ee", "st-only", "dp-j")
-    cfg = preset("lowdim", "reg-only", **TINY)
+    cfg = preset("lowdim", "reg-only", **TINY, tasks=("lift_ball",))
     assert (cfg.policy, cfg.use_graph, cfg.use_regularizer) == ("reg-only", False, True)
-    norm = Normalizer([-1.0] * 3, [1.0] * 3, panda_pair.lower.tolist(), panda_pair.upper.tolist(), [0.0] * 5, [1.0] * 5)
-    model = build_model(cfg, panda_pair, norm, state_dim=5, text_dim=8)
+    store = tmp_path / "lift"
+    collect("lift_ball", 2, store, cameras=())
+    ds = make_dataset(cfg, store, panda_pair)
+    assert isinstance(ds, KeyframeDataset) and len(ds) > 0
+    model = build_model(cfg, panda_pair, ds.normalizer, state_dim=ds[0]["state"].shape[0], text_dim=8)
     assert isinstance(model, KStarPolicy) and not hasattr(model, "graph") and hasattr(model, "regularizer")
-    b, m, j = 4, cfg.chunk, panda_pair.n_joints
-    batch = {
-        "state": torch.randn(b, 5),
-        "joint_history": torch.zeros(b, cfg.history + 1, j),
-        "target_pos": torch.rand(b, m, 2, 3) * 2 - 1,
-        "target_rot6d": torch.randn(b, m, 2, 6),
-        "target_gripper": torch.ones(b, m, 2),
-        "target_joints": torch.zeros(b, m, j),
-    }
-    loss = model.loss(batch, torch.randn(b, 8))
-    assert torch.isfinite(loss["loss"]) and float(loss["loss_joint"].detach()) > 0
+    report = train(cfg, store, tmp_path / "run", steps=3, progress=False)
+    assert report.steps == 3 and json.loads((tmp_path / "run" / "config.json").read_text())["policy"] == "reg-only"
+    policy = load_policy(tmp_path / "run")
+    env = make_env("lift_ball", seed=100_000)
+    result = run_policy_episode(policy, env, 100_000, max_decisions=2)
+    env.close()
+    assert result.decisions == 2 and isinstance(result, EpisodeEval)
+    with pytest.raises(KStarError, match="acts in 'keyframe_pose'"):
+        make_dataset(preset("lowdim", "reg-only", action_space="joint_trajectory"), store, panda_pair)
     with pytest.raises(KStarError, match="unknown policy 'nope'.*reg-only"):
         preset("lowdim", "nope")
     with pytest.raises(KStarError, match="registered twice"):
@@ -77,10 +97,15 @@ def test_a_registered_task_is_built_run_and_judged_by_name():
 
 
 def test_a_registered_robot_loads_by_name():
-    register_robot("panda_pair_again", lambda: load_robot("panda_pair"))
-    robot = load_robot("panda_pair_again")
-    q = torch.as_tensor(robot.start_joints)[None]
-    ref = load_robot("panda_pair").forward_kinematics(q).tool_poses
-    np.testing.assert_allclose(robot.forward_kinematics(q).tool_poses.numpy(), ref.numpy())
-    with pytest.raises(UnknownRobotError, match="panda_pair_again"):
-        load_robot("panda_pair_agian")
+    def shifted() -> BimanualRobot:  # the Panda pair with both bases 10 cm higher
+        arms = [dataclasses.replace(a, base=a.base @ pose_matrix((0.0, 0.0, 0.1))) for a in panda_pair_arms()]
+        return BimanualRobot("panda_pair_high", arms, scene.PANDA_PAIR_BOUNDS, start_joints=np.zeros(14))
+
+    register_robot("panda_pair_high", shifted)
+    robot, ref = load_robot("panda_pair_high"), load_robot("panda_pair")
+    assert robot.name == "panda_pair_high" and robot.joint_names == ref.joint_names
+    q = torch.as_tensor(ref.sample_joints(8, np.random.default_rng(0)))
+    lift = robot.forward_kinematics(q).tool_poses[..., :3, 3] - ref.forward_kinematics(q).tool_poses[..., :3, 3]
+    torch.testing.assert_close(lift, torch.tensor([0.0, 0.0, 0.1], dtype=lift.dtype).expand_as(lift))
+    with pytest.raises(UnknownRobotError, match="panda_pair_high"):
+        load_robot("panda_pair_hihg")

@@ -156,6 +156,7 @@ def test_tiny_visual_kstar_overfits_a_tiny_image_store(image_store, tmp_path):
     assert 0 <= report.data_wait_fraction < 0.5 and report.samples_per_second > 0
 
 
+@pytest.mark.slow
 def test_rgbd_train_and_eval_through_the_cli(image_store, tmp_path):
     run = tmp_path / "run"
     sets = [f"--set={k}={','.join(v) if isinstance(v, tuple) else v}" for k, v in VISION_TINY.items()]

@@ -80,6 +80,8 @@ def _expert(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "seconds_per_episode": float(np.mean([r.wall_seconds for r in results])),
         "sim_seconds_per_episode": float(np.mean([r.sim_seconds for r in results])),
+        "ik_failures": int(sum(r.ik_failures for r in results)),
+        "arm_contacts": int(sum(r.arm_contact_decisions for r in results)),
         "failures": [{"seed": r.seed, "reason": r.reason} for r in results if not r.success],
     }
     if recorder is not None:
@@ -92,8 +94,7 @@ def _expert(args: argparse.Namespace) -> int:
             f"{args.task}: {summary['success_rate']:.0%} success over {len(results)} episodes "
             f"(seeds {args.seed}..{args.seed + args.episodes - 1}), "
             f"{summary['seconds_per_episode']:.2f} s per episode, "
-            f"{summary['ik_failures_per_episode']:.2f} IK failures per episode, "
-            f"arm-arm contact in {summary['arm_contact_rate']:.0%} of decisions"
+            f"{summary['ik_failures']} IK failures, {summary['arm_contacts']} decisions with arm-arm contact"
         )
         print("  phases reached: " + ", ".join(f"{k} {v:.0%}" for k, v in summary["phase_rates"].items()))
         for f in summary["failures"]:
@@ -487,7 +488,7 @@ def _add_eval(sub) -> None:
 
 def _add_benchmark(sub) -> None:
     from kstar.policy.config import PRESETS
-    from kstar.policy.registry import policy_names
+    from kstar.policy.registry import BUILTIN_ORDER, policy_names
     from kstar.sim.tasks import RLBENCH2_TASKS
 
     bm = sub.add_parser(
@@ -500,7 +501,7 @@ def _add_benchmark(sub) -> None:
     )
     bm.add_argument("--demos", default="20,100", help="demonstration counts (default 20,100)")
     bm.add_argument(
-        "--policies", default=",".join(policy_names()), help=f"comma-separated, of {', '.join(policy_names())}"
+        "--policies", default=",".join(BUILTIN_ORDER), help=f"comma-separated, of {', '.join(policy_names())}"
     )
     bm.add_argument("--seeds", type=int, default=3, help="training seeds per cell (default 3)")
     bm.add_argument("--config", choices=tuple(PRESETS), default="lowdim")

@@ -31,7 +31,7 @@ from kstar.exceptions import CheckpointError, KStarError
 from kstar.paths import ensure_writable_dir
 from kstar.policy import load_policy
 from kstar.policy.checkpoint import read_run
-from kstar.policy.registry import policy_spec
+from kstar.policy.registry import spec_for
 from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, EpisodeEval, eval_file, summarize
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env, task_class, task_robot
@@ -46,7 +46,7 @@ def run_policy_episode(
     ik_seed: str = "predicted",
 ) -> EpisodeEval:
     """One closed-loop episode with the rollout the policy registered (:mod:`kstar.policy.registry`)."""
-    rollout = policy_spec(policy.config.policy).rollout
+    rollout = spec_for(policy.config).rollout
     return rollout(policy, env, seed, recorder=recorder, max_decisions=max_decisions, ik_seed=ik_seed)
 
 

@@ -101,7 +101,7 @@ def record_demo(
         keyframes=keyframes,
         frame_steps=frame_steps,
         cameras=cams,
-        info=result.to_dict(),
+        info={"task": env.task_name, **result.to_dict()},
     )
     return episode, result
 

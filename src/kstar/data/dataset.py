@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +31,7 @@ from kstar.data.frames import FrameCache, image_input, stack_views
 from kstar.data.keyframes import merge_close_keyframes
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
+from kstar.data.spec import DataSpec
 from kstar.data.store import Episode, EpisodeStore
 from kstar.exceptions import DatasetError
 
@@ -101,22 +101,6 @@ def next_keyframes(keyframes: np.ndarray, step: int, m: int) -> list[int]:
     if not after:
         raise ValueError(f"no keyframe after step {step}")
     return after + [after[-1]] * (m - len(after))
-
-
-@dataclass(frozen=True)
-class DataSpec:
-    """What a policy needs from the data (declared by its config; see :mod:`kstar.policy.config`)."""
-
-    history: int = 2
-    chunk: int = 2
-    obs_mode: str = "lowdim"
-    cameras: tuple[str, ...] = ()
-    image_size: int = 128
-    action_space: str = "keyframe_pose"  # or "joint_trajectory" (DP-J: dense steps, see kstar.data.dense)
-    obs_horizon: int = 2  # joint_trajectory only: observed steps To
-    pred_horizon: int = 16  # joint_trajectory only: predicted steps Tp
-    image_history: int = 0  # rgbd: images also at this many previous keyframes (paper Sec. 3.2)
-    keyframe_merge: float = 0.0  # > 0: merge keyframes closer than this (m) into the next (kstar.data.keyframes)
 
 
 class KeyframeDataset(Dataset):

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kstar.data.dataset import DataSpec, KeyframeDataset
+from kstar.data.dataset import KeyframeDataset
 from kstar.data.normalize import Normalizer
+from kstar.data.spec import DataSpec
 
 
 def dense_indices(step: int, length: int, obs_horizon: int, pred_horizon: int) -> tuple[list[int], list[int]]:

@@ -10,7 +10,7 @@ from kstar.policy.checkpoint import load_export
 from kstar.policy.config import PRESETS, PolicyConfig, preset
 from kstar.policy.dp_joint import JointTrajectoryPolicy
 from kstar.policy.kstar import KStarPolicy
-from kstar.policy.registry import PolicySpec, policy_names, policy_spec, register_policy
+from kstar.policy.registry import PolicySpec, policy_names, policy_spec, register_policy, spec_for
 from kstar.policy.text import TextEncoder
 from kstar.robots import load_robot
 
@@ -33,12 +33,12 @@ __all__ = [
 
 def build_model(config: PolicyConfig, robot, normalizer, state_dim: int, text_dim: int):
     """The policy network a config describes (the model its policy registered)."""
-    return policy_spec(config.policy).model(config, robot, normalizer, state_dim, text_dim)
+    return spec_for(config).model(config, robot, normalizer, state_dim, text_dim)
 
 
 def make_dataset(config: PolicyConfig, stores, robot, episodes=None, normalizer=None):
     """The dataset serving what the config's policy trains on (its :meth:`PolicyConfig.data_spec`)."""
-    spec = policy_spec(config.policy)
+    spec = spec_for(config)
     return spec.dataset(stores, config.data_spec(), robot, episodes=episodes, normalizer=normalizer)
 
 

@@ -19,7 +19,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
-from kstar.data.dataset import DataSpec
+from kstar.data.spec import DataSpec
 from kstar.exceptions import KStarError
 from kstar.policy.registry import policy_spec
 from kstar.sim.cameras import CAMERA_NAMES

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
 from kstar.exceptions import KStarError
@@ -66,6 +65,8 @@ class Denoiser(nn.Module):
 
 def make_schedulers(train_timesteps: int):
     """The DDPM scheduler used for training and the DDIM scheduler used for inference."""
+    from diffusers import DDIMScheduler, DDPMScheduler  # 0.7 s to import: only when a DDPM head is built,
+    # not for every `kstar` command (the CLI imports the policy modules to list the policies)
 
     common = dict(
         num_train_timesteps=train_timesteps,

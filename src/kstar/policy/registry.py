@@ -37,10 +37,16 @@ _POLICIES: dict[str, PolicySpec] = {}
 
 def register_policy(spec: PolicySpec) -> PolicySpec:
     """Make ``spec`` known by its name (called by each policy module at import)."""
-    if spec.name in _POLICIES and _POLICIES[spec.name] != spec:
-        raise KStarError(f"policy {spec.name!r} is registered twice")
+    old = _POLICIES.get(spec.name, spec)
+    if _origin(old) != _origin(spec):  # the same parts again (a module reloaded) replace themselves
+        raise KStarError(f"policy {spec.name!r} is registered twice, with other parts")
     _POLICIES[spec.name] = spec
     return spec
+
+
+def _origin(spec: PolicySpec) -> tuple:
+    parts = (spec.model, spec.dataset, spec.rollout)
+    return tuple(f"{getattr(p, '__module__', '')}.{getattr(p, '__qualname__', p)}" for p in parts), dict(spec.switches)
 
 
 @functools.cache
@@ -62,3 +68,15 @@ def policy_spec(name: str) -> PolicySpec:
     if name not in _POLICIES:
         raise KStarError(f"unknown policy {name!r}; policies: {', '.join(policy_names())}")
     return _POLICIES[name]
+
+
+def spec_for(config) -> PolicySpec:
+    """The registered parts of ``config.policy``, refusing a config whose action space is not the policy's."""
+    spec = policy_spec(config.policy)
+    want = spec.switches.get("action_space", config.action_space)
+    if config.action_space != want:
+        raise KStarError(
+            f"policy {config.policy!r} acts in {want!r}, the config says action_space={config.action_space!r}; "
+            "pick the policy with --policy instead of setting action_space"
+        )
+    return spec

@@ -58,6 +58,7 @@ def finish_episode(ev: EpisodeEval, env: MujocoTask, policy_seconds: float, star
     ev.furthest_phase, ev.phases_hit = env.furthest_phase, sorted(env.phases_hit)
     ev.policy_ms = 1000 * policy_seconds / max(ev.decisions, 1)
     ev.wall_seconds = time.perf_counter() - start
+    ev.sim_seconds = float(env.cur_time)
     return ev
 
 

@@ -29,8 +29,9 @@ def register_task(cls: type) -> type:
     name = getattr(cls, "task_name", None)
     if not name or not getattr(cls, "robot_name", None):
         raise KStarError(f"task class {cls.__name__} needs the class attributes task_name and robot_name")
-    if _REGISTRY.get(name, cls) is not cls:
-        raise KStarError(f"task {name!r} is registered twice ({_REGISTRY[name].__name__} and {cls.__name__})")
+    old = _REGISTRY.get(name, cls)
+    if (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):  # a reload replaces itself
+        raise KStarError(f"task {name!r} is registered twice ({old.__qualname__} and {cls.__qualname__})")
     _REGISTRY[name] = cls
     return cls
 

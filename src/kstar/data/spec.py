@@ -1,0 +1,25 @@
+"""What a policy asks of its data (:class:`DataSpec`): declared by its config
+(:meth:`kstar.policy.config.PolicyConfig.data_spec`), served by its dataset (lerobot's
+``delta_timestamps`` role): history and chunk of keyframes, observation mode and cameras, and for
+DP-J the observation and prediction horizons in control steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """What a policy needs from the data (declared by its config; see :mod:`kstar.policy.config`)."""
+
+    history: int = 2
+    chunk: int = 2
+    obs_mode: str = "lowdim"
+    cameras: tuple[str, ...] = ()
+    image_size: int = 128
+    action_space: str = "keyframe_pose"  # or "joint_trajectory" (DP-J: dense steps, see kstar.data.dense)
+    obs_horizon: int = 2  # joint_trajectory only: observed steps To
+    pred_horizon: int = 16  # joint_trajectory only: predicted steps Tp
+    image_history: int = 0  # rgbd: images also at this many previous keyframes (paper Sec. 3.2)
+    keyframe_merge: float = 0.0  # > 0: merge keyframes closer than this (m) into the next (kstar.data.keyframes)
