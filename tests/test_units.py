@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from kstar.benchmark import _fmt, _mean_std
+from kstar.benchmark import _fmt, _mean_std, paired_comparison, sign_test, wilson_interval
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.normalize import Normalizer
 from kstar.exceptions import DatasetError, KStarError
@@ -157,3 +157,28 @@ def test_benchmark_mean_and_std_over_seeds():
     m, s, n = _mean_std([0.6, 0.8, 1.0])
     assert (m, n) == (pytest.approx(0.8), 3) and s == pytest.approx(np.std([0.6, 0.8, 1.0]))
     assert _fmt([0.6, 0.8, 1.0]) == "80.0 ± 16.3 (n=3)" and _fmt([0.5]) == "50.0" and _fmt([]) == "-"
+
+
+def test_wilson_intervals_sign_test_and_paired_comparison():
+    lo, hi = wilson_interval(62, 100)
+    assert lo == pytest.approx(0.5221, abs=1e-4) and hi == pytest.approx(0.7090, abs=1e-4)
+    assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(0, 20)[1] == pytest.approx(0.1611, abs=1e-4)
+    assert wilson_interval(20, 20)[1] == 1.0 and math.isnan(wilson_interval(0, 0)[0])
+    assert sign_test(0, 0) == 1.0 and sign_test(5, 5) == 1.0
+    assert sign_test(9, 1) == pytest.approx(22 / 1024) and sign_test(1, 9) == sign_test(9, 1)
+    assert sign_test(6, 0) == pytest.approx(2 / 64)
+
+    def cell(policy, seed, wins):
+        return {"task": "t", "demos": 10, "policy": policy, "seed": seed, "outcomes": dict(enumerate(wins))}
+
+    rows = [
+        cell("kstar", 0, [1, 1, 1, 0, 0]),
+        cell("dp-ee", 0, [1, 0, 0, 0, 1]),
+        cell("kstar", 1, [1, 1, 0, 0, 0]),
+        cell("dp-ee", 1, [0, 1, 0, 0, 0]),
+        cell("dp-ee", 2, [1, 1, 1, 1, 1]),  # no kstar seed 2: not paired
+    ]
+    c = paired_comparison(rows, "t", 10, "kstar", "dp-ee")
+    assert (c["pairs"], c["only_a"], c["only_b"]) == (10, 3, 1)
+    assert c["difference"] == pytest.approx(0.2) and c["p_value"] == pytest.approx(sign_test(3, 1))
+    assert paired_comparison(rows, "t", 10, "kstar", "st-only") is None

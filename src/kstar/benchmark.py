@@ -16,6 +16,7 @@ command resumes it)::
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -32,6 +33,7 @@ from kstar.policy.checkpoint import trained_steps
 from kstar.policy.config import PRESETS
 from kstar.policy.registry import BUILTIN_ORDER, policy_names
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
+from kstar.provenance import config_hash
 from kstar.sim.tasks import task_class, task_robot
 from kstar.train import train
 
@@ -183,6 +185,7 @@ def _load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
             continue
         ev = json.loads(f.read_text())
         info = json.loads((run / "run.json").read_text())
+        outcomes = {int(e["seed"]): bool(e["success"]) for e in ev.get("per_episode", [])}
         rows.append(
             {
                 "task": task,
@@ -193,14 +196,59 @@ def _load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
                 "selected_step": info.get("step"),
                 "validation": info.get("selected_by", {}).get("validation"),
                 "eval_seed": ev["seed"],
+                "ci95": wilson_interval(sum(outcomes.values()), len(outcomes)) if outcomes else None,
+                "outcomes": outcomes,
+                "train_commit": info.get("commit", "unknown"),
+                "eval_commit": ev.get("commit", "unknown"),
+                "config_hash": config_hash(json.loads((run / "config.json").read_text())),
                 **{
                     k: v
                     for k, v in ev.items()
-                    if k not in ("per_episode", "videos", "checkpoint", "task", "policy", "seed")
+                    if k not in ("per_episode", "videos", "checkpoint", "task", "policy", "seed", "commit")
                 },
             }
         )
     return rows
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95% for z = 1.96): honest at 0% and 100%."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def sign_test(wins: int, losses: int) -> float:
+    """Two-sided exact sign test (binomial, p = 1/2) on the discordant pairs; ties carry no information."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
+def paired_comparison(rows: list[dict], task: str, demos: int, a: str, b: str) -> dict | None:
+    """Policy ``a`` against ``b`` on the same evaluation episodes (matched by training seed and episode
+    seed): episodes only ``a`` solved, only ``b`` solved, the difference in success and the sign test."""
+    cells = {(r["policy"], r["seed"]): r["outcomes"] for r in rows if (r["task"], r["demos"]) == (task, demos)}
+    only_a = only_b = pairs = 0
+    for (policy, seed), out_a in cells.items():
+        out_b = cells.get((b, seed)) if policy == a else None
+        if out_b is None:
+            continue
+        for ep in out_a.keys() & out_b.keys():
+            pairs += 1
+            only_a += out_a[ep] and not out_b[ep]
+            only_b += out_b[ep] and not out_a[ep]
+    if not pairs:
+        return None
+    return {
+        "task": task, "demos": demos, "a": a, "b": b, "pairs": pairs, "only_a": only_a, "only_b": only_b,
+        "difference": (only_a - only_b) / pairs, "p_value": sign_test(only_a, only_b),
+    }  # fmt: skip
 
 
 def _mean_std(values: Sequence[float]) -> tuple[float, float, int]:
@@ -253,17 +301,28 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
             + ".",
             "",
         ]
+    commits = sorted({r["train_commit"] for r in rows} | {r["eval_commit"] for r in rows})
+    summary["commits"] = commits
+    if rows:
+        lines += [
+            f"Code: trained and evaluated at commit{'s' if len(commits) > 1 else ''} {', '.join(commits)}; "
+            f"config hashes {', '.join(sorted({r['config_hash'] for r in rows}))} (one per policy and task when "
+            "the cells share one configuration). 95% intervals are Wilson intervals over the episodes of a cell.",
+            "",
+        ]
     lines += _success_lines(plan, rows, summary["tables"])
     lines += _feasibility_lines(plan, rows)
     lines += _phase_lines(plan, rows)
-    lines += ["## Cells", "", "| task | demos | policy | seed | success | selected step (validation) | episodes/min |"]
-    lines += ["|---|---|---|---|---|---|---|"]
+    lines += _paired_lines(plan, rows, summary)
+    lines += ["## Cells", "", "| task | demos | policy | seed | success (95% CI) | selected step (validation) | "
+              "episodes/min | commit |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         v = r["validation"]
         sel = f"{r['selected_step']}" + (f" ({v['success_rate']:.0%} of {v['episodes']})" if v else "")
+        ci = f" ({100 * r['ci95'][0]:.0f}-{100 * r['ci95'][1]:.0f})" if r["ci95"] else ""
         lines.append(
-            f"| {r['task']} | {r['demos']} | {r['policy']} | {r['seed']} | {r['success_rate']:.0%} | {sel} | "
-            f"{r['episodes_per_minute']:.1f} |"
+            f"| {r['task']} | {r['demos']} | {r['policy']} | {r['seed']} | {r['success_rate']:.0%}{ci} | {sel} | "
+            f"{r['episodes_per_minute']:.1f} | {r['train_commit']} |"
         )
     plots = _plots(out, plan, rows)
     if plots:
@@ -335,6 +394,35 @@ def _feasibility_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
                 lines.append(f"| {policy} | {name} | " + " | ".join(vals) + " |")
         lines.append("")
     return lines
+
+
+def _paired_lines(plan: BenchmarkPlan, rows: list[dict], summary: dict) -> list[str]:
+    """The first policy of the plan against each other one, task by task, on the same episodes."""
+    found = [
+        c
+        for task in plan.tasks
+        for demos in plan.demos
+        for other in plan.policies[1:]
+        if (c := paired_comparison(rows, task, demos, plan.policies[0], other)) is not None
+    ]
+    summary["paired"] = found
+    if not found:
+        return []
+    lines = [
+        f"## Paired comparisons ({plan.policies[0]} against each other policy, same evaluation episodes)",
+        "",
+        "Episodes matched by training seed and scene seed; the sign test counts the episodes only one of "
+        "the two solved (two-sided, exact).",
+        "",
+        "| task | demos | against | pairs | only " + plan.policies[0] + " | only the other | difference | p |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c in found:
+        lines.append(
+            f"| {c['task']} | {c['demos']} | {c['b']} | {c['pairs']} | {c['only_a']} | {c['only_b']} | "
+            f"{100 * c['difference']:+.1f} | {c['p_value']:.3g} |"
+        )
+    return lines + [""]
 
 
 def _phase_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:

@@ -33,6 +33,7 @@ from kstar.policy import load_policy
 from kstar.policy.checkpoint import read_run
 from kstar.policy.registry import spec_for
 from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, EpisodeEval, eval_file, summarize
+from kstar.provenance import code_commit
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env, task_class, task_robot
 
@@ -142,6 +143,7 @@ def evaluate(
     summary["seed"] = seed
     summary["denoising_steps"] = policy.config.inference_steps
     summary["ik_seed"] = ik_seed
+    summary["commit"] = code_commit()
     summary["videos"] = videos
     summary["per_episode"] = [asdict(r) for r in results]
     out = eval_file(run, task, seed, episodes, denoising_steps, ik_seed)

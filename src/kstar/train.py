@@ -38,6 +38,7 @@ from kstar.policy.checkpoint import export_policy, load_export, load_train_state
 from kstar.policy.config import PolicyConfig
 from kstar.policy.text import TextEncoder
 from kstar.protocol import VALIDATION_SEED
+from kstar.provenance import code_commit
 from kstar.robots import load_robot
 from kstar.sim.tasks import make_env
 
@@ -323,6 +324,7 @@ def _run_info(dataset, paths, seed: int, robot, text, episodes, accel) -> dict:
         "episodes": len(dataset.episodes),
         "samples": len(dataset),
         "kstar_version": __version__,
+        "commit": code_commit(),
         "train_episodes": list(episodes) if episodes is not None else None,
         "max_demo_steps": int(max(e.length for e in dataset.episodes)),
         "world_size": accel.num_processes,
