@@ -340,3 +340,5 @@ def test_eval_file_names_encode_steps_and_ik_seed(tmp_path):
     assert eval_file(tmp_path, "push_box", 7, 5, 2).name == "eval_push_box_seed7_n5_k2.json"
     assert eval_file(tmp_path, "push_box", 7, 5, None, "current").name == "eval_push_box_seed7_n5_ikcurrent.json"
     assert eval_file(str(tmp_path), "t", 1, 1, 10, "current").name == "eval_t_seed1_n1_k10_ikcurrent.json"
+    assert eval_file(tmp_path, "t", 1, 1, max_decisions=40).name == "eval_t_seed1_n1_d40.json"
+    assert eval_file(tmp_path, "t", 1, 1, max_decisions=25).name == "eval_t_seed1_n1.json"

@@ -15,7 +15,7 @@ import numpy as np
 
 from kstar.exceptions import KStarError
 from kstar.paths import ensure_writable_dir
-from kstar.protocol import EVAL_SEED, VALIDATION_SEED
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED
 
 
 def _robot_info(args: argparse.Namespace) -> int:
@@ -269,6 +269,7 @@ def _eval(args: argparse.Namespace) -> int:
         on_episode=tick,
         denoising_steps=args.denoising_steps,
         ik_seed=args.ik_seed,
+        max_decisions=args.max_decisions,
     )
     bar.close()
     if args.json:
@@ -471,6 +472,9 @@ def _add_eval(sub) -> None:
     ev.add_argument("--episodes", type=int, default=100)
     ev.add_argument("--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED})")
     ev.add_argument("--workers", type=int, default=1)
+    ev.add_argument(
+        "--max-decisions", type=int, default=MAX_DECISIONS, help=f"decisions per episode (default {MAX_DECISIONS})"
+    )
     ev.add_argument("--video", metavar="DIR", help="write videos of the first episodes here")
     ev.add_argument(
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision (default: the checkpoint's)"

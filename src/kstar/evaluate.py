@@ -72,16 +72,17 @@ def _check(run: Path, task: str) -> None:
 _w: dict = {}  # per worker process: the loaded policy and environment
 
 
-def _init_worker(run: str, task: str, denoising_steps: int | None = None, ik_seed: str = "predicted") -> None:
-
+def _init_worker(
+    run: str, task: str, denoising_steps: int | None, ik_seed: str, max_decisions: int = MAX_DECISIONS
+) -> None:
     torch.set_num_threads(1)
     _w["policy"] = policy = load_policy(run, denoising_steps)
     _w["env"] = make_env(task, image_size=policy.config.image_size)
-    _w["ik_seed"] = ik_seed
+    _w["ik_seed"], _w["max_decisions"] = ik_seed, max_decisions
 
 
 def _episode_in_worker(seed: int) -> EpisodeEval:
-    return run_policy_episode(_w["policy"], _w["env"], seed, ik_seed=_w["ik_seed"])
+    return run_policy_episode(_w["policy"], _w["env"], seed, ik_seed=_w["ik_seed"], max_decisions=_w["max_decisions"])
 
 
 def evaluate(
@@ -95,13 +96,16 @@ def evaluate(
     on_episode=None,
     denoising_steps: int | None = None,
     ik_seed: str = "predicted",
+    max_decisions: int = MAX_DECISIONS,
 ) -> dict:
     """Roll the run's policy out on ``episodes`` seeds from ``seed``; the summary (also written to RUN).
 
     ``denoising_steps`` overrides the checkpoint's ``inference_steps``, ``ik_seed`` chooses what seeds
-    the IK (:func:`run_policy_episode`); the results file's name says when either differs from the default.
+    the IK (:func:`run_policy_episode`), ``max_decisions`` the decision budget (RLBench2's 25; DP-J keeps
+    its own); the results file's name says when any differs from the default.
     """
-
+    if max_decisions < 1:
+        raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
     task_class(task)
     if ik_seed not in IK_SEEDS:
         raise KStarError(f"unknown --ik-seed {ik_seed!r}; use {' or '.join(IK_SEEDS)}")
@@ -123,7 +127,7 @@ def evaluate(
                 from kstar.sim.video import VideoRecorder
 
                 recorder = VideoRecorder(env)
-            results.append(run_policy_episode(policy, env, s, recorder, ik_seed=ik_seed))
+            results.append(run_policy_episode(policy, env, s, recorder, max_decisions=max_decisions, ik_seed=ik_seed))
             if recorder is not None and recorder.frames:
                 tag = "success" if results[-1].success else "failure"
                 videos.append(str(recorder.save(Path(video_dir) / f"{task}_seed{s}_{tag}.mp4")))
@@ -132,7 +136,9 @@ def evaluate(
         env.close()
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(str(run), task, denoising_steps, ik_seed)) as pool:
+        with ctx.Pool(
+            workers, initializer=_init_worker, initargs=(str(run), task, denoising_steps, ik_seed, max_decisions)
+        ) as pool:
             for r in pool.imap(_episode_in_worker, seeds):
                 results.append(r)
                 if on_episode is not None:
@@ -143,10 +149,11 @@ def evaluate(
     summary["seed"] = seed
     summary["denoising_steps"] = policy.config.inference_steps
     summary["ik_seed"] = ik_seed
+    summary["max_decisions"] = max_decisions
     summary["commit"] = code_commit()
     summary["videos"] = videos
     summary["per_episode"] = [asdict(r) for r in results]
-    out = eval_file(run, task, seed, episodes, denoising_steps, ik_seed)
+    out = eval_file(run, task, seed, episodes, denoising_steps, ik_seed, max_decisions)
     out.write_text(json.dumps(summary, indent=1))
     summary["results_file"] = str(out)
     return summary

@@ -31,10 +31,12 @@ def eval_file(
     episodes: int,
     denoising_steps: int | None = None,
     ik_seed: str = "predicted",
+    max_decisions: int = MAX_DECISIONS,
 ) -> Path:
     """Where ``kstar eval`` writes the results of ``episodes`` episodes of ``task`` from ``seed``."""
     tag = f"_k{denoising_steps}" if denoising_steps is not None else ""
     tag += f"_ik{ik_seed}" if ik_seed != "predicted" else ""
+    tag += f"_d{max_decisions}" if max_decisions != MAX_DECISIONS else ""
     return Path(run) / f"eval_{task}_seed{seed}_n{episodes}{tag}.json"
 
 
