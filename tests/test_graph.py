@@ -33,6 +33,18 @@ def test_counts(name, temporal, expected, panda_pair, aloha):
     )
     assert got == expected
     assert g.edge_index.shape == (2, 2 * g.num_edges)
+    nodes, spatial, total, st_spatial, temporal_edges, node_dim = expected
+    assert g.describe() == {
+        "nodes_per_step": nodes,
+        "spatial_edges": spatial,
+        "history": 3,
+        "nodes": total,
+        "temporal_mode": temporal,
+        "temporal_edges": temporal_edges,
+        "spatial_temporal_spatial_edges": st_spatial,
+        "edges": st_spatial + temporal_edges,
+        "node_dim": node_dim,
+    }
 
 
 def test_spatial_edges_stay_within_each_chain(panda_pair):

@@ -1,19 +1,16 @@
-"""A new policy, task or robot is one registration (README, "Add a policy, a task or a robot")."""
+"""A new policy or task is one registration (README, "Add a policy, a task or a robot"); a new robot:
+`tests/test_robots.py::test_a_registered_robot_loads_by_name`."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
-import numpy as np
 import pytest
-import torch
 
-from kstar import scene
 from kstar.data.collect import collect
 from kstar.data.dataset import KeyframeDataset
 from kstar.evaluate import run_policy_episode
-from kstar.exceptions import KStarError, UnknownRobotError, UnknownTaskError
+from kstar.exceptions import KStarError, UnknownTaskError
 from kstar.policy import (
     KStarPolicy,
     PolicySpec,
@@ -26,9 +23,6 @@ from kstar.policy import (
 )
 from kstar.policy.rollout import run_keyframe_episode
 from kstar.protocol import EpisodeEval
-from kstar.robots import BimanualRobot, load_robot, register_robot
-from kstar.robots.builtin import panda_pair_arms
-from kstar.robots.transforms import pose_matrix
 from kstar.sim.expert import run_expert_episode
 from kstar.sim.tasks import make_env, register_task, task_class, task_robot
 from kstar.sim.tasks.lift_ball import LiftBall
@@ -94,18 +88,3 @@ def test_a_registered_task_is_built_run_and_judged_by_name():
     assert not result.success and env.instruction == "lift the ball high"
     with pytest.raises(UnknownTaskError, match="lift_ball_high"):
         task_class("lift_bal")
-
-
-def test_a_registered_robot_loads_by_name():
-    def shifted() -> BimanualRobot:  # the Panda pair with both bases 10 cm higher
-        arms = [dataclasses.replace(a, base=a.base @ pose_matrix((0.0, 0.0, 0.1))) for a in panda_pair_arms()]
-        return BimanualRobot("panda_pair_high", arms, scene.PANDA_PAIR_BOUNDS, start_joints=np.zeros(14))
-
-    register_robot("panda_pair_high", shifted)
-    robot, ref = load_robot("panda_pair_high"), load_robot("panda_pair")
-    assert robot.name == "panda_pair_high" and robot.joint_names == ref.joint_names
-    q = torch.as_tensor(ref.sample_joints(8, np.random.default_rng(0)))
-    lift = robot.forward_kinematics(q).tool_poses[..., :3, 3] - ref.forward_kinematics(q).tool_poses[..., :3, 3]
-    torch.testing.assert_close(lift, torch.tensor([0.0, 0.0, 0.1], dtype=lift.dtype).expand_as(lift))
-    with pytest.raises(UnknownRobotError, match="panda_pair_high"):
-        load_robot("panda_pair_hihg")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -11,10 +12,11 @@ import numpy as np
 import pytest
 import torch
 
+from kstar import scene
 from kstar.exceptions import JointMismatchError, RobotDescriptionError, ShapeError, UnknownRobotError
-from kstar.robots import load_robot
-from kstar.robots.builtin import PANDA_TOOL, aloha_mjcf, panda_urdf
-from kstar.robots.transforms import rotation_angle
+from kstar.robots import BimanualRobot, load_robot, register_robot
+from kstar.robots.builtin import PANDA_TOOL, aloha_mjcf, panda_pair_arms, panda_urdf
+from kstar.robots.transforms import pose_matrix, rotation_angle
 
 N_CONFIGS = 1000
 
@@ -238,3 +240,38 @@ def test_cli_robot_info_json():
     assert len(info["joints"]) == 14 and len(info["lower"]) == len(info["upper"]) == 14
     assert (info["nodes_per_step"], info["spatial_edges"], info["history"], info["nodes"]) == (14, 12, 3, 42)
     assert (info["temporal_edges"], info["node_dim"]) == (42, 19)
+
+
+def test_describe_and_clamp_report_the_robot_as_built(panda_pair, aloha):
+    d = panda_pair.describe()
+    assert d["robot"] == "panda_pair" and d["joints"] == list(panda_pair.joint_names) and len(d["joints"]) == 14
+    assert [a["name"] for a in d["arms"]] == [a.name for a in panda_pair.arms]
+    assert [len(a["joints"]) for a in d["arms"]] == [7, 7] and d["arms"][0]["joints"] == d["joints"][:7]
+    assert d["arms"][1]["end"] == panda_pair.arms[1].end and d["arms"][0]["root"] == panda_pair.arms[0].root
+    assert d["arms"][0]["file"] == str(panda_pair.arms[0].file)
+    np.testing.assert_allclose(d["arms"][1]["base"], panda_pair.arms[1].base, atol=1e-6)
+    np.testing.assert_allclose(d["lower"], panda_pair.lower, atol=1e-6)
+    np.testing.assert_allclose(d["upper"], panda_pair.upper, atol=1e-6)
+    np.testing.assert_allclose(d["start_joints"], panda_pair.start_joints, atol=1e-6)
+    np.testing.assert_allclose(d["workspace_bounds"], panda_pair.workspace_bounds)
+    assert json.loads(json.dumps(d)) == d  # plain data
+    assert aloha.describe()["arms"][0]["joints"] == list(aloha.joint_names[:6])
+    lo, hi = torch.as_tensor(panda_pair.lower), torch.as_tensor(panda_pair.upper)
+    q = torch.stack([lo - 1.0, hi + 1.0, (lo + hi) / 2])
+    torch.testing.assert_close(panda_pair.clamp(q), torch.stack([lo, hi, (lo + hi) / 2]))
+    assert panda_pair.clamp(q.float()).dtype == torch.float32
+
+
+def test_a_registered_robot_loads_by_name():
+    def shifted() -> BimanualRobot:  # the Panda pair with both bases 10 cm higher
+        arms = [dataclasses.replace(a, base=a.base @ pose_matrix((0.0, 0.0, 0.1))) for a in panda_pair_arms()]
+        return BimanualRobot("panda_pair_high", arms, scene.PANDA_PAIR_BOUNDS, start_joints=np.zeros(14))
+
+    register_robot("panda_pair_high", shifted)
+    robot, ref = load_robot("panda_pair_high"), load_robot("panda_pair")
+    assert robot.name == "panda_pair_high" and robot.joint_names == ref.joint_names
+    q = torch.as_tensor(ref.sample_joints(8, np.random.default_rng(0)))
+    lift = robot.forward_kinematics(q).tool_poses[..., :3, 3] - ref.forward_kinematics(q).tool_poses[..., :3, 3]
+    torch.testing.assert_close(lift, torch.tensor([0.0, 0.0, 0.1], dtype=lift.dtype).expand_as(lift))
+    with pytest.raises(UnknownRobotError, match="panda_pair_high"):
+        load_robot("panda_pair_hihg")

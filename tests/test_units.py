@@ -122,6 +122,7 @@ def test_summarize_counts_rates_per_decision_and_per_episode():
     assert s["ms_per_decision"] == pytest.approx(20.0) and s["episodes_per_minute"] == pytest.approx(6.0)
     for e, furthest in zip(eps, (2, -1, 0), strict=True):
         e.furthest_phase = furthest
+    assert eps[0].to_dict() == {f: getattr(eps[0], f) for f in eps[0].__dataclass_fields__}
     phased = summarize("push_box", eps, 30.0, 1, phases=("touched", "pushed_halfway", "at_target"))
     assert phased["phase_rates"] == pytest.approx({"touched": 2 / 3, "pushed_halfway": 1 / 3, "at_target": 1 / 3})
 
