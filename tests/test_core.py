@@ -74,6 +74,9 @@ def test_matrix_to_quaternion_round_trips_with_a_non_negative_w():
     back = back.reshape(30, 4)
     assert np.all(back[:, 0] >= 0)
     np.testing.assert_allclose(back, quats * np.sign(quats[:, :1]), atol=1e-9)
+    one = matrix_to_quat(mats[3].astype(np.float32))  # one matrix, single precision
+    assert one.shape == (4,) and one.dtype == np.float64
+    np.testing.assert_allclose(one, quats[3] * np.sign(quats[3, 0]), atol=1e-6)
 
 
 def test_pose_matrix_and_geodesic_angle():

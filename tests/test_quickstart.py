@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 def _quickstart(out, *extra: str) -> str:
     cmd = [sys.executable, "-m", "kstar.cli", "quickstart", "--out", str(out), "--demos", "2", "--steps", "20"]
-    proc = subprocess.run([*cmd, "--episodes", "2", "--validate", "1", *extra], capture_output=True, text=True)
+    proc = subprocess.run([*cmd, "--episodes", "1", "--validate", "1", *extra], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return proc.stdout
 
@@ -24,7 +24,7 @@ def _quickstart(out, *extra: str) -> str:
 def test_quickstart_writes_its_report_and_reuses_its_outputs(tmp_path):
     out = tmp_path / "qs"
     report = json.loads(_quickstart(out, "--json", "--quiet").strip().splitlines()[-1])
-    assert (report["task"], report["demos"], report["train_steps"], report["eval_episodes"]) == ("lift_ball", 2, 20, 2)
+    assert (report["task"], report["demos"], report["train_steps"], report["eval_episodes"]) == ("lift_ball", 2, 20, 1)
     assert report["selected_step"] == 20 and report["validation"]["episodes"] == 1
     assert 1 <= report["decisions_per_episode"] <= 25
     assert report["ms_per_decision"] > 0 and report["minutes"]["total"] >= report["minutes"]["train"] > 0
@@ -34,12 +34,13 @@ def test_quickstart_writes_its_report_and_reuses_its_outputs(tmp_path):
     assert f"| success rate | {report['success_rate']:.0%} |" in md and "Phases reached: touched_by_both" in md
     assert Path(report["video"]).parent == out / "videos" and Path(report["video"]).stat().st_size > 10_000
     results = json.loads(Path(report["results_file"]).read_text())
-    assert [e["seed"] for e in results["per_episode"]] == [100000, 100001]
+    assert [e["seed"] for e in results["per_episode"]] == [100000]
     assert report["success_rate"] == np.mean([e["success"] for e in results["per_episode"]])
     assert report["decisions_per_episode"] == np.mean([e["decisions"] for e in results["per_episode"]])
-    # a rerun finds the store and the trained run and only evaluates again, to the same figures
+    # a rerun finds the store, the trained run and its evaluation, and writes the same report
     log = _quickstart(out)
     assert "already holds 2 demonstrations" in log and "is already trained (20 steps)" in log
+    assert "is already evaluated on 1 unseen seeds" in log
     again = json.loads((out / "report.json").read_text())
     assert again["success_rate"] == report["success_rate"] and again["selected_step"] == 20
-    assert f"success rate {report['success_rate']:.0%} over 2 episodes" in log
+    assert f"success rate {report['success_rate']:.0%} over 1 episodes" in log

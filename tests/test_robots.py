@@ -256,6 +256,10 @@ def test_describe_and_clamp_report_the_robot_as_built(panda_pair, aloha):
     np.testing.assert_allclose(d["workspace_bounds"], panda_pair.workspace_bounds)
     assert json.loads(json.dumps(d)) == d  # plain data
     assert aloha.describe()["arms"][0]["joints"] == list(aloha.joint_names[:6])
+    assert (aloha.name, [a.name for a in aloha.arms]) == ("aloha", ["left", "right"])
+    np.testing.assert_allclose(aloha.start_joints, np.tile([0.0, -0.96, 1.16, 0.0, -0.3, 0.0], 2))
+    assert (panda_pair.name, [a.name for a in panda_pair.arms]) == ("panda_pair", ["left", "right"])
+    np.testing.assert_allclose(panda_pair.start_joints, np.tile(scene.PANDA_START_JOINTS, 2))
     lo, hi = torch.as_tensor(panda_pair.lower), torch.as_tensor(panda_pair.upper)
     q = torch.stack([lo - 1.0, hi + 1.0, (lo + hi) / 2])
     torch.testing.assert_close(panda_pair.clamp(q), torch.stack([lo, hi, (lo + hi) / 2]))

@@ -183,3 +183,30 @@ def test_wilson_intervals_sign_test_and_paired_comparison():
     assert (c["pairs"], c["only_a"], c["only_b"]) == (10, 3, 1)
     assert c["difference"] == pytest.approx(0.2) and c["p_value"] == pytest.approx(sign_test(3, 1))
     assert paired_comparison(rows, "t", 10, "kstar", "st-only") is None
+
+
+def test_summarize_gives_every_figure_and_survives_empty_cases():
+    eps = [_ep(0, True, 1, contact_dec=1, margin=float("inf"), ms=4.0), _ep(1, False, 0, margin=float("inf"), ms=6.0)]
+    s = summarize("lift_ball", eps, seconds=0.5, workers=3, phases=("touched_by_both", "lifted"))
+    assert s == {
+        "task": "lift_ball",
+        "episodes": 2,
+        "success_rate": 0.5,
+        "decisions_per_episode": 0.5,
+        "ik_failure_rate": 0.0,
+        "ik_failures_per_episode": 0.0,
+        "arm_contact_rate": 1.0,  # one contact decision of one decision
+        "arm_contact_episode_rate": 0.5,
+        "invalid_decision_rate": 0.0,
+        "min_joint_margin": pytest.approx(float("nan"), nan_ok=True),  # no finite margin anywhere
+        "mean_min_joint_margin": pytest.approx(float("nan"), nan_ok=True),
+        "ms_per_decision": 5.0,
+        "wall_seconds": 0.5,
+        "episodes_per_minute": 240.0,
+        "workers": 3,
+        "phases": ["touched_by_both", "lifted"],
+        "phase_rates": {"touched_by_both": 0.0, "lifted": 0.0},
+    }
+    none = summarize("lift_ball", [_ep(0, False, 0, ik_dec=1, ik=1, invalid=1)], seconds=1.0, workers=1)
+    assert none["ik_failure_rate"] == 1.0 and none["invalid_decision_rate"] == 1.0  # 0 decisions: over 1
+    assert summarize("t", [_ep(0, True, 1)], seconds=0.0, workers=1)["episodes_per_minute"] == pytest.approx(6e10)

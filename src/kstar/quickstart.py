@@ -3,7 +3,8 @@
 Collects a small ``lift_ball`` dataset (low-dim, no rendering), trains KStar Diffuser with the
 ``lowdim`` configuration for a few minutes, evaluates it in closed loop on unseen seeds with the
 kinematic-feasibility figures, records a video of one episode, and writes ``report.md`` + ``report.json``.
-Every stage reuses what an earlier (interrupted) run left: the store is resumed, training resumed.
+Every stage reuses what an earlier (interrupted) run left: the store is resumed, training resumed,
+and an evaluation newer than the exported policy (with its video) is read back instead of rerun.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from kstar.evaluate import evaluate
 from kstar.paths import ensure_writable_dir
 from kstar.policy import preset
 from kstar.policy.checkpoint import read_run, trained_steps
-from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
 from kstar.train import train
 
 DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20, "validate": 20}
@@ -64,8 +65,13 @@ def quickstart(
     else:
         log(f"[2/3] {run} is already trained ({done} steps)")
     t2 = time.perf_counter()
-    log(f"[3/3] evaluating on {episodes} unseen seeds (from {EVAL_SEED}), with a video")
-    summary = evaluate(run, task, episodes=episodes, video_dir=out / "videos", video_episodes=1)
+    done = eval_file(run, task, EVAL_SEED, episodes)
+    summary = json.loads(done.read_text()) if done.exists() and done.stat().st_mtime > trained_at(run) else None
+    if summary is not None and all(Path(v).exists() for v in summary["videos"]):
+        log(f"[3/3] {run} is already evaluated on {episodes} unseen seeds ({done})")
+    else:
+        log(f"[3/3] evaluating on {episodes} unseen seeds (from {EVAL_SEED}), with a video")
+        summary = evaluate(run, task, episodes=episodes, video_dir=out / "videos", video_episodes=1)
     t3 = time.perf_counter()
     _, info = read_run(run)
     report = {
@@ -94,6 +100,12 @@ def quickstart(
     _write_markdown(out / "report.md", report, phases=summary["phase_rates"])
     report["report"] = str(out / "report.md")
     return report
+
+
+def trained_at(run: Path) -> float:
+    """When the run's exported policy was written (an evaluation older than that is stale)."""
+    weights = run / "model.safetensors"
+    return weights.stat().st_mtime if weights.exists() else float("inf")
 
 
 def _write_markdown(path: Path, report: dict, phases: dict) -> None:
