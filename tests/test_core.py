@@ -197,6 +197,14 @@ def test_close_keyframes_merge_into_the_next_unless_a_gripper_changes():
     grip[9:, 0] = False  # a change between the last two keyframes keeps 8
     assert merge_close_keyframes(keys, pos, grip, min_move=0.02) == [6, 8, 9]
     assert merge_close_keyframes([5], pos, grip, 0.02) == [5] and merge_close_keyframes([], pos, grip, 0.02) == []
+    # the move is each tool tip's own distance (the larger of the two), not a norm over both arms or axes
+    both = np.zeros((3, 2, 3))
+    both[1:, 0, :2] = 0.012  # arm 0: 1.7 cm diagonally
+    both[2:, 0, 2] = 0.012  # then arm 0 and arm 1 1.2 cm each
+    both[2:, 1, 0] = 0.012
+    g3 = np.ones((3, 2), dtype=bool)
+    assert merge_close_keyframes([0, 1, 2], both, g3, min_move=0.015) == [0, 2]  # 0 -> 1: 1.7 cm moved
+    assert merge_close_keyframes([0, 1, 2], both, g3, min_move=0.018) == [2]  # neither moved 1.8 cm
     with pytest.raises(ValueError, match=r"\[T, 2, 3\]"):
         merge_close_keyframes(keys, np.zeros((10, 2, 7)), grip, 0.02)
 

@@ -66,7 +66,8 @@ def panda_mujoco():
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_panda_pair_fk_matches_robosuite_mjcf(panda_pair, panda_mujoco, dtype):
+def test_panda_pair_fk_matches_robosuite_mjcf(panda_mujoco, dtype):
+    panda_pair = load_robot("panda_pair")  # built here, not by the shared fixture: `make mutation` sees it
     names = [f"robot{arm}_joint{i}" for arm in (0, 1) for i in range(1, 8)]
     site = [panda_mujoco.site(f"gripper{arm}_grip_site").id for arm in (0, 1)]
 
@@ -78,7 +79,8 @@ def test_panda_pair_fk_matches_robosuite_mjcf(panda_pair, panda_mujoco, dtype):
     _check_fk(panda_pair, qs, anchors, tools, dtype)
 
 
-def test_panda_limits_and_tool_offset_match_mjcf(panda_pair, panda_mujoco):
+def test_panda_limits_and_tool_offset_match_mjcf(panda_mujoco):
+    panda_pair = load_robot("panda_pair")
     names = [f"robot{arm}_joint{i}" for arm in (0, 1) for i in range(1, 8)]
     ranges = np.stack([panda_mujoco.joint(n).range for n in names])
     np.testing.assert_allclose(panda_pair.lower, ranges[:, 0], atol=1e-6)
@@ -90,7 +92,8 @@ def test_panda_limits_and_tool_offset_match_mjcf(panda_pair, panda_mujoco):
     np.testing.assert_allclose(PANDA_TOOL, measured, atol=1e-8)
 
 
-def test_aloha_fk_matches_gym_aloha_mjcf(aloha):
+def test_aloha_fk_matches_gym_aloha_mjcf():
+    aloha = load_robot("aloha")  # built here, not by the shared fixture: `make mutation` sees it
     model = mujoco.MjModel.from_xml_path(str(aloha_mjcf()))
     fingers = [
         [model.geom(f"vx300s_{side}/10_{f}_gripper_finger").id for f in ("left", "right")] for side in ("left", "right")
