@@ -43,7 +43,8 @@ def test_quaternion_to_matrix_equals_mujoco_in_torch_and_numpy():
     np.testing.assert_allclose(got, ref, atol=1e-12)
     for q, r in zip(quats, ref, strict=True):
         np.testing.assert_allclose(transforms.quat_to_matrix(q * 0.5), r, atol=1e-12)
-    assert quat_to_matrix(torch.as_tensor(quats).reshape(4, 5, 4)).shape == (4, 5, 3, 3)
+    batched = quat_to_matrix(torch.as_tensor(quats * 2.0).reshape(4, 5, 4))  # normalised along the last axis
+    torch.testing.assert_close(batched, torch.as_tensor(ref).reshape(4, 5, 3, 3), atol=1e-12, rtol=0)
 
 
 def test_rot6d_is_the_first_two_columns_and_gram_schmidt_inverts_it():
@@ -53,6 +54,8 @@ def test_rot6d_is_the_first_two_columns_and_gram_schmidt_inverts_it():
     torch.testing.assert_close(r6[:, :3], m[:, :, 0])
     torch.testing.assert_close(r6[:, 3:], m[:, :, 1])
     torch.testing.assert_close(rot6d_to_matrix(r6), m, atol=1e-12, rtol=0)
+    grid = (r6 * 3.0).reshape(2, 5, 6)[:, :3]  # [2, 3, 6]: a middle axis of size 3, unnormalised columns
+    torch.testing.assert_close(rot6d_to_matrix(grid), m.reshape(2, 5, 3, 3)[:, :3], atol=1e-12, rtol=0)
 
 
 def test_rot6d_of_any_input_is_a_rotation_keeping_the_first_direction():
@@ -168,6 +171,25 @@ def test_the_last_two_frames_cannot_stop_and_an_adjacent_last_keyframe_is_merged
     assert keyframe_discovery(vel, grip) == [8]  # 7 (gripper) and 8 (last) adjacent: 7 dropped
     vel, grip = _demo(9, moving=[(i, 0) for i in range(9)], grip_changes=[(6, 0)])
     assert keyframe_discovery(vel, grip) == [6, 8]
+
+
+def test_one_frame_gripper_flickers_and_early_or_late_changes():
+    still = np.zeros((12, 14))
+
+    def grip(flicker=None, change=None):
+        g = np.ones((12, 2), dtype=bool)
+        if flicker is not None:
+            g[flicker, 0] = False  # arm 0's gripper reads closed for this one frame only
+        if change is not None:
+            g[change:, 1] = False
+        return g
+
+    # a flicker at 5 makes 5 and 6 keyframes and blocks the stops whose window i-2..i+1 holds frame 5
+    assert keyframe_discovery(still, grip(flicker=5)) == [2, 5, 6, 8, 11]
+    assert keyframe_discovery(still, grip(flicker=8)) == [2, 8, 9, 11]  # no stop at 7: frame 8 is in its window
+    assert keyframe_discovery(still, grip(change=1)) == [1, 3, 8, 11]  # a change at frame 1 is a keyframe
+    # a change just before the last frame: the two are adjacent, the change is dropped (of 4 keyframes)
+    assert keyframe_discovery(still, grip(change=10)) == [2, 7, 11]
 
 
 def test_keyframes_split_the_joints_by_arm_dof_and_refuse_bad_shapes():
@@ -304,7 +326,7 @@ def test_make_head_follows_the_config_and_refuses_unknown_heads():
     flow = make_head(preset("lowdim", head="flow", train_timesteps=50))
     assert flow.kind == "flow" and flow.scale == 50.0
     assert make_head(preset("lowdim", train_timesteps=50)).train_timesteps == 50
-    with pytest.raises(KStarError, match="unknown head 'ode'"):
+    with pytest.raises(KStarError, match="unknown head 'ode'; heads: ddpm, flow"):
         make_head(preset("lowdim", head="ode"))
 
 

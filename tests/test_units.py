@@ -55,6 +55,8 @@ def test_normalizer_files_round_trip_and_bad_ones_are_refused(tmp_path):
     (tmp_path / "cut.json").write_text((tmp_path / "stats.json").read_text()[:40])
     with pytest.raises(DatasetError, match="unreadable"):
         Normalizer.load(tmp_path / "cut.json")
+    with pytest.raises(DatasetError, match=r"statistics .*nowhere.json are missing; recompute them or re-train"):
+        Normalizer.load(tmp_path / "nowhere.json")
     (tmp_path / "extra.json").write_text(json.dumps({**raw, "colour": 1}))
     with pytest.raises(DatasetError, match="unreadable"):
         Normalizer.load(tmp_path / "extra.json")

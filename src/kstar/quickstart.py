@@ -69,6 +69,7 @@ def quickstart(
     summary = json.loads(done.read_text()) if done.exists() and done.stat().st_mtime > trained_at(run) else None
     if summary is not None and all(Path(v).exists() for v in summary["videos"]):
         log(f"[3/3] {run} is already evaluated on {episodes} unseen seeds ({done})")
+        summary["results_file"] = str(done)
     else:
         log(f"[3/3] evaluating on {episodes} unseen seeds (from {EVAL_SEED}), with a video")
         summary = evaluate(run, task, episodes=episodes, video_dir=out / "videos", video_episodes=1)
