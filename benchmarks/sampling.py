@@ -87,6 +87,23 @@ def rows(args) -> list[dict]:
     return found
 
 
+def pick_default(table: list[dict]) -> dict | None:
+    """Issue 16's rule: the (head, steps) whose success is within 2 points of each task's best at the
+    fewest steps (ties: the higher mean success); None when no setting holds on every task measured."""
+    tasks = sorted({r["task"] for r in table})
+    best = {t: max(r["success_rate"] for r in table if r["task"] == t) for t in tasks}
+    settings = sorted({(r["head"], r["steps"]) for r in table}, key=lambda hs: hs[1])
+    ok = []
+    for head, steps in settings:
+        cells = {r["task"]: r["success_rate"] for r in table if (r["head"], r["steps"]) == (head, steps)}
+        if set(cells) == set(tasks) and all(cells[t] >= best[t] - 0.02 - 1e-9 for t in tasks):
+            ok.append((steps, -sum(cells.values()) / len(cells), head))
+    if not ok:
+        return None
+    steps, neg_mean, head = min(ok)
+    return {"head": head, "steps": steps, "mean_success": -neg_mean, "tasks": tasks}
+
+
 def write_report(args, table: list[dict]) -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     lines = [
@@ -102,7 +119,11 @@ def write_report(args, table: list[dict]) -> None:
             lines.append(f"| {task} | {head} | " + " | ".join(cells) + " |")
     report = Path(args.report)
     report.parent.mkdir(parents=True, exist_ok=True)
-    report.with_suffix(".json").write_text(json.dumps({"commit": commit, "rows": table}, indent=1) + "\n")
+    choice = pick_default(table)
+    lines += ["", f"default by the 2-point rule: {choice}"]
+    report.with_suffix(".json").write_text(
+        json.dumps({"commit": commit, "rows": table, "default": choice}, indent=1) + "\n"
+    )
     report.with_suffix(".table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -375,3 +375,83 @@ def test_eval_file_names_encode_steps_and_ik_seed(tmp_path):
     assert eval_file(str(tmp_path), "t", 1, 1, 10, "current").name == "eval_t_seed1_n1_k10_ikcurrent.json"
     assert eval_file(tmp_path, "t", 1, 1, max_decisions=40).name == "eval_t_seed1_n1_d40.json"
     assert eval_file(tmp_path, "t", 1, 1, max_decisions=25).name == "eval_t_seed1_n1.json"
+
+
+# ---------------------------------------------------------------- damped-least-squares IK on a 6-DoF toy arm
+
+TOY_ARM = """
+<mujoco>
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="b0">
+      <joint name="j0" axis="0 0 1" range="-3 3"/>
+      <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
+      <body name="b1" pos="0 0 0.3">
+        <joint name="j1" axis="0 1 0" range="-2 2"/>
+        <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+        <body name="b2" pos="0.3 0 0">
+          <joint name="j2" axis="0 1 0" range="-2.5 2.5"/>
+          <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.03"/>
+          <body name="b3" pos="0.25 0 0">
+            <joint name="j3" axis="1 0 0" range="-3 3"/>
+            <geom type="sphere" size="0.02"/>
+            <body name="b4">
+              <joint name="j4" axis="0 1 0" range="-1.5 1.5"/>
+              <geom type="sphere" size="0.02"/>
+              <body name="b5">
+                <joint name="j5" axis="1 0 0" range="-3 3"/>
+                <geom type="box" size="0.02 0.02 0.02" pos="0.05 0 0"/>
+                <site name="tip" pos="0.1 0 0"/>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def toy_ik():
+    from kstar.sim.ik import ArmIK
+
+    model = mujoco.MjModel.from_xml_string(TOY_ARM)
+    lo, hi = model.jnt_range[:, 0].copy(), model.jnt_range[:, 1].copy()
+    return ArmIK(model, range(6), range(6), model.site("tip").id, lo, hi)
+
+
+def test_ik_solves_reachable_poses_of_a_toy_arm_within_its_limits(toy_ik):
+    rng = np.random.default_rng(0)
+    qpos = np.zeros(6)
+    for _ in range(5):
+        truth = rng.uniform(toy_ik.lower * 0.6, toy_ik.upper * 0.6)
+        pos, mat = toy_ik.site_pose(qpos, truth)
+        r = toy_ik.solve(qpos, pos, mat, seeds=[truth + rng.normal(0, 0.2, 6)])
+        assert r.success and r.pos_error < 1e-3 and r.rot_error < 1e-2
+        got_pos, got_mat = toy_ik.site_pose(qpos, r.q)
+        np.testing.assert_allclose(got_pos, pos, atol=1e-3)
+        assert np.linalg.norm(rotation_error(mat, got_mat)) < 1e-2
+        assert np.all(r.q >= toy_ik.lower) and np.all(r.q <= toy_ik.upper)
+    # a seed outside the limits starts clipped; an unreachable target returns the closest attempt, in limits
+    r = toy_ik.solve(qpos, np.array([3.0, 0.0, 0.3]), np.eye(3), seeds=[toy_ik.upper + 1.0])
+    assert not r.success and r.pos_error > 1.5
+    assert np.all(r.q >= toy_ik.lower) and np.all(r.q <= toy_ik.upper)
+
+
+def test_ik_tries_seeds_in_order_keeps_the_best_and_steps_at_most_03_rad(toy_ik):
+    qpos, truth = np.zeros(6), np.array([0.4, -0.3, 0.8, 0.2, 0.5, -0.4])
+    pos, mat = toy_ik.site_pose(qpos, truth)
+    far, farther = truth + 0.5, truth - 1.0
+    # no iterations: each seed is judged as it is; the first that is a solution wins
+    np.testing.assert_allclose(toy_ik.solve(qpos, pos, mat, seeds=[far, truth], iterations=0).q, truth)
+    np.testing.assert_allclose(toy_ik.solve(qpos, pos, mat, seeds=[truth, far], iterations=0).q, truth)
+    best = toy_ik.solve(qpos, pos, mat, seeds=[farther, far], iterations=0)  # neither solves: the closer one
+    np.testing.assert_allclose(best.q, np.clip(far, toy_ik.lower, toy_ik.upper))
+    p_far, m_far = toy_ik.site_pose(qpos, far)
+    assert best.pos_error == pytest.approx(np.linalg.norm(p_far - pos))
+    assert best.rot_error == pytest.approx(np.linalg.norm(rotation_error(mat, m_far)))
+    one = toy_ik.solve(qpos, pos, mat, seeds=[np.zeros(6)], iterations=1)  # one step from far away
+    assert np.max(np.abs(one.q)) <= 0.3 + 1e-9 and np.max(np.abs(one.q)) == pytest.approx(0.3)
+    assert toy_ik.solve(qpos, pos, mat, seeds=[np.zeros(6)]).success  # 150 iterations get there
