@@ -253,6 +253,9 @@ def test_timestep_embedding_is_sin_then_cos_of_geometric_frequencies():
     torch.testing.assert_close(emb[0], torch.tensor([0.0] * 4 + [1.0] * 4))
     freqs = torch.exp(-math.log(10000.0) * torch.arange(4) / 4)
     torch.testing.assert_close(emb[1], torch.cat([(3 * freqs).sin(), (3 * freqs).cos()]))
+    far = timestep_embedding(torch.tensor([997]), 8)[0].double()  # large t: the frequencies must be exact
+    f64 = torch.exp(-math.log(10000.0) * torch.arange(4, dtype=torch.float64) / 4)
+    torch.testing.assert_close(far, torch.cat([(997 * f64).sin(), (997 * f64).cos()]), atol=2e-4, rtol=0)
 
 
 class _Oracle(torch.nn.Module):
@@ -434,6 +437,11 @@ def test_ik_solves_reachable_poses_of_a_toy_arm_within_its_limits(toy_ik):
         np.testing.assert_allclose(got_pos, pos, atol=1e-3)
         assert np.linalg.norm(rotation_error(mat, got_mat)) < 1e-2
         assert np.all(r.q >= toy_ik.lower) and np.all(r.q <= toy_ik.upper)
+    # from 0.2 rad away the damped step converges in a few iterations, to well under the success bar
+    truth = np.array([0.5, -0.4, 0.9, 0.3, 0.4, -0.2])
+    pos, mat = toy_ik.site_pose(qpos, truth)
+    quick = toy_ik.solve(qpos, pos, mat, seeds=[truth + 0.2], iterations=8)
+    assert quick.pos_error < 1e-4 and quick.rot_error < 1e-3
     # a seed outside the limits starts clipped; an unreachable target returns the closest attempt, in limits
     r = toy_ik.solve(qpos, np.array([3.0, 0.0, 0.3]), np.eye(3), seeds=[toy_ik.upper + 1.0])
     assert not r.success and r.pos_error > 1.5
@@ -449,9 +457,25 @@ def test_ik_tries_seeds_in_order_keeps_the_best_and_steps_at_most_03_rad(toy_ik)
     np.testing.assert_allclose(toy_ik.solve(qpos, pos, mat, seeds=[truth, far], iterations=0).q, truth)
     best = toy_ik.solve(qpos, pos, mat, seeds=[farther, far], iterations=0)  # neither solves: the closer one
     np.testing.assert_allclose(best.q, np.clip(far, toy_ik.lower, toy_ik.upper))
+    low = toy_ik.solve(qpos, pos, mat, seeds=[toy_ik.lower - 1.0], iterations=0)
+    np.testing.assert_allclose(low.q, toy_ik.lower)  # clipped before any iteration
     p_far, m_far = toy_ik.site_pose(qpos, far)
     assert best.pos_error == pytest.approx(np.linalg.norm(p_far - pos))
     assert best.rot_error == pytest.approx(np.linalg.norm(rotation_error(mat, m_far)))
     one = toy_ik.solve(qpos, pos, mat, seeds=[np.zeros(6)], iterations=1)  # one step from far away
     assert np.max(np.abs(one.q)) <= 0.3 + 1e-9 and np.max(np.abs(one.q)) == pytest.approx(0.3)
     assert toy_ik.solve(qpos, pos, mat, seeds=[np.zeros(6)]).success  # 150 iterations get there
+
+
+def test_ik_of_some_joints_reads_the_others_from_the_state(toy_ik):
+    from kstar.sim.ik import ArmIK
+
+    ik5 = ArmIK(toy_ik.model, range(1, 6), range(1, 6), toy_ik.site, toy_ik.lower[1:], toy_ik.upper[1:])
+    q = np.array([0.7, -0.4, 0.9, 0.3, 0.4, -0.2])
+    full_pos, full_mat = toy_ik.site_pose(np.zeros(6), q)
+    state = np.array([0.7, 9.0, 9.0, 9.0, 9.0, 9.0])  # joint 0 from the state, the rest replaced
+    pos, mat = ik5.site_pose(state, q[1:])
+    np.testing.assert_allclose(pos, full_pos, atol=1e-12)
+    np.testing.assert_allclose(mat, full_mat, atol=1e-12)
+    r = ik5.solve(state, full_pos, full_mat, seeds=[q[1:] + 0.1])
+    assert r.success and r.q.shape == (5,)
