@@ -130,3 +130,19 @@ def test_bad_history_shape_is_refused(panda_pair):
     g = SpatialTemporalGraph(panda_pair)
     with pytest.raises(ShapeError, match=r"\[B, 3, 14\]"):
         g.features_from_joints(torch.zeros(2, 2, 14))
+
+
+def test_encoder_depth_precision_and_batch_follow_their_arguments(panda_pair):
+    g = SpatialTemporalGraph(panda_pair)
+    assert len(RobotGraphEncoder(g, hidden=16, layers=2).gcn.convs) == 2
+    torch.manual_seed(0)
+    enc = RobotGraphEncoder(g, hidden=16, layers=2).double()
+    q, _ = _features(g, batch=5)  # a batch size other than the history length
+    h = enc(q.double())
+    assert h.dtype == torch.float64 and h.shape == (5, g.num_nodes, 16)
+    for b in (0, 4):
+        torch.testing.assert_close(h[b : b + 1], enc(q[b : b + 1].double()))
+    pos = torch.zeros(2, 3, 14, 3)
+    assert g.node_features(pos.float()).dtype == torch.float32 and g.node_features(pos.double()).dtype == torch.float64
+    with pytest.raises(ShapeError, match=r"joint positions must be \[B, 3, 14, 3\], got \(2, 3, 14, 2\)"):
+        g.node_features(torch.zeros(2, 3, 14, 2))
