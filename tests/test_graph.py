@@ -146,3 +146,39 @@ def test_encoder_depth_precision_and_batch_follow_their_arguments(panda_pair):
     assert g.node_features(pos.float()).dtype == torch.float32 and g.node_features(pos.double()).dtype == torch.float64
     with pytest.raises(ShapeError, match=r"joint positions must be \[B, 3, 14, 3\], got \(2, 3, 14, 2\)"):
         g.node_features(torch.zeros(2, 3, 14, 2))
+
+
+def test_graph_arguments_edges_and_distance_features_exactly(panda_pair):
+    assert SpatialTemporalGraph(panda_pair, history=1).num_nodes == 14  # the current step alone is allowed
+    with pytest.raises(ValueError, match="history must be at least 1"):
+        SpatialTemporalGraph(panda_pair, history=0)
+    with pytest.raises(ValueError, match="temporal must be 'all_pairs' or 'consecutive', got 'ring'"):
+        SpatialTemporalGraph(panda_pair, temporal="ring")
+    g = SpatialTemporalGraph(panda_pair, history=3)
+    m = g.nodes_per_step
+    want = {(t * m + i, t * m + j) for t in range(3) for i, j in g.spatial_edges_per_step}
+    assert set(g.spatial_edges) == want and all(isinstance(a, int) for e in g.spatial_edges for a in e)
+    pos = torch.zeros(1, 3, m, 3, dtype=torch.float64)
+    pos[0, :, 1, 0] = 0.5  # joint 1 half a metre from joint 0 (and every other joint) along x
+    feats = g.node_features(pos)[0, :m]  # the oldest step's nodes: [xyz 3 | distances m | arm 2]
+    assert feats[0, 3 + 1] == pytest.approx(0.5) and feats[1, 3 + 0] == pytest.approx(0.5)
+    assert feats[0, 3 + 0] == 0.0 and feats[0, 3 + 2] == pytest.approx(0.0, abs=1e-8)
+    assert g.batch_adjacency(2).shape != g.batch_adjacency(3).shape  # cached per batch size
+    assert torch.equal(g.batch_edge_index(2)[:, g.edge_index.shape[1] :], g.edge_index + g.num_nodes)
+
+
+def test_gcn_depth_bounds_and_relu_between_layers_only():
+    assert len(GCNEncoder(5, hidden=8, layers=1).convs) == 1
+    with pytest.raises(ValueError, match="at least 1 layer, got 0"):
+        GCNEncoder(5, hidden=8, layers=0)
+    torch.manual_seed(0)
+    enc = GCNEncoder(5, hidden=8, layers=3, normalize=True)
+    edges = torch.tensor([[0, 1, 1, 2], [1, 0, 2, 1]])
+    x = torch.randn(1, 3, 5)
+    h = x.reshape(3, 5)
+    for i, conv in enumerate(enc.convs):
+        h = conv(h, edges)
+        h = torch.relu(h) if i < 2 else h
+    out = enc(x, edges)
+    torch.testing.assert_close(out, h.reshape(1, 3, 8))
+    assert float(out.min()) < 0  # no ReLU after the last layer
