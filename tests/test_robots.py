@@ -282,3 +282,87 @@ def test_a_registered_robot_loads_by_name():
     torch.testing.assert_close(lift, torch.tensor([0.0, 0.0, 0.1], dtype=lift.dtype).expand_as(lift))
     with pytest.raises(UnknownRobotError, match="panda_pair_high"):
         load_robot("panda_pair_hihg")
+
+
+def test_read_description_fields_defaults_and_refusals(tmp_path):
+    from kstar.exceptions import RobotDescriptionError
+    from kstar.robots.description import read_description
+
+    urdf = str(panda_urdf())
+    base = {"file": urdf, "end": "panda_link7"}
+    (tmp_path / "min.json").write_text(json.dumps({"arms": [base, base]}))
+    got = read_description(tmp_path / "min.json")
+    assert got["name"] == "min" and got["start_joints"] is None
+    np.testing.assert_allclose(got["workspace_bounds"], scene.PANDA_PAIR_BOUNDS)
+    assert [a.name for a in got["arms"]] == ["left", "right"] and got["arms"][0].root == ""
+    np.testing.assert_allclose(got["arms"][0].base, np.eye(4))
+    np.testing.assert_allclose(got["arms"][1].tool, np.eye(4))
+    assert got["arms"][0].expected_dof is None and got["arms"][0].expected_joints is None
+    full = {
+        "name": "pair",
+        "workspace_bounds": [[-1, -1, 0], [1, 1, 2]],
+        "start_joints": [0.1] * 14,
+        "arms": [
+            {**base, "name": "a", "root": "panda_link0", "dof": 7,
+             "base": {"pos": [1, 2, 3]}, "tool": {"quat": [0, 0, 0, 1]}},
+            {**base, "name": "b", "joints": [f"panda_joint{i}" for i in range(1, 8)], "base": {"quat": [0, 1, 0, 0]}},
+        ],
+    }  # fmt: skip
+    (tmp_path / "full.toml").write_text(
+        'name = "pair"\nworkspace_bounds = [[-1, -1, 0], [1, 1, 2]]\nstart_joints = [' + ", ".join(["0.1"] * 14) + "]\n"
+        + "".join(
+            f'[[arms]]\nfile = "{urdf}"\nend = "panda_link7"\nname = "{n}"\n' for n in ("a", "b")
+        )
+    )  # fmt: skip
+    assert read_description(tmp_path / "full.toml")["name"] == "pair"
+    (tmp_path / "full.json").write_text(json.dumps(full))
+    got = read_description(tmp_path / "full.json")
+    assert got["name"] == "pair" and [a.name for a in got["arms"]] == ["a", "b"]
+    np.testing.assert_allclose(got["workspace_bounds"], [[-1, -1, 0], [1, 1, 2]])
+    np.testing.assert_allclose(got["start_joints"], [0.1] * 14)
+    assert got["arms"][0].root == "panda_link0" and got["arms"][0].expected_dof == 7
+    assert got["arms"][1].expected_joints == tuple(f"panda_joint{i}" for i in range(1, 8))
+    np.testing.assert_allclose(got["arms"][0].base[:3, 3], [1, 2, 3])
+    np.testing.assert_allclose(got["arms"][0].base[:3, :3], np.eye(3))
+    np.testing.assert_allclose(got["arms"][0].tool[:3, :3], np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    np.testing.assert_allclose(got["arms"][1].base[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-12)
+    np.testing.assert_allclose(got["arms"][1].base[:3, 3], [0, 0, 0])
+
+    def refused(desc, match, suffix=".json"):
+        path = tmp_path / f"bad{suffix}"
+        path.write_text(desc if isinstance(desc, str) else json.dumps(desc))
+        with pytest.raises(RobotDescriptionError, match=match):
+            read_description(path)
+
+    refused("{", r"bad.json is not valid json")
+    refused("arms = [", r"bad.toml is not valid toml", suffix=".toml")
+    refused({"arms": [base]}, "needs 'arms', a list of exactly 2 arms")
+    refused({"arm": [base, base]}, "needs 'arms'")
+    refused([base, base], "needs 'arms'")
+    refused({"arms": [base, 3]}, "arm 1: expected a table/object")
+    refused({"arms": [base, {"file": urdf}]}, "arm 1: missing 'end'")
+    refused({"arms": [{**base, "joints": "panda_joint1"}, base]}, "arm 0: 'joints' must be a list of joint names")
+    refused({"arms": [{**base, "joints": [1, 2]}, base]}, "'joints' must be a list")
+    refused({"arms": [{**base, "dof": 0}, base]}, "'dof' must be a positive whole number, got 0")
+    refused({"arms": [{**base, "dof": "7"}, base]}, "'dof' must be a positive whole number")
+    assert read_description_ok(tmp_path, {"arms": [{**base, "dof": 1}, base]})
+    for pose, why in (
+        ({"pos": [0, 0]}, "pos needs 3 finite numbers"),
+        ({"quat": [1, 0, 0]}, "quat 4"),
+        ({"pos": [0, 0, float("nan")]}, "finite"),
+        ({"quat": [0, 0, 0, 0]}, "non-zero"),
+        ({"pos": "here"}, r"arm 0 base: expected \{'pos'"),
+        ([1, 2], "expected"),
+    ):
+        refused({"arms": [{**base, "base": pose}, base]}, why)
+    refused({"arms": [base, base], "workspace_bounds": [[0, 0, 0], [1, 1, 0]]}, "workspace_bounds must be")
+    refused({"arms": [base, base], "workspace_bounds": [[0, 0, 0]]}, "workspace_bounds must be")
+    with pytest.raises(RobotDescriptionError, match="does not exist"):
+        read_description(tmp_path / "nowhere.json")
+
+
+def read_description_ok(tmp_path, desc) -> bool:
+    from kstar.robots.description import read_description
+
+    (tmp_path / "ok.json").write_text(json.dumps(desc))
+    return read_description(tmp_path / "ok.json")["arms"][0].expected_dof == desc["arms"][0].get("dof")
