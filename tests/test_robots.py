@@ -366,3 +366,50 @@ def read_description_ok(tmp_path, desc) -> bool:
 
     (tmp_path / "ok.json").write_text(json.dumps(desc))
     return read_description(tmp_path / "ok.json")["arms"][0].expected_dof == desc["arms"][0].get("dof")
+
+
+def test_mjcf_assets_are_found_below_the_file_with_meshdir_texturedir_and_includes(tmp_path):
+    from kstar.exceptions import RobotDescriptionError
+    from kstar.robots.arm import _check_mjcf_joint_anchors, _mjcf_assets
+
+    (tmp_path / "meshes" / "deep").mkdir(parents=True)
+    (tmp_path / "tex").mkdir()
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "meshes" / "deep" / "link.stl").write_bytes(b"mesh-bytes")
+    (tmp_path / "tex" / "wood.png").write_bytes(b"png-bytes")
+    (tmp_path / "hand.stl").write_bytes(b"hand-bytes")  # beside the file, no meshdir prefix in its key
+    (tmp_path / "parts" / "arm.xml").write_text(
+        '<mujocoinclude><asset><mesh file="deep/link.stl"/></asset></mujocoinclude>'
+    )
+    robot = tmp_path / "robot.xml"
+    robot.write_text(
+        '<mujoco><compiler meshdir="meshes" texturedir="tex"/><include file="parts/arm.xml"/>'
+        '<asset><texture name="w" type="2d" file="wood.png"/><mesh name="n" file="../hand.stl"/>'
+        '<material name="m" texture="w"/></asset><worldbody/></mujoco>'
+    )
+    assets = _mjcf_assets(robot, "left")
+    assert assets["parts/arm.xml"].startswith(b"<mujocoinclude>")
+    assert assets["deep/link.stl"] == assets["meshes/deep/link.stl"] == b"mesh-bytes"
+    assert assets["wood.png"] == assets["tex/wood.png"] == b"png-bytes"
+    assert assets["../hand.stl"] == assets["meshes/../hand.stl"] == b"hand-bytes"
+    assert set(assets) == {
+        "parts/arm.xml", "deep/link.stl", "meshes/deep/link.stl", "wood.png", "tex/wood.png",
+        "../hand.stl", "meshes/../hand.stl",
+    }  # fmt: skip
+    (tmp_path / "plain.xml").write_text('<mujoco><asset><mesh file="hand.stl"/></asset><worldbody/></mujoco>')
+    assert _mjcf_assets(tmp_path / "plain.xml", "left") == {"hand.stl": b"hand-bytes"}
+    (tmp_path / "meshes" / "deep" / "link.stl").unlink()
+    with pytest.raises(RobotDescriptionError, match=r"arm 'left': arm.xml references mesh file 'meshes/deep/link.stl'"):
+        _mjcf_assets(robot, "left")
+    (tmp_path / "notinc.xml").write_text('<mujoco><include file="plain.xml"/><worldbody/></mujoco>')
+    with pytest.raises(RobotDescriptionError, match="plain.xml is not a MJCF robot description"):
+        _mjcf_assets(tmp_path / "notinc.xml", "right")  # an include must be a <mujocoinclude>
+    anchored = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint type="free"/><geom size="0.1"/></body><body pos="1 0 0">'
+        '<joint name="bent" axis="0 0 1" pos="0 0 0.1"/><geom size="0.1"/></body></worldbody></mujoco>'
+    )
+    with pytest.raises(RobotDescriptionError, match="arm 'left': joint 'bent' has a non-zero pos"):
+        _check_mjcf_joint_anchors(anchored, "left")
+    _check_mjcf_joint_anchors(mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint type="free"/><geom size="0.1"/></body><body><joint axis="0 0 1"/>'
+        '<geom size="0.1"/></body></worldbody></mujoco>'), "left")  # fmt: skip

@@ -68,11 +68,16 @@ def _read_xml(path: Path, expected_root: str, arm: str) -> ET.Element:
     return root
 
 
-def _mjcf_assets(path: Path, arm: str, root: ET.Element | None = None) -> dict[str, bytes]:
+def _mjcf_assets(
+    path: Path, arm: str, root: ET.Element | None = None, base: Path | None = None, compiler: dict | None = None
+) -> dict[str, bytes]:
     """Every file an MJCF file references (includes, meshes, textures, also below its folder),
-    keyed as MuJoCo looks them up: the name in the XML and the name under ``meshdir``/``texturedir``."""
+    keyed as MuJoCo looks them up: the name in the XML and the name under ``meshdir``/``texturedir``.
+    As in MuJoCo, names in included files are relative to the main file's folder (``base``), under the
+    main file's compiler settings (an include may add its own)."""
     root = _read_xml(path, "mujoco", arm) if root is None else root
-    compiler = {k: v for c in root.iter("compiler") for k, v in c.attrib.items()}
+    base = path.parent if base is None else base
+    compiler = {**(compiler or {}), **{k: v for c in root.iter("compiler") for k, v in c.attrib.items()}}
     assets: dict[str, bytes] = {}
     for el in root.iter():
         name = el.get("file")
@@ -80,16 +85,16 @@ def _mjcf_assets(path: Path, arm: str, root: ET.Element | None = None) -> dict[s
             continue
         folder = compiler.get(_MJCF_ASSET_DIRS.get(el.tag, ""), compiler.get("assetdir", ""))
         keys = [name] if el.tag in ("include", "model") else [name, str(Path(folder) / name) if folder else name]
-        found = next((path.parent / k for k in reversed(keys) if (path.parent / k).is_file()), None)
+        found = next((base / k for k in reversed(keys) if (base / k).is_file()), None)
         if found is None:
             raise RobotDescriptionError(
-                f"arm {arm!r}: {path.name} references {el.tag} file {keys[-1]!r}, which is not in {path.parent}; "
+                f"arm {arm!r}: {path.name} references {el.tag} file {keys[-1]!r}, which is not in {base}; "
                 "add the file or fix the path"
             )
         data = found.read_bytes()
         assets.update({k: data for k in keys})
         if el.tag == "include":
-            assets.update(_mjcf_assets(found, arm, _read_xml(found, "mujocoinclude", arm)))
+            assets.update(_mjcf_assets(found, arm, _read_xml(found, "mujocoinclude", arm), base, compiler))
     return assets
 
 
