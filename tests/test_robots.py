@@ -413,3 +413,33 @@ def test_mjcf_assets_are_found_below_the_file_with_meshdir_texturedir_and_includ
     _check_mjcf_joint_anchors(mujoco.MjModel.from_xml_string(
         '<mujoco><worldbody><body><joint type="free"/><geom size="0.1"/></body><body><joint axis="0 0 1"/>'
         '<geom size="0.1"/></body></worldbody></mujoco>'), "left")  # fmt: skip
+
+
+def test_joints_fk_cannot_use_are_refused_by_name(tmp_path):
+    from kstar.exceptions import RobotDescriptionError
+
+    text = panda_urdf().read_text()
+
+    def load(urdf_text: str):
+        urdf = tmp_path / "arm.urdf"
+        urdf.write_text(urdf_text)
+        arm = {"file": str(urdf), "root": "panda_link0", "end": "panda_link7", "dof": 7}
+        (tmp_path / "two.json").write_text(json.dumps({"arms": [{**arm, "name": "a"}, {**arm, "name": "b"}]}))
+        return load_robot(tmp_path / "two.json")
+
+    assert load(text).n_joints == 14
+    one = 'lower="-2.8973" upper="2.8973"'
+    cases = (
+        (text.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', 1), r"arm 'a': joint 'panda_joint1' in arm.urdf "
+         r"has axis \[nan, nan, nan\]; give it a non-zero, finite axis"),
+        (text.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 nan"/>', 1), "has axis .*non-zero, finite axis"),
+        (text.replace(one, 'lower="-inf" upper="2.8973"', 1), r"joint 'panda_joint1' in arm.urdf has limits "
+         r"\[-inf, 2.8973\]; give it finite limits"),
+        (text.replace(one, 'lower="2.8973" upper="-2.8973"', 1), "has its lower limit 2.8973 above its upper "
+         "limit -2.8973; swap them"),
+    )  # fmt: skip
+    for bad, why in cases:
+        with pytest.raises(RobotDescriptionError, match=why):
+            load(bad)
+    equal = load(text.replace(one, 'lower="0.5" upper="0.5"', 1))  # a locked joint (lower == upper) is allowed
+    assert equal.lower[0] == equal.upper[0] == 0.5
