@@ -19,8 +19,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from kstar.benchmark import BenchmarkPlan, cell_dir, run_benchmark
-from kstar.protocol import EVAL_SEED, eval_file
+from kstar.benchmark import BenchmarkPlan, load_cells, run_benchmark
 
 ALOHA_DEMOS = 50
 
@@ -58,32 +57,17 @@ def head_dir(args, head: str) -> Path:
 
 
 def rows(args) -> list[dict]:
+    """The benchmark's cell rows (:func:`kstar.benchmark.load_cells`) of every task, head and step count."""
+    keep = ("success_rate", "ms_per_decision", "decisions_per_episode", "episodes", "demos", "selected_step")
     found = []
     for task in args.tasks:
         for head in args.heads:
-            run = cell_dir(Path(args.out) / head, task, demos_for(task), args.policy, 0)
             for k in args.steps_list:
-                f = eval_file(run, task, EVAL_SEED, args.episodes, k, args.ik_seed)
-                if not f.exists():
-                    continue
-                ev = json.loads(f.read_text())
-                info = json.loads((run / "run.json").read_text())
-                found.append(
-                    {
-                        "task": task,
-                        "policy": args.policy,
-                        "config": args.config,
-                        "head": head,
-                        "steps": k,
-                        "ik_seed": args.ik_seed,
-                        "success_rate": ev["success_rate"],
-                        "ms_per_decision": ev["ms_per_decision"],
-                        "decisions_per_episode": ev["decisions_per_episode"],
-                        "episodes": ev["episodes"],
-                        "demos": demos_for(task),
-                        "selected_step": info.get("step"),
-                    }
-                )
+                for cell in load_cells(Path(args.out) / head, plan_for(args, task, head, k)):
+                    found.append(
+                        {"task": task, "policy": args.policy, "config": args.config, "head": head, "steps": k,
+                         "ik_seed": args.ik_seed, **{key: cell[key] for key in keep}}
+                    )  # fmt: skip
     return found
 
 

@@ -345,7 +345,8 @@ def test_read_description_fields_defaults_and_refusals(tmp_path):
     refused({"arms": [{**base, "joints": [1, 2]}, base]}, "'joints' must be a list")
     refused({"arms": [{**base, "dof": 0}, base]}, "'dof' must be a positive whole number, got 0")
     refused({"arms": [{**base, "dof": "7"}, base]}, "'dof' must be a positive whole number")
-    assert read_description_ok(tmp_path, {"arms": [{**base, "dof": 1}, base]})
+    (tmp_path / "one.json").write_text(json.dumps({"arms": [{**base, "dof": 1}, base]}))
+    assert read_description(tmp_path / "one.json")["arms"][0].expected_dof == 1  # 1 is a positive dof
     for pose, why in (
         ({"pos": [0, 0]}, "pos needs 3 finite numbers"),
         ({"quat": [1, 0, 0]}, "quat 4"),
@@ -359,13 +360,6 @@ def test_read_description_fields_defaults_and_refusals(tmp_path):
     refused({"arms": [base, base], "workspace_bounds": [[0, 0, 0]]}, "workspace_bounds must be")
     with pytest.raises(RobotDescriptionError, match="does not exist"):
         read_description(tmp_path / "nowhere.json")
-
-
-def read_description_ok(tmp_path, desc) -> bool:
-    from kstar.robots.description import read_description
-
-    (tmp_path / "ok.json").write_text(json.dumps(desc))
-    return read_description(tmp_path / "ok.json")["arms"][0].expected_dof == desc["arms"][0].get("dof")
 
 
 def test_mjcf_assets_are_found_below_the_file_with_meshdir_texturedir_and_includes(tmp_path):

@@ -176,7 +176,8 @@ def run_benchmark(
     return write_report(out, plan)
 
 
-def _load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
+def load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
+    """One row per evaluated cell of ``plan`` under ``out`` (its eval summary, run and provenance)."""
     rows = []
     for task, demos, policy, seed in plan.cells():
         run = cell_dir(out, task, demos, policy, seed)
@@ -267,7 +268,7 @@ def _fmt(values: Sequence[float], scale: float = 100.0, digits: int = 1) -> str:
 
 def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
     out = Path(out)
-    rows = _load_cells(out, plan)
+    rows = load_cells(out, plan)
     summary: dict = {"plan": asdict(plan), "cells": rows, "tables": {}}
     lines = [
         "# kstar benchmark report",
