@@ -307,6 +307,27 @@ def test_flow_euler_steps_follow_the_straight_path():
     torch.testing.assert_close(torch.stack([c[0] for c in oracle.calls]), torch.tensor([100.0, 50.0]))
 
 
+@pytest.mark.parametrize("head", [DDPMHead(100), FlowHead(100)], ids=["ddpm", "flow"])
+def test_unrolled_sampler_is_the_sampler_with_gradients(head):
+    """What a distilled student is trained through equals what it samples with (no clipping triggered)."""
+    torch.manual_seed(0)
+    net = Denoiser(action_dim=6, cond_dim=3, hidden=32, layers=2, time_dim=16)
+
+    class Bounded(torch.nn.Module):  # outputs within (-1, 1): DDIM's clipping never acts
+        def forward(self, x, t, cond):
+            return 0.9 * torch.tanh(net(x, t, cond))
+
+    cond, z = torch.randn(4, 3), torch.randn(4, 6)
+    for steps in (1, 2, 10):
+        sampled = head.sample(Bounded(), cond, 6, steps, noise=z)
+        net.zero_grad()
+        unrolled = head.unrolled(Bounded(), cond, z, steps)
+        torch.testing.assert_close(unrolled, sampled, atol=1e-5, rtol=0)
+        unrolled.pow(2).sum().backward()
+        assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.out.parameters())
+    assert not torch.equal(head.sample(Bounded(), cond, 6, 1, noise=z), head.sample(Bounded(), cond, 6, 1))
+
+
 def test_training_pairs_regress_the_clean_action_at_valid_times():
     a0 = torch.rand(4000, 3) * 2 - 1
     torch.manual_seed(0)

@@ -69,6 +69,41 @@ def test_flow_head_overfits_samples_finite_actions_and_round_trips(store, tmp_pa
         build_policy(preset("lowdim", "kstar", **{**TINY, "head": "gan"}), ds, text.dim)
 
 
+def test_distilled_student_reproduces_its_teacher_in_one_step(store, tmp_path, text):
+    """kstar distill: the student's 1-step sample from noise z lands where the teacher's 10 steps take z."""
+    from kstar.policy import make_dataset
+    from kstar.policy.distill import student_config, teacher_data
+
+    teacher_run, student_run = tmp_path / "teacher", tmp_path / "student"
+    train(preset("lowdim", "kstar", **TINY), store, teacher_run, steps=300, progress=False)
+    config = student_config(teacher_run, student_steps=1, teacher_steps=10, steps=300, lr=1e-3, warmup_steps=10)
+    data, episodes = teacher_data(teacher_run)
+    losses = []
+    train(config, data, student_run, episodes=episodes, progress=False, on_step=lambda s, m: losses.append(m["loss_ee"]))
+    saved = json.loads((student_run / "config.json").read_text())
+    assert saved["inference_steps"] == 1 and saved["distill_teacher_steps"] == 10
+    assert saved["distill_teacher"] == str(teacher_run.resolve())
+    assert (student_run / "stats.json").read_text() == (teacher_run / "stats.json").read_text()
+    assert np.mean(losses[-20:]) < np.mean(losses[:10])
+    teacher, student = load_policy(teacher_run), load_policy(student_run)
+    ds = make_dataset(teacher.config, store, teacher.robot, normalizer=teacher.normalizer)
+    batch = _batch(ds, 16)
+    feats = text.encode(list(batch["instruction"]))
+    z = torch.randn(16, teacher.model.action_dim, generator=torch.Generator().manual_seed(1))
+    target = teacher.model.sample_action(batch, feats, steps=10, noise=z)[0].clamp(-1, 1)
+    before = (teacher.model.sample_action(batch, feats, steps=1, noise=z)[0].clamp(-1, 1) - target).pow(2).mean()
+    after = (student.model.sample_action(batch, feats, noise=z)[0].clamp(-1, 1) - target).pow(2).mean()
+    assert after < before / 2, f"1-step gap to the teacher {before:.5f} -> {after:.5f}"
+    with pytest.raises(KStarError, match="fewer than the teacher's"):
+        student_config(teacher_run, student_steps=10, teacher_steps=10)
+    (tmp_path / "dpj").mkdir()
+    preset("lowdim", "dp-j").save(tmp_path / "dpj" / "config.json")
+    with pytest.raises(KStarError, match="distillation is for the keyframe policies"):
+        student_config(tmp_path / "dpj")
+    with pytest.raises(CheckpointError, match="not a trained run"):
+        student_config(tmp_path / "nothing")
+
+
 def test_ee_loss_reaches_the_projection_through_fk(store, panda_pair, text):
     torch.manual_seed(0)
     cfg = preset("lowdim", "kstar", **TINY)

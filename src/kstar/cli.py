@@ -229,21 +229,39 @@ def _train(args: argparse.Namespace) -> int:
         validate=args.validate,
         threads=args.threads,
     )
-    out = report.to_dict()
+    return _print_trained(report.to_dict(), f"trained {args.policy} ({args.config})", args)
+
+
+def _print_trained(out: dict, what: str, args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
-    else:
+        return 0
+    print(
+        f"{what} for {out['steps']} steps, final loss {out['final_loss']:.4f}, "
+        f"{out['samples_per_second']:.0f} samples/s ({out['data_wait_fraction']:.0%} waiting for data); "
+        f"checkpoint in {args.out}"
+    )
+    if out["selected_step"] is not None:
         print(
-            f"trained {args.policy} ({args.config}) for {out['steps']} steps, final loss {out['final_loss']:.4f}, "
-            f"{out['samples_per_second']:.0f} samples/s ({out['data_wait_fraction']:.0%} waiting for data); "
-            f"checkpoint in {args.out}"
+            f"selected step {out['selected_step']}: {out['validation_success']:.0%} validation success "
+            f"on {args.validate} seed(s) per task"
         )
-        if out["selected_step"] is not None:
-            print(
-                f"selected step {out['selected_step']}: {out['validation_success']:.0%} validation success "
-                f"on {args.validate} seed(s) per task"
-            )
     return 0
+
+
+def _distill(args: argparse.Namespace) -> int:
+    from kstar.policy.distill import student_config, teacher_data
+    from kstar.train import train
+
+    overrides = {k: v for k, v in (("steps", args.steps), ("lr", args.lr)) if v is not None}
+    config = student_config(args.teacher, args.student_steps, args.teacher_steps, **overrides)
+    data, episodes = teacher_data(args.teacher)
+    report = train(
+        config, data, args.out, seed=args.seed, resume=args.resume, episodes=episodes,
+        progress=not args.quiet, validate=args.validate, threads=args.threads,
+    )  # fmt: skip
+    what = f"distilled {config.policy} ({args.teacher_steps} -> {args.student_steps} steps)"
+    return _print_trained(report.to_dict(), what, args)
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -461,6 +479,30 @@ def _add_train(sub) -> None:
     tr.set_defaults(func=_train)
 
 
+def _add_distill(sub) -> None:
+    from kstar.policy.distill import DISTILL_DEFAULTS
+
+    di = sub.add_parser(
+        "distill",
+        help="distil a trained policy into a 1- or 2-step sampler",
+        description="Train a student that reproduces a trained run's K-step sampler in 1 or 2 steps from the "
+        "same noise (knowledge distillation), on the teacher's demos and statistics.",
+    )
+    di.add_argument("--teacher", required=True, help="run directory written by `kstar train`")
+    di.add_argument("--out", required=True, help="the student's run directory")
+    di.add_argument("--student-steps", type=int, default=1, help="the student's sampling steps (default 1)")
+    di.add_argument("--teacher-steps", type=int, default=10, help="the teacher's sampling steps (default 10)")
+    di.add_argument("--steps", type=int, help=f"training steps (default {DISTILL_DEFAULTS['steps']})")
+    di.add_argument("--lr", type=float, help=f"peak learning rate (default {DISTILL_DEFAULTS['lr']})")
+    di.add_argument("--seed", type=int, default=0)
+    di.add_argument("--threads", type=int, help="torch threads (default: OMP_NUM_THREADS or every core)")
+    di.add_argument("--validate", type=int, default=0, metavar="K", help="as for `kstar train`")
+    di.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    di.add_argument("--json", action="store_true")
+    di.add_argument("--quiet", action="store_true")
+    di.set_defaults(func=_distill)
+
+
 def _add_eval(sub) -> None:
     ev = sub.add_parser(
         "eval",
@@ -559,6 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_collect(sub)
     _add_dataset(sub)
     _add_train(sub)
+    _add_distill(sub)
     _add_eval(sub)
     _add_benchmark(sub)
     _add_quickstart(sub)

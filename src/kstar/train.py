@@ -36,6 +36,7 @@ from kstar.paths import ensure_writable_dir
 from kstar.policy import build_model, load_policy, make_dataset
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
+from kstar.policy.distill import Distiller
 from kstar.policy.text import TextEncoder
 from kstar.protocol import VALIDATION_SEED
 from kstar.provenance import code_commit
@@ -259,8 +260,13 @@ class Optimisation:
         self._pairs = (list(self.ema.parameters()), list(self.unwrapped.parameters()))  # for the EMA update
 
     @classmethod
-    def build(cls, config: PolicyConfig, dataset, text_dim: int, state, steps: int, accel) -> Optimisation:
+    def build(
+        cls, config: PolicyConfig, dataset, text_dim: int, state, steps: int, accel, init: dict | None = None
+    ) -> Optimisation:
+        """``init``: starting weights of a new run (a distilled student starts from its teacher's)."""
         model = build_policy(config, dataset, text_dim)
+        if init is not None and state is None:
+            model.load_state_dict(init)
         ema = copy.deepcopy(model).requires_grad_(False)
         opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(config.warmup_steps, steps, config.lr_schedule))
@@ -403,6 +409,7 @@ class TrainLoop:
     checkpoint: Checkpointer
     meter: ThroughputMeter
     on_step: Callable[[int, dict], None] | None = None
+    targets: Callable[[dict, torch.Tensor], dict] | None = None  # extra loss inputs per batch (a Distiller)
 
     def run(self, loader: InMemoryLoader, sampler: EpochSampler) -> tuple[int, float]:
         """Train from ``optim.start_step`` to ``steps``; the last step and its loss."""
@@ -417,7 +424,8 @@ class TrainLoop:
                 batch = _to(batch, self.accel.device)
                 feats = self.text.encode(list(batch["instruction"])).to(self.accel.device)
                 self.meter.waited(time.perf_counter() - w0)
-                losses = self.optim.model(batch, feats)
+                extra = self.targets(batch, feats) if self.targets is not None else {}
+                losses = self.optim.model(batch, feats, **extra)
                 step += 1
                 self.optim.step(losses, self.accel, step, self.out)
                 last_loss = float(losses["loss"].item())
@@ -471,15 +479,18 @@ def train(
     accel = Accelerator(cpu=not torch.cuda.is_available())
     if threads:
         torch.set_num_threads(threads)
+    distiller = Distiller(config) if config.distill_teacher else None
     d0 = time.perf_counter()
-    dataset = make_dataset(config, paths, load_robot(config.robot), episodes=episodes)
+    normalizer = distiller.normalizer if distiller is not None else None  # a student keeps its teacher's
+    dataset = make_dataset(config, paths, load_robot(config.robot), episodes=episodes, normalizer=normalizer)
     data_seconds = time.perf_counter() - d0
     config, state = _resolve_config(config, dataset, out, steps, resume)
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
     text = TextEncoder(config.text_encoder)
-    optim = Optimisation.build(config, dataset, text.dim, state, steps, accel)
+    init = distiller.weights() if distiller is not None else None
+    optim = Optimisation.build(config, dataset, text.dim, state, steps, accel, init)
     sampler = EpochSampler(len(dataset), config.batch_size, seed, accel.process_index, accel.num_processes)
     sampler.epoch, sampler.skip = divmod(optim.start_step, sampler.batches_per_epoch())
     loader = InMemoryLoader(dataset, sampler, config.batch_size)
@@ -494,7 +505,7 @@ def train(
     checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write)
     meter = ThroughputMeter(config.batch_size * accel.num_processes)
     t0 = time.perf_counter()
-    loop = TrainLoop(config, steps, out, accel, optim, text, log, bar, checkpoint, meter, on_step)
+    loop = TrainLoop(config, steps, out, accel, optim, text, log, bar, checkpoint, meter, on_step, distiller)
     step, last_loss = loop.run(loader, sampler)
     bar.close()
     seconds = time.perf_counter() - t0

@@ -72,6 +72,10 @@ class PolicyConfig:
     inference_steps: int = 10  # DDIM; 1 step (a regression to the mean) halved transfer-cube success
     head_hidden: int = 512
     head_layers: int = 3
+    # distillation (kstar.policy.distill): train this config's inference_steps-step sampler to reproduce
+    # the run at distill_teacher sampled with distill_teacher_steps steps; "" = ordinary training
+    distill_teacher: str = ""
+    distill_teacher_steps: int = 10
     # text
     text_encoder: str = "auto"  # "clip" when local weights exist, else "minilm"
     text_dim: int = 384

@@ -13,6 +13,10 @@ path x_t = (1 - t) a_0 + t eps with t ~ U(0, 1); the network predicts a_0 as und
 is then (x_t - a_0) / t; velocity regression trained ten times slower on the tiny test set), and
 sampling integrates the path from t = 1 (noise) to 0 in ``k`` Euler steps. :func:`make_head` picks the
 head from the config.
+
+Both heads can also run their sampler *unrolled* (:meth:`DDPMHead.unrolled`, :meth:`FlowHead.unrolled`):
+the same ``k`` steps from a given noise, differentiable and without clipping, which is what a student
+distilled from a many-step teacher (:mod:`kstar.policy.distill`) is trained through.
 """
 
 from __future__ import annotations
@@ -93,8 +97,23 @@ class DDPMHead:
         t = torch.randint(0, self.train_timesteps, (a0.shape[0],), device=a0.device)
         return self.train_scheduler.add_noise(a0, noise, t), t, a0
 
-    def sample(self, denoiser: Denoiser, cond: torch.Tensor, action_dim: int, steps: int, generator=None):
-        return sample(denoiser, self.sample_scheduler, cond, action_dim, steps, generator)
+    def sample(self, denoiser: Denoiser, cond: torch.Tensor, action_dim: int, steps: int, generator=None, noise=None):
+        return sample(denoiser, self.sample_scheduler, cond, action_dim, steps, generator, noise)
+
+    def unrolled(self, denoiser: Denoiser, cond: torch.Tensor, noise: torch.Tensor, steps: int) -> torch.Tensor:
+        """DDIM (eta = 0, trailing spacing) from ``noise`` in ``steps`` steps, with gradients and no clipping:
+        x_prev = sqrt(abar_prev) a0_hat + sqrt(1 - abar_prev) eps_hat, abar = 1 past the last step."""
+        sched = self.sample_scheduler
+        sched.set_timesteps(steps)
+        abar = sched.alphas_cumprod.to(device=cond.device, dtype=cond.dtype)
+        x, b, jump = noise, cond.shape[0], self.train_timesteps // steps
+        for t in (int(t) for t in sched.timesteps):
+            a0 = denoiser(x, torch.full((b,), t, device=cond.device, dtype=torch.long), cond)
+            a_t = abar[t]
+            a_prev = abar[t - jump] if t - jump >= 0 else torch.ones_like(a_t)
+            eps = (x - a_t.sqrt() * a0) / (1 - a_t).sqrt()
+            x = a_prev.sqrt() * a0 + (1 - a_prev).sqrt() * eps
+        return x
 
 
 class FlowHead:
@@ -116,10 +135,15 @@ class FlowHead:
         return x_t, t * self.scale, a0
 
     @torch.no_grad()
-    def sample(self, denoiser: Denoiser, cond: torch.Tensor, action_dim: int, steps: int, generator=None):
+    def sample(self, denoiser: Denoiser, cond: torch.Tensor, action_dim: int, steps: int, generator=None, noise=None):
         """Euler steps of the velocity (x_t - a_0_hat) / t from t = 1 to t = 0 in ``steps`` equal steps."""
-        b = cond.shape[0]
-        x = torch.randn(b, action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+        if noise is None:
+            noise = torch.randn(cond.shape[0], action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+        return self.unrolled(denoiser, cond, noise, steps)
+
+    def unrolled(self, denoiser: Denoiser, cond: torch.Tensor, noise: torch.Tensor, steps: int) -> torch.Tensor:
+        """The Euler integration of :meth:`sample` from ``noise``, with gradients."""
+        b, x = cond.shape[0], noise
         ts = torch.linspace(1.0, 0.0, steps + 1, device=cond.device, dtype=cond.dtype)
         for t0, t1 in zip(ts[:-1], ts[1:], strict=True):
             a0 = denoiser(x, torch.full((b,), float(t0) * self.scale, device=cond.device), cond)
@@ -138,10 +162,13 @@ def make_head(config) -> DDPMHead | FlowHead:
 
 
 @torch.no_grad()
-def sample(denoiser: Denoiser, scheduler, cond: torch.Tensor, action_dim: int, steps: int, generator=None):
-    """Denoise ``[B, action_dim]`` from pure noise in ``steps`` scheduler steps (a_0 prediction), unclamped."""
+def sample(denoiser: Denoiser, scheduler, cond: torch.Tensor, action_dim: int, steps: int, generator=None, noise=None):
+    """Denoise ``[B, action_dim]`` from pure noise (``noise``, or drawn) in ``steps`` scheduler steps
+    (a_0 prediction), the result unclamped."""
     b = cond.shape[0]
-    x = torch.randn(b, action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+    if noise is None:
+        noise = torch.randn(b, action_dim, generator=generator, device=cond.device, dtype=cond.dtype)
+    x = noise
     scheduler.set_timesteps(steps)
     for t in scheduler.timesteps:
         tt = torch.full((b,), int(t), device=cond.device, dtype=torch.long)

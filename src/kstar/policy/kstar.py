@@ -90,16 +90,26 @@ class KStarPolicy(nn.Module):
         a0 = torch.cat([batch["target_pos"], batch["target_rot6d"], grip], dim=-1)  # [B, m, 2, 10]
         return a0.flatten(1)
 
-    def forward(self, batch: dict, text: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, batch: dict, text: torch.Tensor, distill: tuple | None = None) -> dict[str, torch.Tensor]:
         """The training losses (so that DDP wrappers see a forward call); see :meth:`loss`."""
-        return self.loss(batch, text)
+        return self.loss(batch, text, distill)
 
-    def loss(self, batch: dict, text: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``lam * L_EE + (1 - lam) * L_joint`` (paper Eq. 9); L_EE alone without the regularizer."""
+    def loss(self, batch: dict, text: torch.Tensor, distill: tuple | None = None) -> dict[str, torch.Tensor]:
+        """``lam * L_EE + (1 - lam) * L_joint`` (paper Eq. 9); L_EE alone without the regularizer.
+
+        ``distill = (noise, target)`` (from :class:`~kstar.policy.distill.Distiller`) replaces the
+        denoising loss by the distillation loss: the student's ``inference_steps``-step sample from
+        ``noise`` (unrolled, with gradients) regressed onto the teacher's sample from the same noise.
+        """
         cond, joints_norm, _ = self.condition(batch, text)
         a0 = self._target_action(batch)
-        noisy, t, target = self.head.training_pair(a0)
-        loss_ee = nn.functional.mse_loss(self.denoiser(noisy, t, cond), target)
+        if distill is None:
+            noisy, t, target = self.head.training_pair(a0)
+            loss_ee = nn.functional.mse_loss(self.denoiser(noisy, t, cond), target)
+        else:
+            noise, target = distill
+            sampled = self.head.unrolled(self.denoiser, cond, noise, self.config.inference_steps)
+            loss_ee = nn.functional.mse_loss(sampled, target)
         out = {"loss_ee": loss_ee}
         if joints_norm is not None:
             loss_joint = nn.functional.mse_loss(joints_norm, batch["target_joints"])
@@ -111,13 +121,21 @@ class KStarPolicy(nn.Module):
         return out
 
     @torch.no_grad()
+    def sample_action(
+        self, batch: dict, text: torch.Tensor, steps: int | None = None, generator=None, noise=None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The raw action vector ``[B, action_dim]`` (unclamped) and the regularizer's joints (or None)."""
+        cond, _, joints = self.condition(batch, text)
+        steps = steps or self.config.inference_steps
+        x = self.head.sample(self.denoiser, cond, self.action_dim, steps, generator, noise)
+        return x, joints
+
+    @torch.no_grad()
     def predict_action(
         self, batch: dict, text: torch.Tensor, steps: int | None = None, generator: torch.Generator | None = None
     ) -> dict:
-        steps = steps or self.config.inference_steps
-        cond, _, joints = self.condition(batch, text)
-        b = cond.shape[0]
-        x = self.head.sample(self.denoiser, cond, self.action_dim, steps, generator)
+        x, joints = self.sample_action(batch, text, steps, generator)
+        b = x.shape[0]
         a = x.clamp(-1, 1).reshape(b, self.config.chunk, 2, ACTION_PER_ARM)
         rot = rot6d_to_matrix(a[..., 3:9])
         return {
