@@ -79,7 +79,8 @@ def test_distilled_student_reproduces_its_teacher_in_one_step(store, tmp_path, t
     config = student_config(teacher_run, student_steps=1, teacher_steps=10, steps=300, lr=1e-3, warmup_steps=10)
     data, episodes = teacher_data(teacher_run)
     losses = []
-    train(config, data, student_run, episodes=episodes, progress=False, on_step=lambda s, m: losses.append(m["loss_ee"]))
+    record = lambda s, m: losses.append(m["loss_ee"])  # noqa: E731
+    train(config, data, student_run, episodes=episodes, progress=False, on_step=record)
     saved = json.loads((student_run / "config.json").read_text())
     assert saved["inference_steps"] == 1 and saved["distill_teacher_steps"] == 10
     assert saved["distill_teacher"] == str(teacher_run.resolve())
