@@ -10,6 +10,11 @@ then the same checkpoint evaluated at every step count on the same evaluation se
 ``--report-only`` rebuilds ``REPORT.table.md`` / ``REPORT.json`` from what is done. Rows: task,
 policy, head, steps, success_rate, ms_per_decision, episodes. ``--config cpu`` runs the image rows the
 same way (its stores must hold the ``cpu`` cameras).
+
+Distilled students (``kstar distill``, :mod:`kstar.policy.distill`) join the table as head
+``HEAD-distilled`` at their own step count when ``STUDENTS/HEAD/TASK`` (``--students``, default
+``outputs/distill``) holds a student and its evaluation on the same seeds (``outputs/distill_run.sh``
+runs both: ``kstar distill --teacher OUT/HEAD/runs/TASK/kstar/dD_s0`` then ``kstar eval``).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import subprocess
 from pathlib import Path
 
 from kstar.benchmark import BenchmarkPlan, load_cells, run_benchmark
+from kstar.protocol import EVAL_SEED, eval_file
 
 ALOHA_DEMOS = 50
 
@@ -68,7 +74,25 @@ def rows(args) -> list[dict]:
                         {"task": task, "policy": args.policy, "config": args.config, "head": head, "steps": k,
                          "ik_seed": args.ik_seed, **{key: cell[key] for key in keep}}
                     )  # fmt: skip
+            found += student_rows(args, task, head, keep)
     return found
+
+
+def student_rows(args, task: str, head: str, keep: tuple[str, ...]) -> list[dict]:
+    """The distilled student of ``head`` on ``task``, evaluated like the teacher's cells."""
+    run = Path(args.students) / head / task
+    results = eval_file(run, task, EVAL_SEED, args.episodes, ik_seed=args.ik_seed)
+    if not results.exists():
+        return []
+    summary = json.loads(results.read_text())
+    config = json.loads((run / "config.json").read_text())
+    info = json.loads((run / "run.json").read_text())
+    values = {**summary, "demos": demos_for(task), "selected_step": info.get("step")}
+    return [
+        {"task": task, "policy": args.policy, "config": args.config, "head": f"{head}-distilled",
+         "steps": config["inference_steps"], "teacher_steps": config["distill_teacher_steps"],
+         "ik_seed": args.ik_seed, **{key: values[key] for key in keep}}
+    ]  # fmt: skip
 
 
 def pick_default(table: list[dict]) -> dict | None:
@@ -94,8 +118,9 @@ def write_report(args, table: list[dict]) -> None:
         "| task | head | " + " | ".join(f"{k} step{'s' if k > 1 else ''}" for k in args.steps_list) + " |",
         "|---|---" + "|---" * len(args.steps_list) + "|",
     ]
+    shown = args.heads + [f"{h}-distilled" for h in args.heads if any(r["head"] == f"{h}-distilled" for r in table)]
     for task in args.tasks:
-        for head in args.heads:
+        for head in shown:
             cells = []
             for k in args.steps_list:
                 r = [x for x in table if (x["task"], x["head"], x["steps"]) == (task, head, k)]
@@ -127,6 +152,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--ik-seed", default="current", choices=("current", "predicted"))
     ap.add_argument("--report", default="docs/results/sampling", help="writes REPORT.json and REPORT.table.md")
+    ap.add_argument("--students", default="outputs/distill", help="distilled students: STUDENTS/HEAD/TASK")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     args.tasks = [t for t in args.tasks.split(",") if t]

@@ -226,6 +226,35 @@ def test_dataset_serves_what_the_spec_asks(store_dir, panda_pair, tmp_path):
         Normalizer.load(tmp_path / "none.json")
 
 
+def test_the_dataset_serves_raw_observations_that_the_processor_normalises(store_dir, panda_pair):
+    """One observation path: raw values out of the dataset, the checkpoint's statistics applied by the
+    policy's ObservationProcessor (kstar.data.observation)."""
+    from kstar.data.dataset import state_vector
+    from kstar.data.observation import ObservationProcessor
+
+    spec = DataSpec(history=2, chunk=2, obs_mode="rgbd", cameras=CAMS, image_size=32)
+    ds = KeyframeDataset(store_dir, spec, panda_pair, task="lift_ball")
+    sample = ds[3]
+    ep, step = ds.episodes[sample["episode"]], sample["step"]
+    s = ep.steps
+    raw = state_vector(
+        s["joint_positions"][step], s["gripper_open"][step], s["tool_poses"][step], s["object_state"][step]
+    )
+    np.testing.assert_array_equal(sample["state"].numpy(), raw)
+    assert sample["rgb"].dtype == torch.uint8 and sample["points"].dtype == torch.float16
+    batch = {k: (v.unsqueeze(0) if torch.is_tensor(v) else [v]) for k, v in sample.items()}
+    out = ObservationProcessor(ds.normalizer)(batch)
+    norm = ds.normalizer
+    mean, std = torch.tensor(norm.state_mean), torch.tensor(norm.state_std)
+    torch.testing.assert_close(out["state"][0], (sample["state"] - mean) / std)
+    torch.testing.assert_close(out["rgb"][0], sample["rgb"].float() / 255)
+    lo, hi = torch.tensor(norm.position_low)[:, None, None], torch.tensor(norm.position_high)[:, None, None]
+    torch.testing.assert_close(out["points"][0], 2 * (sample["points"].float() - lo) / (hi - lo) - 1)
+    for key in ("joint_history", "target_pos", "target_joints"):  # the processor touches only the inputs
+        assert torch.equal(out[key], batch[key])
+    assert torch.equal(batch["state"][0], sample["state"])  # and leaves the batch it was given alone
+
+
 def test_keyframe_merge_serves_a_subset_of_the_heuristic_keyframes(store_dir, panda_pair):
     exact = KeyframeDataset(store_dir, DataSpec(), panda_pair, task="lift_ball")
     merged = KeyframeDataset(store_dir, DataSpec(keyframe_merge=0.05), panda_pair, task="lift_ball")

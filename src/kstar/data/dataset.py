@@ -2,10 +2,11 @@
 
 A sample at step i of a demonstration (see ``docs/interfaces.md`` for every key and shape):
 
-- observation at i: the low-dim state vector (joints, grippers, tool-tip poses, object state;
-  standardised; an ``rgbd`` policy reads only its first :func:`proprio_dim` entries, the robot's own
-  state) and, for ``obs_mode="rgbd"``, each camera's RGB and world XYZ point map at i and at the
-  ``image_history`` keyframes before it (:mod:`kstar.data.frames`: decoded once into a frame cache);
+- observation at i, *raw* (the policy normalises it, :mod:`kstar.data.observation`): the low-dim state
+  vector (joints, grippers, tool-tip poses, object state; an ``rgbd`` policy reads only its first
+  :func:`proprio_dim` entries, the robot's own state) and, for ``obs_mode="rgbd"``, each camera's RGB
+  (uint8) and world XYZ point map (float16) at i and at the ``image_history`` keyframes before it
+  (:mod:`kstar.data.frames`: decoded once into a frame cache);
 - ``joint_history [n+1, J]``: joints at the ``n`` previous keyframes before i and at i (the
   spatial-temporal graph's input), padded at the start with the first step's joints;
 - targets: the next ``m`` keyframes after i (padded with the last keyframe): the commanded tool-tip
@@ -27,9 +28,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from kstar.data.frames import FrameCache, image_input, stack_views
+from kstar.data.frames import FrameCache, stack_views
 from kstar.data.keyframes import merge_close_keyframes
 from kstar.data.normalize import Normalizer
+from kstar.data.observation import raw_observation
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
 from kstar.data.spec import DataSpec
 from kstar.data.store import Episode, EpisodeStore
@@ -222,7 +224,8 @@ class KeyframeDataset(Dataset):
         return stack_views([tuple(frames[c][key] for key in keys) for c in self.spec.cameras])
 
     def images(self, indices) -> dict[str, torch.Tensor]:
-        """``rgb``, ``points`` ``[B, (h+1) C, 3, H, W]`` of samples ``indices`` (oldest frame first)."""
+        """``rgb`` (uint8), ``points`` (float16, metres) ``[B, (h+1) C, 3, H, W]`` of samples ``indices``
+        (oldest frame first), raw as :func:`~kstar.data.observation.raw_observation` has them."""
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)
         t, c, size = self._image_rows.shape[1], len(self.spec.cameras), self.spec.image_size
         shape = (len(indices), t * c, 3, size, size)
@@ -238,7 +241,6 @@ class KeyframeDataset(Dataset):
             decoded = [[self._decode(self.index[i][0], s) for s in self.image_steps(*self.index[i])] for i in indices]
             rgb = torch.from_numpy(np.stack([np.concatenate([d[0] for d in row]) for row in decoded]))
             pts = torch.from_numpy(np.stack([np.concatenate([d[1] for d in row]) for row in decoded]))
-        rgb, pts = image_input(rgb, pts, self.normalizer)
         return {"rgb": rgb, "points": pts}
 
     # ------------------------------------------------------------------ samples
@@ -256,8 +258,7 @@ class KeyframeDataset(Dataset):
         # object (the squeezed ball) the measured pose stops short of the commanded one
         tool = torch.as_tensor(s["commanded_tool_poses"][nxt], dtype=torch.float32)  # [m, 2, 7]
         return {
-            "state": norm.state(torch.as_tensor(self._states[e_idx][step])),
-            "joint_history": torch.as_tensor(s["joint_positions"][hist], dtype=torch.float32),
+            **raw_observation(state=self._states[e_idx][step], joint_history=s["joint_positions"][hist]),
             "target_pos": norm.positions(tool[..., :3]),
             "target_rot6d": matrix_to_rot6d(quat_to_matrix(tool[..., 3:])),
             "target_gripper": torch.as_tensor(s["gripper_open"][nxt], dtype=torch.float32),

@@ -3,9 +3,9 @@
 Where :class:`~kstar.data.dataset.KeyframeDataset` serves the next keyframes, this serves the
 demonstration at the full control rate (20 Hz): a sample at step i holds
 
-- ``state_history [To, S]``: the standardised low-dim state at steps i-To+1 .. i (start-padded with
-  step 0), and for ``rgbd`` the cameras at step i (frames exist only at keyframes and every k-th step,
-  so ``rgbd`` samples are those steps);
+- ``state_history [To, S]``: the raw low-dim state at steps i-To+1 .. i (start-padded with step 0;
+  the policy standardises it, :mod:`kstar.data.observation`), and for ``rgbd`` the cameras at step i
+  (frames exist only at keyframes and every k-th step, so ``rgbd`` samples are those steps);
 - ``target_joints [Tp, J]``: the commanded joint positions for steps i+1 .. i+Tp (the absolute
   joint-position controller's targets, i.e. the actions the expert issued from state i on; padded with
   the last one), normalised to the joint limits;
@@ -25,6 +25,7 @@ import torch
 
 from kstar.data.dataset import KeyframeDataset
 from kstar.data.normalize import Normalizer
+from kstar.data.observation import raw_observation
 from kstar.data.spec import DataSpec
 
 
@@ -65,10 +66,9 @@ class DenseJointDataset(KeyframeDataset):
         ep, spec, norm = self.episodes[e_idx], self.spec, self.normalizer
         s = ep.steps
         obs, act = dense_indices(step, ep.length, spec.obs_horizon, spec.pred_horizon)
-        states = torch.as_tensor(self._states[e_idx][obs])
+        states = self._states[e_idx][obs]
         sample = {
-            "state_history": norm.state(states),
-            "state": norm.state(states[-1]),
+            **raw_observation(state=states[-1], state_history=states),
             "target_joints": norm.joints(torch.as_tensor(s["commanded_joints"][act], dtype=torch.float32)),
             "target_gripper": torch.as_tensor(s["gripper_command"][act], dtype=torch.float32),
             "instruction": ep.instruction,

@@ -5,7 +5,8 @@ control rate. Here it shares everything it can with :class:`~kstar.policy.kstar.
 backbone, text features, denoiser and DDPM/DDIM schedulers, the same training loop) so the comparison
 is of the action space, not of the code:
 
-``batch`` (from :class:`~kstar.data.dense.DenseJointDataset`): state_history [B, To, S] standardised;
+``batch`` (from :class:`~kstar.data.dense.DenseJointDataset`, raw; the policy normalises it with its
+:class:`~kstar.data.observation.ObservationProcessor`): state_history [B, To, S];
 instruction; rgb, points [B, C, 3, H, W] at the current step (``rgbd`` only); targets (training):
 target_joints [B, Tp, J] normalised to the limits, target_gripper [B, Tp, 2] (1 = open).
 
@@ -28,6 +29,7 @@ from torch import nn
 from kstar.data.dataset import proprio_dim, state_vector
 from kstar.data.dense import DenseJointDataset
 from kstar.data.normalize import Normalizer
+from kstar.data.observation import ObservationProcessor, batched, raw_observation
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
@@ -46,6 +48,7 @@ class JointTrajectoryPolicy(nn.Module):
         super().__init__()
         c = config
         self.config, self.robot, self.normalizer = config, robot, normalizer
+        self.processor = ObservationProcessor(normalizer)
         self.state_dim, self.text_dim = state_dim, text_dim
         # with cameras the state part is proprioception only (Chi et al. give images + robot state)
         self.obs_dim = proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else state_dim
@@ -62,6 +65,7 @@ class JointTrajectoryPolicy(nn.Module):
         self.head = make_head(c)
 
     def condition(self, batch: dict, text: torch.Tensor) -> torch.Tensor:
+        batch = self.processor(batch)
         parts = [self.lowdim(batch["state_history"][..., : self.obs_dim].flatten(1), text)]
         if self.config.obs_mode == "rgbd":
             rgb, points = batch["rgb"], batch["points"]
@@ -99,16 +103,16 @@ class JointTrajectoryPolicy(nn.Module):
 
 
 def dense_observation(policy, env: MujocoTask, states: list[np.ndarray], render: bool = True) -> dict:
-    """DP-J's input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded).
+    """DP-J's raw input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded).
 
     ``render=False`` only records the state (between decisions, where no camera frame is used).
     """
-    cfg, norm = policy.config, policy.normalizer
+    cfg = policy.config
     s = env.lowdim_state()
     states.append(state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"]))
     hist = states[-cfg.obs_horizon :]
     hist = [hist[0]] * (cfg.obs_horizon - len(hist)) + hist
-    batch = {"state_history": norm.state(torch.as_tensor(np.stack(hist))).unsqueeze(0)}
+    batch = batched(raw_observation(state_history=np.stack(hist)))
     if cfg.obs_mode == "rgbd" and render:
         batch.update({k: v for k, v in observation(policy, env, []).items() if k in ("rgb", "points")})
     return batch

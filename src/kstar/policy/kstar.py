@@ -3,9 +3,11 @@
 Interfaces (one place; ``docs/interfaces.md`` repeats them with units):
 
 ``batch`` (from :class:`~kstar.data.dataset.KeyframeDataset`, B samples):
-    state [B, S] standardised low-dim observation; joint_history [B, n+1, J] radians (oldest first);
-    instruction: list[str]; rgb, points [B, V, 3, H, W] (``rgbd`` only; V = cameras x (image_history + 1),
-    oldest frame first; an ``rgbd`` policy reads only the proprioceptive part of ``state``);
+    raw, normalised inside :meth:`KStarPolicy.condition` by its
+    :class:`~kstar.data.observation.ObservationProcessor`: state [B, S] low-dim observation;
+    joint_history [B, n+1, J] radians (oldest first); instruction: list[str]; rgb [B, V, 3, H, W] uint8,
+    points [B, V, 3, H, W] world metres (``rgbd`` only; V = cameras x (image_history + 1), oldest frame
+    first; an ``rgbd`` policy reads only the proprioceptive part of ``state``);
     targets (training): target_pos [B, m, 2, 3] normalised, target_rot6d [B, m, 2, 6],
     target_gripper [B, m, 2] (1 = open), target_joints [B, m, J] normalised.
 
@@ -22,6 +24,7 @@ from torch import nn
 
 from kstar.data.dataset import KeyframeDataset, proprio_dim
 from kstar.data.normalize import Normalizer
+from kstar.data.observation import ObservationProcessor
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
 from kstar.policy.augment import random_shift
@@ -44,6 +47,7 @@ class KStarPolicy(nn.Module):
         self.config = config
         self.robot = robot
         self.normalizer = normalizer
+        self.processor = ObservationProcessor(normalizer)
         self.state_dim = state_dim
         self.text_dim = text_dim
         c = config
@@ -68,6 +72,8 @@ class KStarPolicy(nn.Module):
     def condition(
         self, batch: dict, text: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """C from a raw batch (normalised here) and the regularizer's joints (normalised, radians)."""
+        batch = self.processor(batch)
         if self.config.obs_mode == "rgbd":
             rgb, points = batch["rgb"], batch["points"]
             if self.training and self.config.augment_shift:

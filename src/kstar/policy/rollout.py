@@ -15,28 +15,27 @@ import numpy as np
 import torch
 
 from kstar.data.dataset import state_vector
-from kstar.data.frames import camera_arrays, image_input
+from kstar.data.frames import camera_arrays
+from kstar.data.observation import batched, raw_observation
 from kstar.protocol import MAX_DECISIONS, EpisodeEval
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
 
 
 def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list | None = None) -> dict:
-    """The policy's input batch (B = 1) from the simulator, as the dataset serves it in training.
+    """The policy's raw input batch (B = 1) from the simulator, as the dataset serves it in training
+    (:mod:`kstar.data.observation`; the policy normalises it).
 
     ``history``: the joints at the previous decisions. ``frames`` (rgbd with ``image_history > 0``):
     the raw camera arrays of the previous decisions; this decision's are appended to it.
     """
-    cfg, norm = policy.config, policy.normalizer
+    cfg = policy.config
     s = env.lowdim_state()
     state = state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"])
     past = history[-cfg.history :] if cfg.history > 0 else []
     first = history[0] if history else s["joint_positions"]  # the episode's first joints, as in training
     past = [first] * (cfg.history - len(past)) + past
-    batch = {
-        "state": norm.state(torch.as_tensor(state)).unsqueeze(0),
-        "joint_history": torch.as_tensor(np.stack([*past, s["joint_positions"]]), dtype=torch.float32).unsqueeze(0),
-    }
+    rgb = points = None
     if cfg.obs_mode == "rgbd":
         now = camera_arrays(env.render(cfg.cameras, size=cfg.image_size), cfg.cameras)
         n = cfg.image_history if cfg.action_space == "keyframe_pose" else 0
@@ -46,11 +45,9 @@ def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list
             earlier = frames[-n:]
             views = [(frames or [now])[0]] * (n - len(earlier)) + earlier + [now]
             frames.append(now)
-        rgb = torch.from_numpy(np.concatenate([v[0] for v in views]))
-        pts = torch.from_numpy(np.concatenate([v[1] for v in views]))
-        rgb, pts = image_input(rgb, pts, norm)
-        batch["rgb"], batch["points"] = rgb.unsqueeze(0), pts.unsqueeze(0)
-    return batch
+        rgb, points = np.concatenate([v[0] for v in views]), np.concatenate([v[1] for v in views])
+    joint_history = np.stack([*past, s["joint_positions"]])
+    return batched(raw_observation(state=state, joint_history=joint_history, rgb=rgb, points=points))
 
 
 def finish_episode(ev: EpisodeEval, env: MujocoTask, policy_seconds: float, start: float) -> EpisodeEval:

@@ -1,0 +1,67 @@
+"""The observation processor: one path from a robot-and-scene snapshot to the network's input.
+
+Training and closed loop build the same *raw* observation with :func:`raw_observation` (the stored demo
+step in :class:`~kstar.data.dataset.KeyframeDataset` and :class:`~kstar.data.dense.DenseJointDataset`;
+the simulator in :func:`kstar.policy.rollout.observation` and :func:`kstar.policy.dp_joint.dense_observation`,
+which the validator's rollouts use too), and every policy normalises it *inside* its forward pass with
+its own :class:`ObservationProcessor` and the checkpoint's statistics: the state standardised (its std
+floored, :data:`~kstar.data.dataset.STATE_STD_FLOOR`), RGB to [0, 1], point maps from the workspace box
+to [-1, 1]. Outputs are un-normalised inside the policy too, so a checkpoint holds everything between a
+raw observation and an executed action (diffusion_policy's in-model normaliser, lerobot's processor),
+and a dataset or a rollout cannot normalise with the wrong statistics. Training targets stay
+normalised by the dataset (they never reach a rollout). Keys and shapes: ``docs/interfaces.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from kstar.data.frames import image_input
+from kstar.data.normalize import Normalizer
+
+
+def raw_observation(
+    state: np.ndarray | torch.Tensor | None = None,
+    joint_history: np.ndarray | None = None,
+    state_history: np.ndarray | torch.Tensor | None = None,
+    rgb: np.ndarray | torch.Tensor | None = None,
+    points: np.ndarray | torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """One unbatched raw observation: ``state [S]`` (:func:`~kstar.data.dataset.state_vector`),
+    ``joint_history [n+1, J]`` rad, ``state_history [To, S]`` (DP-J), ``rgb [V, 3, H, W]`` uint8 and
+    ``points [V, 3, H, W]`` float16 world metres; absent parts are left out."""
+    out: dict[str, torch.Tensor] = {}
+    for key, value, dtype in (
+        ("state", state, torch.float32),
+        ("state_history", state_history, torch.float32),
+        ("joint_history", joint_history, torch.float32),
+        ("rgb", rgb, torch.uint8),
+        ("points", points, torch.float16),
+    ):
+        if value is not None:
+            out[key] = torch.as_tensor(np.asarray(value) if not torch.is_tensor(value) else value, dtype=dtype)
+    return out
+
+
+def batched(observation: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A batch of one (B = 1) from :func:`raw_observation`."""
+    return {k: v.unsqueeze(0) for k, v in observation.items()}
+
+
+class ObservationProcessor:
+    """Raw batch -> network input with one checkpoint's :class:`~kstar.data.normalize.Normalizer`."""
+
+    def __init__(self, normalizer: Normalizer):
+        self.normalizer = normalizer
+
+    def __call__(self, batch: dict) -> dict:
+        """``batch`` with ``state`` / ``state_history`` standardised and ``rgb`` / ``points`` scaled; other
+        keys (targets, instruction, joint history) as they are."""
+        out = dict(batch)
+        for key in ("state", "state_history"):
+            if key in batch:
+                out[key] = self.normalizer.state(batch[key].float())
+        if "rgb" in batch:
+            out["rgb"], out["points"] = image_input(batch["rgb"], batch["points"], self.normalizer)
+        return out
