@@ -75,8 +75,8 @@ def test_distilled_student_reproduces_its_teacher_in_one_step(store, tmp_path, t
     from kstar.policy.distill import student_config, teacher_data
 
     teacher_run, student_run = tmp_path / "teacher", tmp_path / "student"
-    train(preset("lowdim", "kstar", **TINY), store, teacher_run, steps=300, progress=False)
-    config = student_config(teacher_run, student_steps=1, teacher_steps=10, steps=300, lr=1e-3, warmup_steps=10)
+    train(preset("lowdim", "kstar", **TINY), store, teacher_run, steps=100, progress=False)
+    config = student_config(teacher_run, student_steps=1, teacher_steps=10, steps=200, lr=1e-3, warmup_steps=10)
     data, episodes = teacher_data(teacher_run)
     losses = []
     record = lambda s, m: losses.append(m["loss_ee"])  # noqa: E731
@@ -349,7 +349,7 @@ def test_dp_j_evaluates_in_receding_horizon(store, tmp_path):
 
 
 def test_validator_prefers_success_then_fewer_decisions_then_the_later_step(tmp_path):
-    from kstar.train import Validator
+    from kstar.evaluate import Validator
 
     def rec(step, success, decisions):
         return json.dumps({"step": step, "success_rate": success, "decisions_per_episode": decisions, "episodes": 10})

@@ -455,10 +455,10 @@ def _phase_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
 def _plots(out: Path, plan: BenchmarkPlan, rows: list[dict]) -> list[Path]:
     if not rows:
         return []
-    import matplotlib
+    import matplotlib  # plots only: matplotlib is slow to import
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # plots only: matplotlib is slow to import
 
     (out / "plots").mkdir(exist_ok=True)
     made = []

@@ -1,6 +1,10 @@
 """The ``kstar`` command line. Every command takes ``--help``; reporting commands take ``--json``
 and then print one JSON object on stdout's last line. User errors print one ``error:`` line on
-stderr and exit with status 2."""
+stderr and exit with status 2.
+
+Each command's handler imports the modules it runs (the simulator and robosuite, training with
+accelerate, the benchmark), so that a command loads only what it needs; those are the local imports
+below."""
 
 from __future__ import annotations
 

@@ -15,6 +15,9 @@ DP-J (joint trajectories) decides in receding horizon instead: each decision pre
 joint targets and executes the first ``action_horizon`` at the control rate. Its budget is in control
 steps, not decisions: 1.5x the longest training demonstration (recorded in ``run.json``), so it gets
 at least the time the expert needed; it has no IK, so its IK-failure figures are 0 by construction.
+
+:class:`Validator` is the same rollout on the validation seeds (50000 upward), which `kstar train
+--validate K` runs on every checkpoint to export the best.
 """
 
 from __future__ import annotations
@@ -22,9 +25,11 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from kstar.exceptions import CheckpointError, KStarError
@@ -32,10 +37,11 @@ from kstar.paths import ensure_writable_dir
 from kstar.policy import load_policy
 from kstar.policy.checkpoint import read_run
 from kstar.policy.registry import spec_for
-from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, EpisodeEval, eval_file, summarize
+from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, VALIDATION_SEED, EpisodeEval, eval_file, summarize
 from kstar.provenance import code_commit
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env, task_class, task_robot
+from kstar.sim.video import VideoRecorder
 
 
 def run_policy_episode(
@@ -124,8 +130,6 @@ def evaluate(
         for i, s in enumerate(seeds):
             recorder = None
             if video_dir is not None and i < video_episodes:
-                from kstar.sim.video import VideoRecorder
-
                 recorder = VideoRecorder(env)
             results.append(run_policy_episode(policy, env, s, recorder, max_decisions=max_decisions, ik_seed=ik_seed))
             if recorder is not None and recorder.frames:
@@ -157,3 +161,52 @@ def evaluate(
     out.write_text(json.dumps(summary, indent=1))
     summary["results_file"] = str(out)
     return summary
+
+
+class Validator:
+    """Closed-loop success of each exported checkpoint on validation seeds; keeps the best one.
+
+    The low-level loss says little about closed-loop success (a ``lowdim`` lift_ball policy went from
+    100% to 36% while its loss kept falling), so, as diffusion_policy does with its rollout score, a run
+    validated this way exports the checkpoint with the highest validation success at its top level
+    (ties: fewer decisions per episode, then the later step). Records go to ``validation.jsonl``.
+    """
+
+    def __init__(self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED):
+        self.out, self.tasks, self.episodes, self.seed = out, list(tasks), episodes, seed
+        self.path = out / "validation.jsonl"
+        self.records: list[dict] = []
+        if self.path.exists():
+            self.records = [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()]
+        self._envs: dict = {}
+
+    def best(self) -> dict | None:
+        if not self.records:
+            return None
+        return max(self.records, key=lambda r: (r["success_rate"], -r["decisions_per_episode"], r["step"]))
+
+    def __call__(self, step: int, export: Path) -> dict:
+
+        policy = load_policy(export)
+        results = []
+        for task in self.tasks:
+            if task not in self._envs:
+                self._envs[task] = make_env(task, image_size=policy.config.image_size)
+            env = self._envs[task]
+            results += [run_policy_episode(policy, env, s) for s in range(self.seed, self.seed + self.episodes)]
+        record = {
+            "step": step,
+            "success_rate": float(np.mean([r.success for r in results])),
+            "decisions_per_episode": float(np.mean([r.decisions for r in results])),
+            "episodes": len(results),
+            "seed": self.seed,
+        }
+        self.records = [r for r in self.records if r["step"] != step] + [record]
+        with self.path.open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        return record
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()

@@ -5,7 +5,7 @@ on the instruction). Every ``checkpoint_every`` steps and at the end it exports 
 ``out`` (``model.safetensors`` + ``config.json`` + ``stats.json`` + ``run.json``, also kept as
 ``out/checkpoints/step_N/``) and the training state to ``out/train_state``. With ``validate=K`` each
 checkpoint is also rolled out on K validation seeds per task and the top level holds the best one
-(:class:`Validator`) instead of the latest. ``resume=True``
+(:class:`~kstar.evaluate.Validator`) instead of the latest. ``resume=True``
 continues from that state exactly (same data order, same noise). A loss that turns NaN stops
 training with a clear error and leaves the last good checkpoint in place. Scalars go to
 TensorBoard (``out/logs``) and ``out/metrics.jsonl``. Under ``accelerate launch`` the same loop
@@ -30,10 +30,10 @@ from torch.utils.data import default_collate
 
 from kstar import __version__
 from kstar.data.dataset import KeyframeDataset
-from kstar.evaluate import run_policy_episode
+from kstar.evaluate import Validator
 from kstar.exceptions import DatasetError, KStarError, TrainingDiverged
 from kstar.paths import ensure_writable_dir
-from kstar.policy import build_model, load_policy, make_dataset
+from kstar.policy import build_model, make_dataset
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
 from kstar.policy.distill import Distiller
@@ -41,58 +41,8 @@ from kstar.policy.text import TextEncoder
 from kstar.protocol import VALIDATION_SEED
 from kstar.provenance import code_commit
 from kstar.robots import load_robot
-from kstar.sim.tasks import make_env
 
 LOG_EVERY = 10  # steps between TensorBoard / metrics.jsonl records
-
-
-class Validator:
-    """Closed-loop success of each exported checkpoint on validation seeds; keeps the best one.
-
-    The low-level loss says little about closed-loop success (a ``lowdim`` lift_ball policy went from
-    100% to 36% while its loss kept falling), so, as diffusion_policy does with its rollout score, a run
-    validated this way exports the checkpoint with the highest validation success at its top level
-    (ties: fewer decisions per episode, then the later step). Records go to ``validation.jsonl``.
-    """
-
-    def __init__(self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED):
-        self.out, self.tasks, self.episodes, self.seed = out, list(tasks), episodes, seed
-        self.path = out / "validation.jsonl"
-        self.records: list[dict] = []
-        if self.path.exists():
-            self.records = [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()]
-        self._envs: dict = {}
-
-    def best(self) -> dict | None:
-        if not self.records:
-            return None
-        return max(self.records, key=lambda r: (r["success_rate"], -r["decisions_per_episode"], r["step"]))
-
-    def __call__(self, step: int, export: Path) -> dict:
-
-        policy = load_policy(export)
-        results = []
-        for task in self.tasks:
-            if task not in self._envs:
-                self._envs[task] = make_env(task, image_size=policy.config.image_size)
-            env = self._envs[task]
-            results += [run_policy_episode(policy, env, s) for s in range(self.seed, self.seed + self.episodes)]
-        record = {
-            "step": step,
-            "success_rate": float(np.mean([r.success for r in results])),
-            "decisions_per_episode": float(np.mean([r.decisions for r in results])),
-            "episodes": len(results),
-            "seed": self.seed,
-        }
-        self.records = [r for r in self.records if r["step"] != step] + [record]
-        with self.path.open("a") as f:
-            f.write(json.dumps(record) + "\n")
-        return record
-
-    def close(self) -> None:
-        for env in self._envs.values():
-            env.close()
-        self._envs.clear()
 
 
 @dataclass

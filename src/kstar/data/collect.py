@@ -31,6 +31,7 @@ from kstar.sim.cameras import CAMERA_NAMES
 from kstar.sim.expert import run_expert_episode
 from kstar.sim.light_meshes import DEFAULT_RATIO
 from kstar.sim.mujoco_task import MujocoTask
+from kstar.sim.tasks import make_env, task_class
 
 
 class EpisodeRecorder:
@@ -113,7 +114,6 @@ _worker_args: tuple = ()
 
 def _init_worker(task: str, image_size: int, cameras, frame_stride: int, mesh_ratio: float) -> None:
     global _worker_env, _worker_args
-    from kstar.sim.tasks import make_env
 
     _worker_env = make_env(task, image_size=image_size, visual_mesh_ratio=mesh_ratio)
     _worker_args = (tuple(cameras), image_size, frame_stride)
@@ -224,7 +224,6 @@ def collect(
     visual_mesh_ratio: float = DEFAULT_RATIO,
 ) -> CollectReport:
     """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
-    from kstar.sim.tasks import make_env, task_class
 
     cls = task_class(task)
     if not cls.lightens_visual_meshes:

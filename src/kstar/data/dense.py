@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kstar.data.dataset import KeyframeDataset
+from kstar.data.episodes import EpisodeSamples, EpisodeSet
 from kstar.data.normalize import Normalizer
 from kstar.data.observation import raw_observation
 from kstar.data.spec import DataSpec
@@ -36,7 +36,7 @@ def dense_indices(step: int, length: int, obs_horizon: int, pred_horizon: int) -
     return obs, act
 
 
-class DenseJointDataset(KeyframeDataset):
+class DenseJointDataset(EpisodeSamples):
     """Every control step of the demonstrations (``lowdim``) or every step with camera frames (``rgbd``)."""
 
     def __init__(
@@ -46,12 +46,11 @@ class DenseJointDataset(KeyframeDataset):
         robot,
         episodes: Sequence[int] | None = None,
         normalizer: Normalizer | None = None,
-        cache: bool = True,
-        memory_limit: int | None = None,
+        **options,
     ):
-        super().__init__(
-            stores, spec, robot, episodes=episodes, normalizer=normalizer, cache=cache, memory_limit=memory_limit
-        )
+        """``options``: ``cache``, ``memory_limit`` of :class:`~kstar.data.episodes.EpisodeSet`."""
+        self.data = EpisodeSet(stores, spec, robot, episodes, normalizer, **options)
+        self.spec, self.robot = spec, robot
         self.index = []
         for e_idx, ep in enumerate(self.episodes):
             steps = ep.frame_steps if spec.obs_mode == "rgbd" else np.arange(ep.length)

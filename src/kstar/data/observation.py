@@ -5,7 +5,7 @@ step in :class:`~kstar.data.dataset.KeyframeDataset` and :class:`~kstar.data.den
 the simulator in :func:`kstar.policy.rollout.observation` and :func:`kstar.policy.dp_joint.dense_observation`,
 which the validator's rollouts use too), and every policy normalises it *inside* its forward pass with
 its own :class:`ObservationProcessor` and the checkpoint's statistics: the state standardised (its std
-floored, :data:`~kstar.data.dataset.STATE_STD_FLOOR`), RGB to [0, 1], point maps from the workspace box
+floored, :data:`~kstar.data.episodes.STATE_STD_FLOOR`), RGB to [0, 1], point maps from the workspace box
 to [-1, 1]. Outputs are un-normalised inside the policy too, so a checkpoint holds everything between a
 raw observation and an executed action (diffusion_policy's in-model normaliser, lerobot's processor),
 and a dataset or a rollout cannot normalise with the wrong statistics. Training targets stay
@@ -19,6 +19,26 @@ import torch
 
 from kstar.data.frames import image_input
 from kstar.data.normalize import Normalizer
+from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
+
+
+def state_vector(joints, gripper_open, tool_poses, object_state) -> np.ndarray:
+    """The low-dim observation ``[J + 2 + 18 + K]``: joints, grippers, tool poses (pos + 6-D), objects."""
+    tool = torch.as_tensor(np.asarray(tool_poses, dtype=np.float64))
+    rot6d = matrix_to_rot6d(quat_to_matrix(tool[..., 3:])).numpy()
+    return np.concatenate(
+        [
+            np.asarray(joints, dtype=np.float64).reshape(-1),
+            np.asarray(gripper_open, dtype=np.float64).reshape(-1),
+            np.concatenate([np.asarray(tool_poses)[..., :3], rot6d], axis=-1).reshape(-1),
+            np.asarray(object_state, dtype=np.float64).reshape(-1),
+        ]
+    ).astype(np.float32)
+
+
+def proprio_dim(n_joints: int) -> int:
+    """Entries of :func:`state_vector` that are the robot's own state (joints, grippers, tool poses)."""
+    return n_joints + 2 + 2 * 9
 
 
 def raw_observation(
@@ -28,7 +48,7 @@ def raw_observation(
     rgb: np.ndarray | torch.Tensor | None = None,
     points: np.ndarray | torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
-    """One unbatched raw observation: ``state [S]`` (:func:`~kstar.data.dataset.state_vector`),
+    """One unbatched raw observation: ``state [S]`` (:func:`state_vector`),
     ``joint_history [n+1, J]`` rad, ``state_history [To, S]`` (DP-J), ``rgb [V, 3, H, W]`` uint8 and
     ``points [V, 3, H, W]`` float16 world metres; absent parts are left out."""
     out: dict[str, torch.Tensor] = {}

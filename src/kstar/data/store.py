@@ -67,7 +67,7 @@ class Episode:
 
 
 def _zarr():
-    import zarr
+    import zarr  # the store format; imported where a store is opened
 
     return zarr
 

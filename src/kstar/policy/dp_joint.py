@@ -26,10 +26,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from kstar.data.dataset import proprio_dim, state_vector
 from kstar.data.dense import DenseJointDataset
 from kstar.data.normalize import Normalizer
-from kstar.data.observation import ObservationProcessor, batched, raw_observation
+from kstar.data.observation import ObservationProcessor, batched, proprio_dim, raw_observation, state_vector
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig

@@ -22,9 +22,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kstar.data.dataset import KeyframeDataset, proprio_dim
+from kstar.data.dataset import KeyframeDataset
 from kstar.data.normalize import Normalizer
-from kstar.data.observation import ObservationProcessor
+from kstar.data.observation import ObservationProcessor, proprio_dim
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
 from kstar.policy.augment import random_shift

@@ -14,9 +14,8 @@ import time
 import numpy as np
 import torch
 
-from kstar.data.dataset import state_vector
 from kstar.data.frames import camera_arrays
-from kstar.data.observation import batched, raw_observation
+from kstar.data.observation import batched, raw_observation, state_vector
 from kstar.protocol import MAX_DECISIONS, EpisodeEval
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable

@@ -19,6 +19,7 @@ import importlib.util
 from functools import cache
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from kstar import scene
@@ -72,7 +73,6 @@ def panda_pair_arms() -> list[ArmSpec]:
 @cache
 def aloha_frames() -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """(base pose, tool offset) per ViperX arm, read from gym-aloha's scene."""
-    import mujoco
 
     model = mujoco.MjModel.from_xml_path(str(aloha_mjcf()))
     data = mujoco.MjData(model)

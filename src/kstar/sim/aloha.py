@@ -62,9 +62,9 @@ class AlohaTaskEnv(MujocoTask):
     object_body_names: ClassVar[dict[str, str]] = {}
 
     def __init__(self, seed: int = 0, image_size: int = 128, control_freq: int = 50, visual_mesh_ratio: float = 1.0):
-        from dm_control import mujoco as dm_mujoco
-        from dm_control.mujoco import wrapper
-        from gym_aloha.tasks import sim as aloha_sim
+        from dm_control import mujoco as dm_mujoco  # gym-aloha's stack, for the ALOHA tasks only
+        from dm_control.mujoco import wrapper  # gym-aloha's stack, for the ALOHA tasks only
+        from gym_aloha.tasks import sim as aloha_sim  # gym-aloha's stack, for the ALOHA tasks only
 
         if control_freq != 50:
             raise ValueError("gym-aloha's tasks run at 50 Hz (control_freq=50)")
@@ -152,7 +152,7 @@ class AlohaTaskEnv(MujocoTask):
 
     def _advance(self, q_target: np.ndarray, gripper_open: np.ndarray) -> None:
         """gym-aloha's step: its task sets the actuators from the 14-D action, 10 physics steps (50 Hz)."""
-        from dm_control.rl.control import PhysicsError
+        from dm_control.rl.control import PhysicsError  # gym-aloha's stack, for the ALOHA tasks only
 
         self.task.before_step(self.gym_action(q_target, gripper_open), self.physics)
         try:

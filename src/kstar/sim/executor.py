@@ -26,6 +26,7 @@ from functools import cache
 
 import mujoco
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from kstar.exceptions import InvalidTarget
 from kstar.robots.transforms import quat_to_matrix
@@ -141,7 +142,6 @@ def single_thread_blas() -> None:
     solve took 3 ms instead of 10 us when other processes shared the cores (a failed-IK decision: 7.1 s
     instead of 0.3 s), so every simulating process (collection, evaluation workers) runs BLAS single-threaded.
     """
-    from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +31,6 @@ def cache_dir() -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError:  # no writable home (some CI runners): a per-user temporary directory
-        import tempfile
-
         out = Path(tempfile.gettempdir()) / f"kstar-meshes-{os.getuid()}"
         out.mkdir(parents=True, exist_ok=True)
     return out
@@ -83,7 +82,7 @@ def simplified(path: Path, ratio: float = DEFAULT_RATIO, min_faces: int = MIN_FA
     verts, faces = read_mesh(path)
     if len(faces) <= min_faces:
         return path
-    import fast_simplification
+    import fast_simplification  # mesh simplification, once per mesh (optional speed-up)
 
     # weld coincident vertices (exported shells repeat them per face; the simplifier needs a connected mesh)
     verts, inverse = np.unique(np.round(verts, 6), axis=0, return_inverse=True)

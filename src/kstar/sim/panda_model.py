@@ -26,8 +26,8 @@ def euler_xyz(quat_wxyz) -> np.ndarray:
 def panda_robot_models() -> list:
     """robosuite ``Panda`` models with grippers, bases at the scene's poses (left, right)."""
     import_robosuite()
-    from robosuite.models.grippers import gripper_factory
-    from robosuite.models.robots import Panda
+    from robosuite.models.grippers import gripper_factory  # robosuite, for the Panda tasks only (slow to import)
+    from robosuite.models.robots import Panda  # robosuite, for the Panda tasks only (slow to import)
 
     robots = []
     for i, (pos, quat) in enumerate(scene.PANDA_PAIR_BASES):
@@ -42,7 +42,7 @@ def panda_robot_models() -> list:
 def panda_pair_mujoco_model():
     """A bare MuJoCo model (no table, no objects) of the two Pandas, for kinematics checks."""
     import_robosuite()
-    from robosuite.models import MujocoWorldBase
+    from robosuite.models import MujocoWorldBase  # robosuite, for the Panda tasks only (slow to import)
 
     world = MujocoWorldBase()
     for robot in panda_robot_models():

@@ -11,6 +11,6 @@ def import_robosuite() -> ModuleType:
     """``robosuite``, imported with its start-up warnings filtered and ``MUJOCO_GL`` defaulted to egl."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     logging.getLogger("robosuite_logs").addFilter(lambda record: record.levelno >= logging.ERROR)
-    import robosuite
+    import robosuite  # robosuite, for the Panda tasks only (slow to import)
 
     return robosuite

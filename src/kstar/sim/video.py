@@ -28,7 +28,7 @@ class VideoRecorder:
         self.frames.append(np.concatenate([frames[c].rgb for c in self.cameras], axis=1))
 
     def save(self, path: str | Path, fps: int = 10) -> Path:
-        import imageio.v2 as imageio
+        import imageio.v2 as imageio  # videos only
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,7 @@ _TEMPLATE = """<mujoco model="{name}">
 
 def xml_object(name: str, body: str, free: bool = True):
     """A robosuite object named ``name`` from the MJCF ``body`` (a ``<body name="object">`` element)."""
-    from robosuite.models.objects import MujocoXMLObject
+    from robosuite.models.objects import MujocoXMLObject  # robosuite, for the Panda tasks only (slow to import)
 
     directory = Path(tempfile.mkdtemp(prefix="kstar_obj_"))
     path = directory / f"{name}.xml"

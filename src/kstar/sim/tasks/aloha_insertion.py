@@ -54,7 +54,7 @@ class AlohaInsertion(AlohaTaskEnv):
     gym_task = "InsertionTask"
 
     def sample_scene(self, seed: int) -> np.ndarray:
-        from gym_aloha.utils import sample_insertion_pose
+        from gym_aloha.utils import sample_insertion_pose  # gym-aloha's stack, for the ALOHA tasks only
 
         return np.concatenate(sample_insertion_pose(seed))
 

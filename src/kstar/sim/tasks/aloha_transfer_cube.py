@@ -46,7 +46,7 @@ class AlohaTransferCube(AlohaTaskEnv):
     gym_task = "TransferCubeTask"
 
     def sample_scene(self, seed: int) -> np.ndarray:
-        from gym_aloha.utils import sample_box_pose
+        from gym_aloha.utils import sample_box_pose  # gym-aloha's stack, for the ALOHA tasks only
 
         return sample_box_pose(seed)
 

@@ -44,7 +44,7 @@ class HandoverItemEasy(BimanualTaskEnv):
     object_names = ("item",)
 
     def _make_objects(self):
-        from robosuite.models.objects import BoxObject
+        from robosuite.models.objects import BoxObject  # robosuite, for the Panda tasks only (slow to import)
 
         self.item = BoxObject(
             name="item",

@@ -40,7 +40,7 @@ class LiftBall(BimanualTaskEnv):
     phases = ("touched_by_both", "lifted")
 
     def _make_objects(self):
-        from robosuite.models.objects import BallObject
+        from robosuite.models.objects import BallObject  # robosuite, for the Panda tasks only (slow to import)
 
         density = MASS / (4 / 3 * np.pi * RADIUS**3)
         self.ball = BallObject(

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import mujoco
 import numpy as np
 
 from kstar import scene
@@ -82,7 +83,6 @@ class PickLaptop(BimanualTaskEnv):
         self.holder_top = top
         self.laptop_start = centre[:2].copy()
         self._lid_geom = self.mj_model.geom("laptop_lid").id
-        import mujoco
 
         mujoco.mj_forward(self.mj_model, self.mj_data)
         self.lid_start_z = float(self.mj_data.geom_xpos[self._lid_geom][2])

@@ -42,7 +42,7 @@ class PushBox(BimanualTaskEnv):
     phases = ("touched", "pushed_halfway", "at_target")
 
     def _make_objects(self):
-        from robosuite.models.objects import BoxObject
+        from robosuite.models.objects import BoxObject  # robosuite, for the Panda tasks only (slow to import)
 
         self.box = BoxObject(
             name="box",

@@ -115,7 +115,7 @@ class SweepDustpan(BimanualTaskEnv):
     phases = ("broom_grasped", "broom_lifted", "pan_held", "dirt_in_pan", "swept")
 
     def _make_objects(self):
-        from robosuite.models.objects import BoxObject
+        from robosuite.models.objects import BoxObject  # robosuite, for the Panda tasks only (slow to import)
 
         self.broom = xml_object("broom", _BROOM)
         self.pan = xml_object("pan", _pan(), free=False)
