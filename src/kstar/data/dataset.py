@@ -20,14 +20,10 @@ last keyframe (``rgbd``: keyframes and every k-th step, the PerAct-style samples
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from pathlib import Path
-
 import numpy as np
 import torch
 
-from kstar.data.episodes import STATE_STD_FLOOR, EpisodeSamples, EpisodeSet, compute_normalizer, episode_states
-from kstar.data.normalize import Normalizer
+from kstar.data.episodes import STATE_STD_FLOOR, EpisodeSamples, compute_normalizer, episode_states
 from kstar.data.observation import proprio_dim, raw_observation, state_vector
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
 from kstar.data.spec import DataSpec
@@ -61,26 +57,16 @@ def next_keyframes(keyframes: np.ndarray, step: int, m: int) -> list[int]:
 class KeyframeDataset(EpisodeSamples):
     """Samples of one or more episode stores (several stores = multi-task training)."""
 
-    def __init__(
-        self,
-        stores: Sequence[str | Path] | str | Path,
-        spec: DataSpec,
-        robot,
-        episodes: Sequence[int] | None = None,
-        normalizer: Normalizer | None = None,
-        **options,
-    ):
-        """``options``: ``task``, ``cache``, ``memory_limit`` of :class:`~kstar.data.episodes.EpisodeSet`."""
-        self.data = EpisodeSet(stores, spec, robot, episodes, normalizer, **options)
-        self.spec, self.robot = spec, robot
-        self.index: list[tuple[int, int]] = []
+    def sample_index(self) -> list[tuple[int, int]]:
+        """Every step before the episode's last keyframe (``lowdim``), or every such step with frames."""
+        index = []
         for e_idx, ep in enumerate(self.episodes):
             if len(ep.keyframes) == 0:
                 continue
             last = int(ep.keyframes[-1])
-            steps = ep.frame_steps if spec.obs_mode == "rgbd" else np.arange(ep.length)
-            self.index += [(e_idx, int(i)) for i in steps if i < last]
-        self.index_images()
+            steps = ep.frame_steps if self.spec.obs_mode == "rgbd" else np.arange(ep.length)
+            index += [(e_idx, int(i)) for i in steps if i < last]
+        return index
 
     def image_steps(self, e_idx: int, step: int) -> list[int]:
         """Steps whose frames a sample at ``step`` holds: ``image_history`` keyframes before it, then it."""

@@ -17,16 +17,11 @@ demonstration at the full control rate (20 Hz): a sample at step i holds
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from pathlib import Path
-
 import numpy as np
 import torch
 
-from kstar.data.episodes import EpisodeSamples, EpisodeSet
-from kstar.data.normalize import Normalizer
+from kstar.data.episodes import EpisodeSamples
 from kstar.data.observation import raw_observation
-from kstar.data.spec import DataSpec
 
 
 def dense_indices(step: int, length: int, obs_horizon: int, pred_horizon: int) -> tuple[list[int], list[int]]:
@@ -39,23 +34,13 @@ def dense_indices(step: int, length: int, obs_horizon: int, pred_horizon: int) -
 class DenseJointDataset(EpisodeSamples):
     """Every control step of the demonstrations (``lowdim``) or every step with camera frames (``rgbd``)."""
 
-    def __init__(
-        self,
-        stores: Sequence[str | Path] | str | Path,
-        spec: DataSpec,
-        robot,
-        episodes: Sequence[int] | None = None,
-        normalizer: Normalizer | None = None,
-        **options,
-    ):
-        """``options``: ``cache``, ``memory_limit`` of :class:`~kstar.data.episodes.EpisodeSet`."""
-        self.data = EpisodeSet(stores, spec, robot, episodes, normalizer, **options)
-        self.spec, self.robot = spec, robot
-        self.index = []
+    def sample_index(self) -> list[tuple[int, int]]:
+        """Every step but the last of each episode (``lowdim``), or every such step with frames."""
+        index = []
         for e_idx, ep in enumerate(self.episodes):
-            steps = ep.frame_steps if spec.obs_mode == "rgbd" else np.arange(ep.length)
-            self.index += [(e_idx, int(i)) for i in steps if i < ep.length - 1]
-        self.index_images()
+            steps = ep.frame_steps if self.spec.obs_mode == "rgbd" else np.arange(ep.length)
+            index += [(e_idx, int(i)) for i in steps if i < ep.length - 1]
+        return index
 
     def image_steps(self, e_idx: int, step: int) -> list[int]:
         return [step]  # DP-J sees the cameras at the current step only

@@ -212,12 +212,24 @@ class ImageIndex:
 
 class EpisodeSamples(Dataset):
     """What both sample datasets share: an :class:`EpisodeSet` (``self.data``), the samples ``index`` of
-    ``(episode, step)`` pairs, and their images. Subclasses set ``index`` and define ``image_steps``
+    ``(episode, step)`` pairs, and their images. Subclasses define ``sample_index``, ``image_steps``
     and ``item``."""
 
-    data: EpisodeSet
-    spec: DataSpec
-    index: list[tuple[int, int]]
+    def __init__(
+        self,
+        stores: Sequence[str | Path] | str | Path,
+        spec: DataSpec,
+        robot,
+        episodes: Sequence[int] | None = None,
+        normalizer: Normalizer | None = None,
+        **options,
+    ):
+        """The :class:`EpisodeSet` of ``stores`` (``options``: its ``task``, ``cache``, ``memory_limit``),
+        then the samples the subclass picks (:meth:`sample_index`) and their frame rows."""
+        self.data = EpisodeSet(stores, spec, robot, episodes, normalizer, **options)
+        self.spec, self.robot = spec, robot
+        self.index: list[tuple[int, int]] = self.sample_index()
+        self.index_images()
 
     # the episode set's parts, as the trainer and the tests read them
     episodes = property(lambda self: self.data.episodes)
@@ -227,7 +239,12 @@ class EpisodeSamples(Dataset):
     caches = property(lambda self: self.data.caches)
     _states = property(lambda self: self.data.states)
 
+    def sample_index(self) -> list[tuple[int, int]]:
+        """The ``(episode, step)`` of every sample."""
+        raise NotImplementedError
+
     def image_steps(self, e_idx: int, step: int) -> list[int]:
+        """The steps whose camera frames the sample at ``step`` of episode ``e_idx`` holds, oldest first."""
         raise NotImplementedError
 
     def item(self, idx: int) -> dict:
