@@ -3,9 +3,9 @@
     python benchmarks/hard_tasks.py --out outputs/hard [--variants exact,merge01] [--report-only]
 
 Each variant is a folder ``OUT/VARIANT`` holding a ``kstar benchmark`` of ``lowdim`` KStar on one or
-more of handover_item_easy, pick_laptop, sweep_dustpan (100 demos, 3000 steps, a checkpoint every
-1000 chosen by 10 validation episodes, 100 evaluation episodes from seed 100000, ``--ik-seed
-current``), the variant's config fields set with ``--set`` (:data:`VARIANTS`). The episode stores
+more of handover_item_easy, pick_laptop, sweep_dustpan: 100 demos, the variant's training steps and
+checkpoint interval and config fields (:data:`VARIANTS`), each checkpoint validated on 10 episodes,
+100 evaluation episodes from seed 100000, ``--ik-seed current``. The episode stores
 are shared (``OUT/data``, hard-linked into each variant). Without ``--report-only`` the missing
 cells are run (resumable); the rows go to ``REPORT.json`` (task, policy, config, variant, ik_seed,
 demos, episodes, success_rate, ci95, phase_rates, ...) and a table to ``REPORT.table.md``.
@@ -22,18 +22,20 @@ from pathlib import Path
 from kstar.benchmark import BenchmarkPlan, load_cells, run_benchmark
 
 TASKS = ("handover_item_easy", "pick_laptop", "sweep_dustpan")
-#: variant name -> config overrides (kstar benchmark --set)
+#: variant name -> (config overrides as kstar benchmark --set gives them, training steps, checkpoint every)
 VARIANTS = {
-    "exact": {},  # PerAct2's keyframe heuristic as it is
-    "merge01": {"keyframe_merge": 0.01},  # near-duplicate keyframes (< 1 cm, no gripper change) merged
+    "exact": ({}, 3000, 1000),  # PerAct2's keyframe heuristic as it is
+    "merge01": ({"keyframe_merge": 0.01}, 3000, 1000),  # near-duplicate keyframes (< 1 cm, no gripper change) merged
+    "merge01_10k": ({"keyframe_merge": 0.01}, 10000, 2500),  # the same, trained 3.3x longer
 }
 
 
 def plan_for(task: str, variant: str, args) -> BenchmarkPlan:
+    overrides, steps, every = VARIANTS[variant]
     return BenchmarkPlan(
-        tasks=(task,), demos=(100,), policies=("kstar",), seeds=1, config="lowdim", steps=args.train_steps,
-        checkpoint_every=1000, validate=10, episodes=args.episodes, workers=1, ik_seed="current",
-        overrides=VARIANTS[variant],
+        tasks=(task,), demos=(100,), policies=("kstar",), seeds=1, config="lowdim", steps=steps,
+        checkpoint_every=every, validate=10, episodes=args.episodes, workers=1, ik_seed="current",
+        overrides=overrides,
     )  # fmt: skip
 
 
@@ -53,8 +55,9 @@ def rows(args) -> list[dict]:
         for task in args.tasks:
             for cell in load_cells(Path(args.out) / variant, plan_for(task, variant, args)):
                 row = {k: cell.get(k) for k in keep}
-                out.append({**row, "config": "lowdim", "variant": variant, "overrides": VARIANTS[variant],
-                            "ik_seed": "current"})  # fmt: skip
+                overrides, steps, _ = VARIANTS[variant]
+                out.append({**row, "config": "lowdim", "variant": variant, "overrides": overrides,
+                            "train_steps": steps, "ik_seed": "current"})  # fmt: skip
     return out
 
 
@@ -81,7 +84,6 @@ def main() -> None:
     ap.add_argument("--out", default="outputs/hard")
     ap.add_argument("--tasks", default=",".join(TASKS))
     ap.add_argument("--variants", default=",".join(VARIANTS))
-    ap.add_argument("--train-steps", type=int, default=3000)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--report", default="docs/results/hard_tasks")
     ap.add_argument("--report-only", action="store_true")
