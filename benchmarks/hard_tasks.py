@@ -14,12 +14,14 @@ demos, episodes, success_rate, ci95, phase_rates, ...) and a table to ``REPORT.t
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
 from pathlib import Path
 
 from kstar.benchmark import BenchmarkPlan, load_cells, run_benchmark
+from kstar.protocol import IK_SEEDS
 
 TASKS = ("handover_item_easy", "pick_laptop", "sweep_dustpan")
 #: variant name -> (config overrides as kstar benchmark --set gives them, training steps, checkpoint every)
@@ -53,11 +55,13 @@ def rows(args) -> list[dict]:
     out = []
     for variant in args.variants:
         for task in args.tasks:
-            for cell in load_cells(Path(args.out) / variant, plan_for(task, variant, args)):
-                row = {k: cell.get(k) for k in keep}
-                overrides, steps, _ = VARIANTS[variant]
-                out.append({**row, "config": "lowdim", "variant": variant, "overrides": overrides,
-                            "train_steps": steps, "ik_seed": "current"})  # fmt: skip
+            plan = plan_for(task, variant, args)
+            for ik_seed in IK_SEEDS:  # KStar's own execution (predicted joints seed the IK) as an extra row
+                for cell in load_cells(Path(args.out) / variant, dataclasses.replace(plan, ik_seed=ik_seed)):
+                    row = {k: cell.get(k) for k in keep}
+                    overrides, steps, _ = VARIANTS[variant]
+                    out.append({**row, "config": "lowdim", "variant": variant, "overrides": overrides,
+                                "train_steps": steps, "ik_seed": ik_seed})  # fmt: skip
     return out
 
 
@@ -70,7 +74,8 @@ def write_report(args, table: list[dict]) -> None:
         lo, hi = r["ci95"]
         phases = ", ".join(f"{k} {100 * v:.0f}%" for k, v in r["phase_rates"].items())
         lines.append(
-            f"| {r['task']} | {r['variant']} | {100 * r['success_rate']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}] | "
+            f"| {r['task']} | {r['variant']} | {r['ik_seed']} | "
+            f"{100 * r['success_rate']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}] | "
             f"{r['decisions_per_episode']:.1f} | {100 * r['ik_failure_rate']:.1f}% | {phases} |"
         )
     report = Path(args.report)
