@@ -29,6 +29,8 @@ VARIANTS = {
     "exact": ({}, 3000, 1000),  # PerAct2's keyframe heuristic as it is
     "merge01": ({"keyframe_merge": 0.01}, 3000, 1000),  # near-duplicate keyframes (< 1 cm, no gripper change) merged
     "merge01_10k": ({"keyframe_merge": 0.01}, 10000, 2500),  # the same, trained 3.3x longer
+    # merged keyframes, samples only at step 0 and the keyframes (where the closed loop decides)
+    "merge01_keys": ({"keyframe_merge": 0.01, "keyframe_samples": True}, 3000, 1000),
 }
 
 

@@ -265,3 +265,16 @@ def test_keyframe_merge_serves_a_subset_of_the_heuristic_keyframes(store_dir, pa
         assert np.all((moves >= 0.05) | grip_changed)  # no two kept keyframes are near-duplicates
     assert sum(len(e.keyframes) for e in merged.episodes) < sum(len(e.keyframes) for e in exact.episodes)
     assert len(merged) == len(exact)  # the same samples (every step before the last keyframe), other targets
+
+
+def test_keyframe_samples_are_the_states_where_the_closed_loop_decides(store_dir, panda_pair):
+    every = KeyframeDataset(store_dir, DataSpec(), panda_pair, task="lift_ball")
+    at_keys = KeyframeDataset(store_dir, DataSpec(keyframe_samples=True), panda_pair, task="lift_ball")
+    for e, ep in enumerate(at_keys.episodes):
+        steps = [s for i, s in at_keys.index if i == e]
+        assert steps == [0, *[int(k) for k in ep.keyframes[:-1]]]
+    assert set(at_keys.index) < set(every.index)
+    i = at_keys.index.index((0, int(at_keys.episodes[0].keyframes[0])))
+    j = every.index.index((0, int(every.episodes[0].keyframes[0])))
+    for key in ("state", "joint_history", "target_pos", "target_joints"):  # the same sample, fewer of them
+        assert torch.equal(at_keys[i][key], every[j][key])

@@ -58,13 +58,18 @@ class KeyframeDataset(EpisodeSamples):
     """Samples of one or more episode stores (several stores = multi-task training)."""
 
     def sample_index(self) -> list[tuple[int, int]]:
-        """Every step before the episode's last keyframe (``lowdim``), or every such step with frames."""
+        """Every step before the episode's last keyframe (``lowdim``), or every such step with frames;
+        with ``keyframe_samples`` only step 0 and the keyframes before the last (the closed loop decides
+        at those states: at a step just short of a keyframe the target is that keyframe, a few
+        millimetres ahead, and a policy queried on the keyframe itself then creeps)."""
         index = []
         for e_idx, ep in enumerate(self.episodes):
             if len(ep.keyframes) == 0:
                 continue
             last = int(ep.keyframes[-1])
             steps = ep.frame_steps if self.spec.obs_mode == "rgbd" else np.arange(ep.length)
+            if self.spec.keyframe_samples:
+                steps = np.asarray([0, *ep.keyframes[:-1]])
             index += [(e_idx, int(i)) for i in steps if i < last]
         return index
 

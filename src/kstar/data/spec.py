@@ -23,3 +23,4 @@ class DataSpec:
     pred_horizon: int = 16  # joint_trajectory only: predicted steps Tp
     image_history: int = 0  # rgbd: images also at this many previous keyframes (paper Sec. 3.2)
     keyframe_merge: float = 0.0  # > 0: merge keyframes closer than this (m) into the next (kstar.data.keyframes)
+    keyframe_samples: bool = False  # keyframe policies: samples only at step 0 and the keyframes (PerAct's)

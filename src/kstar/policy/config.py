@@ -38,6 +38,8 @@ class PolicyConfig:
     history: int = 2  # n previous decision points in the graph (T = n + 1)
     chunk: int = 2  # m next keyframes predicted
     keyframe_merge: float = 0.0  # > 0: merge keyframes whose tool tips moved less than this (m) into the next
+    keyframe_samples: bool = False  # train only on the observations at step 0 and at the keyframes, where the
+    # closed loop asks (the default also samples every step between keyframes, whose targets lie just ahead)
     action_space: str = "keyframe_pose"  # "keyframe_pose" (KStar, ablations, DP-EE) or "joint_trajectory" (DP-J)
     obs_horizon: int = 2  # DP-J: observed control steps To
     pred_horizon: int = 16  # DP-J: predicted control steps Tp
@@ -105,6 +107,7 @@ class PolicyConfig:
             pred_horizon=self.pred_horizon,
             image_history=self.image_history if self.action_space == "keyframe_pose" else 0,
             keyframe_merge=self.keyframe_merge,
+            keyframe_samples=self.keyframe_samples,
         )
 
     def to_dict(self) -> dict:
