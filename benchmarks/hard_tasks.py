@@ -34,10 +34,10 @@ VARIANTS = {
 }
 
 
-def plan_for(task: str, variant: str, args) -> BenchmarkPlan:
+def plan_for(task: str, variant: str, args, policy: str = "kstar") -> BenchmarkPlan:
     overrides, steps, every = VARIANTS[variant]
     return BenchmarkPlan(
-        tasks=(task,), demos=(100,), policies=("kstar",), seeds=1, config="lowdim", steps=steps,
+        tasks=(task,), demos=(100,), policies=(policy,), seeds=1, config="lowdim", steps=steps,
         checkpoint_every=every, validate=10, episodes=args.episodes, workers=1, ik_seed="current",
         overrides=overrides,
     )  # fmt: skip
@@ -56,8 +56,8 @@ def rows(args) -> list[dict]:
             "ik_failure_rate", "arm_contact_rate", "selected_step", "train_commit", "eval_commit")  # fmt: skip
     out = []
     for variant in args.variants:
-        for task in args.tasks:
-            plan = plan_for(task, variant, args)
+        for task, policy in ((t, p) for t in args.tasks for p in args.policies):
+            plan = plan_for(task, variant, args, policy)
             for ik_seed in IK_SEEDS:  # KStar's own execution (predicted joints seed the IK) as an extra row
                 for cell in load_cells(Path(args.out) / variant, dataclasses.replace(plan, ik_seed=ik_seed)):
                     row = {k: cell.get(k) for k in keep}
@@ -69,14 +69,14 @@ def rows(args) -> list[dict]:
 
 def write_report(args, table: list[dict]) -> None:
     lines = [
-        "| task | variant | success [95% CI] | decisions | IK failures | phases reached |",
-        "|---|---|---|---|---|---|",
+        "| task | policy | variant | IK seed | success [95% CI] | decisions | IK failures | phases reached |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in table:
         lo, hi = r["ci95"]
         phases = ", ".join(f"{k} {100 * v:.0f}%" for k, v in r["phase_rates"].items())
         lines.append(
-            f"| {r['task']} | {r['variant']} | {r['ik_seed']} | "
+            f"| {r['task']} | {r['policy']} | {r['variant']} | {r['ik_seed']} | "
             f"{100 * r['success_rate']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}] | "
             f"{r['decisions_per_episode']:.1f} | {100 * r['ik_failure_rate']:.1f}% | {phases} |"
         )
@@ -91,18 +91,20 @@ def main() -> None:
     ap.add_argument("--out", default="outputs/hard")
     ap.add_argument("--tasks", default=",".join(TASKS))
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--policies", default="kstar,dp-ee", help="DP-EE is trained identically beside KStar")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--report", default="docs/results/hard_tasks")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     args.tasks = [t for t in args.tasks.split(",") if t]
     args.variants = [v for v in args.variants.split(",") if v]
+    args.policies = [p for p in args.policies.split(",") if p]
     if not args.report_only:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         for variant in args.variants:
-            for task in args.tasks:
+            for task, policy in ((t, p) for t in args.tasks for p in args.policies):
                 share_store(Path(args.out), variant, task)
-                run_benchmark(plan_for(task, variant, args), Path(args.out) / variant, progress=False)
+                run_benchmark(plan_for(task, variant, args, policy), Path(args.out) / variant, progress=False)
                 write_report(args, rows(args))
     write_report(args, rows(args))
 
