@@ -360,15 +360,18 @@ def test_validator_prefers_success_then_fewer_decisions_then_the_later_step(tmp_
     (tmp_path / "validation.jsonl").write_text("\n".join(lines[:2] + lines[4:]) + "\n")
     assert Validator(tmp_path, ["lift_ball"], 10).best()["step"] == 10  # an earlier checkpoint really is better
     assert Validator(tmp_path / "none", ["lift_ball"], 10).best() is None
+    with pytest.raises(KStarError, match="unknown --ik-seed 'random'"):
+        Validator(tmp_path, ["lift_ball"], 10, ik_seed="random")
 
 
 @pytest.mark.slow
 def test_validation_exports_the_best_checkpoint(store, tmp_path):
     run = tmp_path / "val"
     cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 10})
-    report = train(cfg, store, run, steps=20, progress=False, validate=1)
+    report = train(cfg, store, run, steps=20, progress=False, validate=1, validate_ik_seed="current")
     records = [json.loads(line) for line in (run / "validation.jsonl").read_text().splitlines()]
     assert [r["step"] for r in records] == [10, 20] and all(r["episodes"] == 1 for r in records)
+    assert all(r["ik_seed"] == "current" for r in records)  # validated as `--ik-seed current` evaluates
     best = max(records, key=lambda r: (r["success_rate"], -r["decisions_per_episode"], r["step"]))
     info = json.loads((run / "run.json").read_text())
     assert info["step"] == best["step"] == report.selected_step

@@ -159,6 +159,7 @@ def run_benchmark(
                 episodes=range(demos),
                 progress=progress,
                 validate=plan.validate,
+                validate_ik_seed=plan.ik_seed,
             )
         if not _eval_file(run, plan, task).exists():
             log(f"{tag}: evaluating {plan.episodes} episodes")

@@ -19,7 +19,7 @@ import numpy as np
 
 from kstar.exceptions import KStarError
 from kstar.paths import ensure_writable_dir
-from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED
+from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, VALIDATION_SEED
 
 
 def _robot_info(args: argparse.Namespace) -> int:
@@ -232,6 +232,7 @@ def _train(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         validate=args.validate,
         threads=args.threads,
+        validate_ik_seed=args.validate_ik_seed,
     )
     return _print_trained(report.to_dict(), f"trained {args.policy} ({args.config})", args)
 
@@ -263,6 +264,7 @@ def _distill(args: argparse.Namespace) -> int:
     report = train(
         config, data, args.out, seed=args.seed, resume=args.resume, episodes=episodes,
         progress=not args.quiet, validate=args.validate, threads=args.threads,
+        validate_ik_seed=args.validate_ik_seed,
     )  # fmt: skip
     what = f"distilled {config.policy} ({args.teacher_steps} -> {args.student_steps} steps)"
     return _print_trained(report.to_dict(), what, args)
@@ -478,9 +480,19 @@ def _add_train(sub) -> None:
         help=f"roll out every checkpoint on K validation seeds ({VALIDATION_SEED} upward) and export the best "
         "(default 0: the last)",
     )
+    _add_validate_ik_seed(tr)
     tr.add_argument("--json", action="store_true")
     tr.add_argument("--quiet", action="store_true")
     tr.set_defaults(func=_train)
+
+
+def _add_validate_ik_seed(parser) -> None:
+    parser.add_argument(
+        "--validate-ik-seed",
+        choices=IK_SEEDS,
+        default="predicted",
+        help="how validation rollouts seed the IK, as `kstar eval --ik-seed` (default predicted)",
+    )
 
 
 def _add_distill(sub) -> None:
@@ -501,6 +513,7 @@ def _add_distill(sub) -> None:
     di.add_argument("--seed", type=int, default=0)
     di.add_argument("--threads", type=int, help="torch threads (default: OMP_NUM_THREADS or every core)")
     di.add_argument("--validate", type=int, default=0, metavar="K", help="as for `kstar train`")
+    _add_validate_ik_seed(di)
     di.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     di.add_argument("--json", action="store_true")
     di.add_argument("--quiet", action="store_true")

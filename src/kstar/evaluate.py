@@ -170,10 +170,16 @@ class Validator:
     100% to 36% while its loss kept falling), so, as diffusion_policy does with its rollout score, a run
     validated this way exports the checkpoint with the highest validation success at its top level
     (ties: fewer decisions per episode, then the later step). Records go to ``validation.jsonl``.
+    ``ik_seed`` executes the rollouts as the evaluation will (``kstar benchmark --ik-seed current``
+    validates with ``current`` too: a handover checkpoint validated at 100% with predicted seeding).
     """
 
-    def __init__(self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED):
-        self.out, self.tasks, self.episodes, self.seed = out, list(tasks), episodes, seed
+    def __init__(
+        self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED, ik_seed: str = "predicted"
+    ):
+        if ik_seed not in IK_SEEDS:
+            raise KStarError(f"unknown --ik-seed {ik_seed!r}; use {' or '.join(IK_SEEDS)}")
+        self.out, self.tasks, self.episodes, self.seed, self.ik_seed = out, list(tasks), episodes, seed, ik_seed
         self.path = out / "validation.jsonl"
         self.records: list[dict] = []
         if self.path.exists():
@@ -193,13 +199,15 @@ class Validator:
             if task not in self._envs:
                 self._envs[task] = make_env(task, image_size=policy.config.image_size)
             env = self._envs[task]
-            results += [run_policy_episode(policy, env, s) for s in range(self.seed, self.seed + self.episodes)]
+            seeds = range(self.seed, self.seed + self.episodes)
+            results += [run_policy_episode(policy, env, s, ik_seed=self.ik_seed) for s in seeds]
         record = {
             "step": step,
             "success_rate": float(np.mean([r.success for r in results])),
             "decisions_per_episode": float(np.mean([r.decisions for r in results])),
             "episodes": len(results),
             "seed": self.seed,
+            "ik_seed": self.ik_seed,
         }
         self.records = [r for r in self.records if r["step"] != step] + [record]
         with self.path.open("a") as f:

@@ -414,9 +414,11 @@ def train(
     validate: int = 0,
     validate_seed: int = VALIDATION_SEED,
     threads: int | None = None,
+    validate_ik_seed: str = "predicted",
 ) -> TrainReport:
     """Train ``config`` on the stores ``data`` into ``out`` (see the module docstring).
 
+    ``validate_ik_seed``: how the validation rollouts seed the IK (as ``kstar eval --ik-seed``).
     ``threads``: torch's intra-op threads (default: torch's own choice, i.e. ``OMP_NUM_THREADS`` or
     every core); batches are built in this process, so no loader worker competes for the cores.
     """
@@ -450,7 +452,7 @@ def train(
     log = RunLog(out, main)
     bar = tqdm(total=steps, initial=optim.start_step, desc=f"train {config.policy}", unit="step",
                disable=not (progress and main))  # fmt: skip
-    validator = Validator(out, dataset.tasks, validate, validate_seed) if validate > 0 else None
+    validator = Validator(out, dataset.tasks, validate, validate_seed, validate_ik_seed) if validate > 0 else None
     info = _run_info(dataset, paths, seed, dataset.robot, text, episodes, accel)
     checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write)
     meter = ThroughputMeter(config.batch_size * accel.num_processes)
