@@ -16,6 +16,10 @@ fixed set of pairs. With the kinematics regularizer on, the loss stays Eq. 9's
 training). The student is an ordinary checkpoint: its config records the teacher and its steps
 (``distill_teacher``, ``distill_teacher_steps``) and sets ``inference_steps = S``; evaluating it needs
 no teacher. ``kstar distill`` runs it (the teacher's stores, demos and normalisation statistics).
+
+Measured (``docs/results/sampling.md``): the students fit their teachers on the training states but
+keep little of their closed-loop success on the ALOHA tasks (transfer cube 16% at 1 step, 23% at 2,
+against the teacher's 55% at 10), so the defaults stay 10 DDIM steps.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import torch
 from kstar.exceptions import CheckpointError, KStarError
 from kstar.policy.config import PolicyConfig
 
-#: the fine-tuning schedule of a student (measured on push_box and the two ALOHA tasks, docs/results/sampling.md)
+#: the fine-tuning schedule of a student (the one measured on the two ALOHA tasks, docs/results/sampling.md)
 DISTILL_DEFAULTS = {"steps": 2000, "lr": 3e-4, "warmup_steps": 100, "checkpoint_every": 500}
 
 
@@ -60,7 +64,10 @@ def student_config(teacher: str | Path, student_steps: int = 1, teacher_steps: i
 
 def teacher_data(teacher: str | Path) -> tuple[list[str], list[int] | None]:
     """The stores and demo indices the teacher was trained on (its ``run.json``)."""
-    info = json.loads((Path(teacher) / "run.json").read_text())
+    path = Path(teacher) / "run.json"
+    if not path.exists():
+        raise CheckpointError(f"{teacher} has no run.json; give a run written by `kstar train`")
+    info = json.loads(path.read_text())
     return list(info["data"]), info.get("train_episodes")
 
 
