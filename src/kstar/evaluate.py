@@ -37,7 +37,7 @@ from kstar.paths import ensure_writable_dir
 from kstar.policy import load_policy
 from kstar.policy.checkpoint import read_run
 from kstar.policy.registry import spec_for
-from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, VALIDATION_SEED, EpisodeEval, eval_file, summarize
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, EpisodeEval, check_ik_seed, eval_file, summarize
 from kstar.provenance import code_commit
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env, task_class, task_robot
@@ -113,8 +113,7 @@ def evaluate(
     if max_decisions < 1:
         raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
     task_class(task)
-    if ik_seed not in IK_SEEDS:
-        raise KStarError(f"unknown --ik-seed {ik_seed!r}; use {' or '.join(IK_SEEDS)}")
+    check_ik_seed(ik_seed)
     run = Path(run)
     _check(run, task)
     ensure_writable_dir(run, "checkpoint directory (the evaluation is written there)")
@@ -177,8 +176,7 @@ class Validator:
     def __init__(
         self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED, ik_seed: str = "predicted"
     ):
-        if ik_seed not in IK_SEEDS:
-            raise KStarError(f"unknown --ik-seed {ik_seed!r}; use {' or '.join(IK_SEEDS)}")
+        check_ik_seed(ik_seed)
         self.out, self.tasks, self.episodes, self.seed, self.ik_seed = out, list(tasks), episodes, seed, ik_seed
         self.path = out / "validation.jsonl"
         self.records: list[dict] = []

@@ -16,12 +16,21 @@ from pathlib import Path
 
 import numpy as np
 
+from kstar.exceptions import KStarError
+
 DEMO_SEED = 0
 VALIDATION_SEED = 50_000
 EVAL_SEED = 100_000
 MAX_DECISIONS = 25
 #: what seeds the IK of a keyframe decision: the policy's predicted joints first, or the current joints only
 IK_SEEDS = ("predicted", "current")
+
+
+def check_ik_seed(ik_seed: str) -> str:
+    """``ik_seed`` if it is one of :data:`IK_SEEDS`, else a one-line error."""
+    if ik_seed not in IK_SEEDS:
+        raise KStarError(f"unknown --ik-seed {ik_seed!r}; use {' or '.join(IK_SEEDS)}")
+    return ik_seed
 
 
 def eval_file(

@@ -60,7 +60,7 @@ def raw_observation(
         ("points", points, torch.float16),
     ):
         if value is not None:
-            out[key] = torch.as_tensor(np.asarray(value) if not torch.is_tensor(value) else value, dtype=dtype)
+            out[key] = torch.as_tensor(value, dtype=dtype)
     return out
 
 

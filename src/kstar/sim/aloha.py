@@ -62,9 +62,10 @@ class AlohaTaskEnv(MujocoTask):
     object_body_names: ClassVar[dict[str, str]] = {}
 
     def __init__(self, seed: int = 0, image_size: int = 128, control_freq: int = 50, visual_mesh_ratio: float = 1.0):
-        from dm_control import mujoco as dm_mujoco  # gym-aloha's stack, for the ALOHA tasks only
-        from dm_control.mujoco import wrapper  # gym-aloha's stack, for the ALOHA tasks only
-        from gym_aloha.tasks import sim as aloha_sim  # gym-aloha's stack, for the ALOHA tasks only
+        # gym-aloha's stack, imported for the ALOHA tasks only
+        from dm_control import mujoco as dm_mujoco
+        from dm_control.mujoco import wrapper
+        from gym_aloha.tasks import sim as aloha_sim
 
         if control_freq != 50:
             raise ValueError("gym-aloha's tasks run at 50 Hz (control_freq=50)")

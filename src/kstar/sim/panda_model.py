@@ -26,8 +26,9 @@ def euler_xyz(quat_wxyz) -> np.ndarray:
 def panda_robot_models() -> list:
     """robosuite ``Panda`` models with grippers, bases at the scene's poses (left, right)."""
     import_robosuite()
-    from robosuite.models.grippers import gripper_factory  # robosuite, for the Panda tasks only (slow to import)
-    from robosuite.models.robots import Panda  # robosuite, for the Panda tasks only (slow to import)
+    # robosuite, for the Panda tasks only (slow to import)
+    from robosuite.models.grippers import gripper_factory
+    from robosuite.models.robots import Panda
 
     robots = []
     for i, (pos, quat) in enumerate(scene.PANDA_PAIR_BASES):
