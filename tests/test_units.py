@@ -14,7 +14,7 @@ from kstar.data.keyframes import keyframe_discovery
 from kstar.data.normalize import Normalizer
 from kstar.exceptions import DatasetError, KStarError
 from kstar.protocol import EpisodeEval, summarize
-from kstar.sim.executor import PoseExecutor
+from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.ik import IK_POS_TOL
 from kstar.sim.tasks import make_env
 from kstar.train import _lr_lambda
@@ -97,12 +97,35 @@ def test_ik_reaches_a_reachable_pose_within_limits_and_tries_seeds_in_order(exec
 def test_executor_seeds_the_ik_with_the_predicted_joints_first(executor):
     env = executor.env
     predicted = np.arange(env.n_joints if hasattr(env, "n_joints") else 14, dtype=float) * 0.01
-    seeds = executor._seeds(0, env.joint_positions()[env.arm_slice(0)], predicted, np.zeros(3))
+    seeds = executor._seeds(0, env.joint_positions()[env.arm_slice(0)], predicted)
     np.testing.assert_allclose(seeds[0], predicted[env.arm_slice(0)])
     np.testing.assert_allclose(seeds[1], env.joint_positions()[env.arm_slice(0)])
-    plain = executor._seeds(0, env.joint_positions()[env.arm_slice(0)], None, np.zeros(3))
+    plain = executor._seeds(0, env.joint_positions()[env.arm_slice(0)], None)
     assert len(plain) == len(seeds) - 1
     np.testing.assert_allclose(plain[0], env.joint_positions()[env.arm_slice(0)])
+
+
+def test_nearby_targets_that_need_the_ik_restarts_reach_the_same_branch():
+    """The handover's receiving pose (right gripper sideways) is reachable from the start pose only
+    through the IK's restarts. Targets within 5 mm and 0.01 of it must all be reached, on one branch:
+    when the restarts were drawn from a hash of the target, 3 of these 12 failed and the rest landed on
+    5 branches, so a policy 1 mm off the expert's target met a posture no demonstration had."""
+    env = make_env("handover_item_easy")
+    env.reset(100_000)
+    executor = PoseExecutor(env)
+    qpos, cur = env.mj_data.qpos.copy(), env.q_target[env.arm_slice(1)].copy()
+    rng = np.random.default_rng(1)
+    ends = []
+    for _ in range(12):
+        pos = np.array([0.199, -0.001, 1.063]) + rng.uniform(-0.005, 0.005, 3)
+        quat = np.array([0.499, 0.499, -0.502, -0.5]) + rng.uniform(-0.01, 0.01, 4)
+        cmd = ArmCommand(pos, quat / np.linalg.norm(quat), True)
+        assert executor._cartesian_path(1, qpos, cur, cmd) is None  # the straight tool path cannot
+        path, failed = executor.plan(1, qpos, cur, cmd)
+        assert not failed
+        ends.append(path[-1])
+    env.close()
+    assert np.ptp(np.array(ends), axis=0).max() < 0.3
 
 
 def _ep(seed, success, decisions, invalid=0, ik_dec=0, ik=0, contact_dec=0, margin=0.5, ms=10.0):

@@ -6,7 +6,7 @@ joint-space path from the commanded joints: along the straight tool path (IK of 
 each warm-started from the last, like RLBench's linear paths) when that works; otherwise, or when a
 joint seed is given (a policy's predicted joints) and the straight path ends elsewhere, one IK solve
 within joint limits seeded by the joint guess, then the current joints, then the start pose, then a
-few deterministic random restarts, and a straight joint-space move. Both arms then move together
+few fixed random restarts (the same for every target), and a straight joint-space move. Both arms then move together
 with the simulator's joint controller (trapezoidal timing, on average at most ``max_joint_speed``
 rad/s per joint and ``max_tool_speed`` m/s and at most ``max_tool_acceleration`` m/s^2 per tool
 tip), settle, and the grippers whose command changed are actuated until a closing one's fingers stop
@@ -19,7 +19,6 @@ contacts and the smallest joint-limit margin along the path. Execution stops as 
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cache
@@ -114,6 +113,7 @@ def _along(path: np.ndarray, s: float) -> np.ndarray:
     return path[i] + (x - i) * (path[i + 1] - path[i])
 
 
+RESTARTS, RESTART_SEED = 4, 0  # the IK's last-resort seeds per arm, uniform within the joint limits
 RAMP = 0.1  # fraction of a motion spent accelerating (and decelerating)
 GRIPPER_MIN_STEPS = 4  # a gripper phase lasts at least this many control steps ...
 GRIPPER_QUIET = 2e-4  # ... and a closing one ends when its fingers moved less than this (m) for two steps
@@ -185,16 +185,21 @@ class PoseExecutor:
             )
             for a in range(2)
         ]
+        # Fixed random restarts per arm. (They were once drawn from a hash of the target: an expert's
+        # fixed target then always met the same branch, and a policy's target 1 mm away another one.)
+        self.restarts = [
+            np.random.default_rng(RESTART_SEED + a).uniform(self.lower[sl], self.upper[sl], (RESTARTS, 7))
+            for a, sl in enumerate((env.arm_slice(0), env.arm_slice(1)))
+        ]
         self.on_step: Callable[[StepInfo], None] | None = None  # e.g. a demonstration recorder
         single_thread_blas()
 
-    def _seeds(self, arm: int, current: np.ndarray, joint_seed: np.ndarray | None, target: np.ndarray):
+    def _seeds(self, arm: int, current: np.ndarray, joint_seed: np.ndarray | None) -> list[np.ndarray]:
+        """IK seeds in the order tried: the joint guess, the current joints, the start pose, then the
+        arm's fixed restarts (the same for every target, so that nearby targets reach the same branch)."""
         sl = self.env.arm_slice(arm)
         seeds = [] if joint_seed is None else [np.asarray(joint_seed, float)[sl]]
-        seeds += [current, self.env.start_joints[sl]]
-        rng = np.random.default_rng(zlib.crc32(np.round(np.asarray(target, float), 4).tobytes()))
-        seeds += [rng.uniform(self.lower[sl], self.upper[sl]) for _ in range(4)]
-        return seeds
+        return [*seeds, current, self.env.start_joints[sl], *self.restarts[arm]]
 
     def _settled(self, q1: np.ndarray) -> bool:
         """The arms are nearly at rest (at the target, or held against a contact)."""
@@ -234,6 +239,24 @@ class PoseExecutor:
             q = res.q
         return path
 
+    def plan(
+        self, arm: int, qpos: np.ndarray, cur: np.ndarray, cmd: ArmCommand, joint_seed: np.ndarray | None = None
+    ) -> tuple[np.ndarray, bool]:
+        """One arm's joint path ``[K+1, 7]`` from its commanded joints ``cur`` to ``cmd``, and whether
+        the IK failed (then the path stays at ``cur``); see the module docstring for the order tried."""
+        pos, mat = np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat)
+        cart = self._cartesian_path(arm, qpos, cur, cmd)
+        res = None
+        if joint_seed is not None or cart is None:
+            res = self.iks[arm].solve(qpos, pos, mat, self._seeds(arm, cur, joint_seed))
+        if cart is not None and (res is None or not res.success or np.max(np.abs(cart[-1] - res.q)) < 0.3):
+            path = cart  # the straight tool path ends where the (seeded) IK does, or IK failed
+        elif res is not None and res.success:
+            path = [cur, res.q]
+        else:
+            path = [cur, cur]  # unreachable: this arm stays where it is (RLBench2)
+        return np.asarray(path), cart is None and not (res is not None and res.success)
+
     def execute(self, commands: Sequence[ArmCommand], joint_seed: np.ndarray | None = None) -> ExecutionReport:
         """Move both arms to their targets, then actuate changed grippers (see the module docstring)."""
         if len(commands) != 2:
@@ -246,22 +269,10 @@ class PoseExecutor:
         report = ExecutionReport(arms=[])
         paths: list[np.ndarray] = []
         for arm, cmd in enumerate(commands):
-            cur = q0[env.arm_slice(arm)]
-            pos, mat = np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat)
-            cart = self._cartesian_path(arm, qpos, cur, cmd)
-            res = None
-            if joint_seed is not None or cart is None:
-                res = self.iks[arm].solve(qpos, pos, mat, self._seeds(arm, cur, joint_seed, cmd.pos))
-            if cart is not None and (res is None or not res.success or np.max(np.abs(cart[-1] - res.q)) < 0.3):
-                path = cart  # the straight tool path ends where the (seeded) IK does, or IK failed
-            elif res is not None and res.success:
-                path = [cur, res.q]
-            else:
-                path = [cur, cur]  # unreachable: this arm stays where it is (RLBench2)
-            e_pos, e_rot = self.iks[arm]._pose_error(path[-1], pos, mat)
-            failed = cart is None and not (res is not None and res.success)
+            path, failed = self.plan(arm, qpos, q0[env.arm_slice(arm)], cmd, joint_seed)
+            e_pos, e_rot = self.iks[arm]._pose_error(path[-1], np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat))
             report.arms.append(ArmReport(failed, float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot))))
-            paths.append(np.asarray(path))
+            paths.append(path)
         q1 = np.concatenate([p[-1] for p in paths])
         grip_now = env.gripper_cmd_open.copy()
         travel = max(float(np.abs(np.diff(p, axis=0)).sum(axis=0).max()) for p in paths)
