@@ -187,9 +187,10 @@ class PoseExecutor:
         ]
         # Fixed random restarts per arm. (They were once drawn from a hash of the target: an expert's
         # fixed target then always met the same branch, and a policy's target 1 mm away another one.)
+        limits = [(self.lower[env.arm_slice(a)], self.upper[env.arm_slice(a)]) for a in range(2)]
         self.restarts = [
-            np.random.default_rng(RESTART_SEED + a).uniform(self.lower[sl], self.upper[sl], (RESTARTS, 7))
-            for a, sl in enumerate((env.arm_slice(0), env.arm_slice(1)))
+            np.random.default_rng(RESTART_SEED + a).uniform(lo, hi, (RESTARTS, lo.size))
+            for a, (lo, hi) in enumerate(limits)
         ]
         self.on_step: Callable[[StepInfo], None] | None = None  # e.g. a demonstration recorder
         single_thread_blas()
