@@ -121,6 +121,32 @@ def test_ee_loss_reaches_the_projection_through_fk(store, panda_pair, text):
     assert hasattr(st_only, "graph") and not hasattr(st_only, "regularizer")
 
 
+def test_state_noise_perturbs_the_condition_in_training_only(store, panda_pair, text):
+    ds = KeyframeDataset(store, preset("lowdim", "kstar", **TINY).data_spec(), panda_pair)
+    batch = _batch(ds, 8)
+    feats = text.encode(list(batch["instruction"]))
+    for policy in ("kstar", "dp-ee"):
+        model = build_policy(preset("lowdim", policy, **TINY, state_noise=0.1), ds, text.dim)
+        model.eval()
+        clean = model.condition(batch, feats)[0]
+        torch.testing.assert_close(model.condition(batch, feats)[0], clean)  # evaluation: no noise
+        model.train()
+        noisy = model.condition(batch, feats)[0]
+        assert (noisy - clean).abs().max() > 1e-3
+        quiet = build_policy(preset("lowdim", policy, **TINY), ds, text.dim)
+        quiet.load_state_dict(model.state_dict())  # the same weights, state_noise 0: training is clean
+        quiet.train()
+        torch.testing.assert_close(quiet.condition(batch, feats)[0], clean)
+    from kstar.policy.augment import state_noise
+
+    torch.manual_seed(0)
+    big = {"state": torch.zeros(4000, 3), "joint_history": torch.zeros(4000, 3, 2), "target_pos": torch.ones(2)}
+    out = state_noise(big, 0.1, torch.tensor([1.0, 0.5]))
+    assert abs(out["state"].std().item() - 0.1) < 0.005
+    np.testing.assert_allclose(out["joint_history"].std(dim=(0, 1)).numpy(), [0.1, 0.05], rtol=0.05)
+    assert out["target_pos"] is big["target_pos"]  # targets stay clean
+
+
 def test_checkpoint_round_trip_and_exact_resume(store, tmp_path, text):
     cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 5})
     train(cfg, store, tmp_path / "a", steps=10, progress=False)

@@ -51,6 +51,7 @@ class PolicyConfig:
     # observation images", Sec. 3.2); each one adds a full set of ViT tokens
     proprioception: bool = True  # rgbd: the backbone also reads joints, grippers and tool poses (never objects)
     augment_shift: int = 4  # rgbd training: random shift of each image by up to this many pixels (0 = off)
+    state_noise: float = 0.0  # training: Gaussian noise on the standardised state and joint history (in stds)
     # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
     patch: int = 16
     vit_hidden: int = 64
