@@ -24,6 +24,7 @@ from kstar.benchmark import BenchmarkPlan, load_cells, run_benchmark
 from kstar.protocol import IK_SEEDS
 
 TASKS = ("handover_item_easy", "pick_laptop", "sweep_dustpan")
+KEYS = {"keyframe_merge": 0.01, "keyframe_samples": True}
 #: variant name -> (config overrides as kstar benchmark --set gives them, training steps, checkpoint every)
 VARIANTS = {
     "exact": ({}, 3000, 1000),  # PerAct2's keyframe heuristic as it is
@@ -35,8 +36,10 @@ VARIANTS = {
     # from a hash of the target), with the handover demos recollected by it (the other experts' demos
     # are bit-identical under both executors)
     "merge01_keys_r2": ({"keyframe_merge": 0.01, "keyframe_samples": True}, 3000, 1000),
-    # and Gaussian noise of 0.1 std on the low-dim state and joint history in training (executor as r2)
-    "merge01_keys_noise": ({"keyframe_merge": 0.01, "keyframe_samples": True, "state_noise": 0.1}, 3000, 1000),
+    # executor as r2; also without the keyframe at step 2 where the arms settle after reset (keyframe_merge_start)
+    "merge01_keys_start": ({**KEYS, "keyframe_merge_start": True}, 3000, 1000),
+    # and Gaussian noise of 0.1 std on the low-dim state and joint history in training
+    "merge01_keys_start_noise": ({**KEYS, "keyframe_merge_start": True, "state_noise": 0.1}, 3000, 1000),
 }
 
 

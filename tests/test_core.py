@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from kstar.data.keyframes import keyframe_discovery, merge_close_keyframes
+from kstar.data.keyframes import drop_start_keyframes, keyframe_discovery, merge_close_keyframes
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 from kstar.exceptions import KStarError
@@ -229,6 +229,19 @@ def test_close_keyframes_merge_into_the_next_unless_a_gripper_changes():
     assert merge_close_keyframes([0, 1, 2], both, g3, min_move=0.018) == [2]  # neither moved 1.8 cm
     with pytest.raises(ValueError, match=r"\[T, 2, 3\]"):
         merge_close_keyframes(keys, np.zeros((10, 2, 7)), grip, 0.02)
+
+
+def test_leading_keyframes_at_the_start_pose_are_dropped():
+    pos = np.zeros((10, 2, 3))
+    pos[2, 0, 0] = 0.001  # the arms settle 1 mm away at step 2
+    pos[5:, 1, 2] = 0.10  # arm 1 moves 10 cm at step 5
+    grip = np.ones((10, 2), dtype=bool)
+    assert drop_start_keyframes([2, 4, 6, 9], pos, grip, 0.01) == [6, 9]  # 2 and 4 are where step 0 was
+    assert drop_start_keyframes([2, 4, 6, 9], pos, grip, 0.0005) == [2, 4, 6, 9]  # 1 mm is a move at 0.5 mm
+    grip[4:, 0] = False  # a gripper closes at step 4: that keyframe is a decision
+    assert drop_start_keyframes([2, 4, 6, 9], pos, grip, 0.01) == [4, 6, 9]
+    assert drop_start_keyframes([2, 3], np.zeros((10, 2, 3)), np.ones((10, 2), bool), 0.01) == [3]  # last kept
+    assert drop_start_keyframes([], pos, grip, 0.01) == []
 
 
 # ---------------------------------------------------------------- normaliser along other axes

@@ -21,7 +21,7 @@ import torch
 from torch.utils.data import Dataset
 
 from kstar.data.frames import FrameCache, stack_views
-from kstar.data.keyframes import merge_close_keyframes
+from kstar.data.keyframes import drop_start_keyframes, merge_close_keyframes
 from kstar.data.normalize import Normalizer
 from kstar.data.observation import state_vector
 from kstar.data.spec import DataSpec
@@ -133,6 +133,10 @@ class EpisodeSet:
                 keys = merge_close_keyframes(
                     ep.keyframes, s["tool_poses"][..., :3], s["gripper_open"], self.spec.keyframe_merge
                 )
+                if self.spec.keyframe_merge_start:
+                    keys = drop_start_keyframes(
+                        keys, s["tool_poses"][..., :3], s["gripper_open"], self.spec.keyframe_merge
+                    )
                 ep = dataclasses.replace(ep, keyframes=np.asarray(keys, dtype=ep.keyframes.dtype))
             self.episodes.append(ep)
             self.sources.append((k, n))

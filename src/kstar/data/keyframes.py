@@ -11,7 +11,10 @@ stopped. If the last two keyframes are adjacent, the second-to-last is dropped.
 policy config): a keyframe is merged into the next one when neither tool tip moved more than
 ``min_move`` metres between them and no gripper changed state, which removes the near-duplicate stops
 the heuristic finds while an arm waits for the other (17 keyframes in a handover demo where the
-expert makes 6 decisions).
+expert makes 6 decisions). :func:`drop_start_keyframes` (``keyframe_merge_start``) does the same
+against the first step: every Panda demo has a keyframe at step 2, where the arms settle after the
+reset, 1 mm from where they started; its state is the start state, so a policy trained on it sees
+one state with two targets (stay, or go to the first real keyframe) and wastes its first decision.
 """
 
 from __future__ import annotations
@@ -70,3 +73,19 @@ def merge_close_keyframes(
         if moved >= min_move or np.any(grip[nxt] != grip[k]):
             kept.append(k)
     return kept + keys[-1:]
+
+
+def drop_start_keyframes(
+    keyframes: Sequence[int], tool_positions: np.ndarray, gripper_open: np.ndarray, min_move: float
+) -> list[int]:
+    """Keyframes without the leading ones whose tool tips are within ``min_move`` (m) of step 0's with
+    the grippers as at step 0; the last keyframe is always kept. Shapes as :func:`merge_close_keyframes`."""
+    keys = [int(k) for k in keyframes]
+    pos = np.asarray(tool_positions, dtype=float)
+    grip = np.asarray(gripper_open, dtype=bool)
+    while len(keys) > 1:
+        moved = float(np.linalg.norm(pos[keys[0]] - pos[0], axis=-1).max())
+        if moved >= min_move or np.any(grip[keys[0]] != grip[0]):
+            break
+        keys.pop(0)
+    return keys

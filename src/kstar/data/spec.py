@@ -24,3 +24,4 @@ class DataSpec:
     image_history: int = 0  # rgbd: images also at this many previous keyframes (paper Sec. 3.2)
     keyframe_merge: float = 0.0  # > 0: merge keyframes closer than this (m) into the next (kstar.data.keyframes)
     keyframe_samples: bool = False  # keyframe policies: samples only at step 0 and the keyframes (PerAct's)
+    keyframe_merge_start: bool = False  # with keyframe_merge: also drop leading keyframes at the start pose

@@ -40,6 +40,8 @@ class PolicyConfig:
     keyframe_merge: float = 0.0  # > 0: merge keyframes whose tool tips moved less than this (m) into the next
     keyframe_samples: bool = False  # train only on the observations at step 0 and at the keyframes, where the
     # closed loop asks (the default also samples every step between keyframes, whose targets lie just ahead)
+    keyframe_merge_start: bool = False  # with keyframe_merge > 0: also drop the leading keyframes whose tool tips
+    # are within keyframe_merge of step 0's (the arms settling after reset: every Panda demo stops at step 2)
     action_space: str = "keyframe_pose"  # "keyframe_pose" (KStar, ablations, DP-EE) or "joint_trajectory" (DP-J)
     obs_horizon: int = 2  # DP-J: observed control steps To
     pred_horizon: int = 16  # DP-J: predicted control steps Tp
@@ -109,6 +111,7 @@ class PolicyConfig:
             image_history=self.image_history if self.action_space == "keyframe_pose" else 0,
             keyframe_merge=self.keyframe_merge,
             keyframe_samples=self.keyframe_samples,
+            keyframe_merge_start=self.keyframe_merge_start,
         )
 
     def to_dict(self) -> dict:
