@@ -5,16 +5,16 @@ command (open or closed). :meth:`PoseExecutor.execute` validates both targets an
 joint-space path from the commanded joints: along the straight tool path (IK of poses every 2 cm,
 each warm-started from the last, like RLBench's linear paths) when that works; otherwise, or when a
 joint seed is given (a policy's predicted joints) and the straight path ends elsewhere, one IK solve
-within joint limits seeded by the joint guess, then the current joints, then the start pose, then a
-few fixed random restarts (the same for every target), and a straight joint-space move. Both arms then move together
-with the simulator's joint controller (trapezoidal timing, on average at most ``max_joint_speed``
-rad/s per joint and ``max_tool_speed`` m/s and at most ``max_tool_acceleration`` m/s^2 per tool
-tip), settle, and the grippers whose command changed are actuated until a closing one's fingers stop
-(on an object or shut) and an opening one reads open, at most ``gripper_steps``; a decision that only
-changes a gripper skips the motion and settling phases (fewer still frames, so fewer spurious
-"stopped" keyframes). An arm whose target the IK cannot reach stays where it is and is reported as
-an IK failure. The report also counts arm-arm
-contacts and the smallest joint-limit margin along the path. Execution stops as soon as the task succeeds.
+within joint limits seeded by the joint guess, then the current joints, then the start pose, then
+four random restarts fixed per arm (the same for every target), and a straight joint-space move.
+Both arms then move together with the simulator's joint controller (trapezoidal timing, on average
+at most ``max_joint_speed`` rad/s per joint and ``max_tool_speed`` m/s and at most
+``max_tool_acceleration`` m/s^2 per tool tip), settle, and the grippers whose command changed are
+actuated until a closing one's fingers stop (on an object or shut) and an opening one reads open, at
+most ``gripper_steps``; a decision that only changes a gripper skips the motion and settling phases
+(fewer still frames, so fewer spurious "stopped" keyframes). An arm whose target the IK cannot reach
+stays where it is and is reported as an IK failure. The report also counts arm-arm contacts and the
+smallest joint-limit margin along the path. Execution stops as soon as the task succeeds.
 """
 
 from __future__ import annotations
@@ -243,7 +243,7 @@ class PoseExecutor:
     def plan(
         self, arm: int, qpos: np.ndarray, cur: np.ndarray, cmd: ArmCommand, joint_seed: np.ndarray | None = None
     ) -> tuple[np.ndarray, bool]:
-        """One arm's joint path ``[K+1, 7]`` from its commanded joints ``cur`` to ``cmd``, and whether
+        """One arm's joint path ``[K+1, J]`` from its commanded joints ``cur`` to ``cmd``, and whether
         the IK failed (then the path stays at ``cur``); see the module docstring for the order tried."""
         pos, mat = np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat)
         cart = self._cartesian_path(arm, qpos, cur, cmd)
