@@ -31,15 +31,13 @@ VARIANTS = {
     "merge01": ({"keyframe_merge": 0.01}, 3000, 1000),  # near-duplicate keyframes (< 1 cm, no gripper change) merged
     "merge01_10k": ({"keyframe_merge": 0.01}, 10000, 2500),  # the same, trained 3.3x longer
     # merged keyframes, samples only at step 0 and the keyframes (where the closed loop decides)
-    "merge01_keys": ({"keyframe_merge": 0.01, "keyframe_samples": True}, 3000, 1000),
+    "merge01_keys": (KEYS, 3000, 1000),
     # the same, on the executor whose IK restarts are fixed per arm (commit 5d3b39e on; they were drawn
     # from a hash of the target), with the handover demos recollected by it (the other experts' demos
     # are bit-identical under both executors)
-    "merge01_keys_r2": ({"keyframe_merge": 0.01, "keyframe_samples": True}, 3000, 1000),
+    "merge01_keys_r2": (KEYS, 3000, 1000),
     # executor as r2; also without the keyframe at step 2 where the arms settle after reset (keyframe_merge_start)
     "merge01_keys_start": ({**KEYS, "keyframe_merge_start": True}, 3000, 1000),
-    # and Gaussian noise of 0.1 std on the low-dim state and joint history in training
-    "merge01_keys_start_noise": ({**KEYS, "keyframe_merge_start": True, "state_noise": 0.1}, 3000, 1000),
 }
 
 

@@ -137,7 +137,7 @@ def test_state_noise_perturbs_the_condition_in_training_only(store, panda_pair, 
         quiet.load_state_dict(model.state_dict())  # the same weights, state_noise 0: training is clean
         quiet.train()
         torch.testing.assert_close(quiet.condition(batch, feats)[0], clean)
-    from kstar.policy.augment import state_noise
+    from kstar.data.observation import state_noise
 
     torch.manual_seed(0)
     big = {"state": torch.zeros(4000, 3), "joint_history": torch.zeros(4000, 3, 2), "target_pos": torch.ones(2)}

@@ -129,14 +129,10 @@ class EpisodeSet:
                     f"{self.robot.name} has {self.robot.n_joints}"
                 )
             if self.spec.keyframe_merge > 0:
-                s = ep.steps
-                keys = merge_close_keyframes(
-                    ep.keyframes, s["tool_poses"][..., :3], s["gripper_open"], self.spec.keyframe_merge
-                )
+                tips, grips, bar = ep.steps["tool_poses"][..., :3], ep.steps["gripper_open"], self.spec.keyframe_merge
+                keys = merge_close_keyframes(ep.keyframes, tips, grips, bar)
                 if self.spec.keyframe_merge_start:
-                    keys = drop_start_keyframes(
-                        keys, s["tool_poses"][..., :3], s["gripper_open"], self.spec.keyframe_merge
-                    )
+                    keys = drop_start_keyframes(keys, tips, grips, bar)
                 ep = dataclasses.replace(ep, keyframes=np.asarray(keys, dtype=ep.keyframes.dtype))
             self.episodes.append(ep)
             self.sources.append((k, n))

@@ -67,12 +67,13 @@ def merge_close_keyframes(
     grip = np.asarray(gripper_open, dtype=bool)
     if pos.ndim != 3 or pos.shape[1:] != (2, 3) or grip.shape != (len(pos), 2):
         raise ValueError(f"expected tool positions [T, 2, 3] and gripper states [T, 2], got {pos.shape}, {grip.shape}")
-    kept = []
-    for k, nxt in zip(keys[:-1], keys[1:], strict=True):
-        moved = float(np.linalg.norm(pos[nxt] - pos[k], axis=-1).max())
-        if moved >= min_move or np.any(grip[nxt] != grip[k]):
-            kept.append(k)
+    kept = [k for k, nxt in zip(keys[:-1], keys[1:], strict=True) if _moved(pos, grip, k, nxt, min_move)]
     return kept + keys[-1:]
+
+
+def _moved(pos: np.ndarray, grip: np.ndarray, a: int, b: int, min_move: float) -> bool:
+    """Between steps ``a`` and ``b`` a tool tip moved at least ``min_move`` (m) or a gripper changed."""
+    return float(np.linalg.norm(pos[b] - pos[a], axis=-1).max()) >= min_move or bool(np.any(grip[b] != grip[a]))
 
 
 def drop_start_keyframes(
@@ -83,9 +84,6 @@ def drop_start_keyframes(
     keys = [int(k) for k in keyframes]
     pos = np.asarray(tool_positions, dtype=float)
     grip = np.asarray(gripper_open, dtype=bool)
-    while len(keys) > 1:
-        moved = float(np.linalg.norm(pos[keys[0]] - pos[0], axis=-1).max())
-        if moved >= min_move or np.any(grip[keys[0]] != grip[0]):
-            break
+    while len(keys) > 1 and not _moved(pos, grip, 0, keys[0], min_move):
         keys.pop(0)
     return keys

@@ -10,6 +10,12 @@ to [-1, 1]. Outputs are un-normalised inside the policy too, so a checkpoint hol
 raw observation and an executed action (diffusion_policy's in-model normaliser, lerobot's processor),
 and a dataset or a rollout cannot normalise with the wrong statistics. Training targets stay
 normalised by the dataset (they never reach a rollout). Keys and shapes: ``docs/interfaces.md``.
+
+In training the processor can add :func:`state_noise` (``PolicyConfig.state_noise``, 0 = off): noise
+of that many standard deviations to every entry of the standardised state and to the joint history
+(scaled by each joint's std), the usual remedy for a behaviour-cloned low-dim policy that memorises
+its demonstrations (with keyframe samples only, 100 sweep demos are 900 states, fitted to a loss of
+2e-6) and meets states slightly off them in closed loop. The targets stay clean.
 """
 
 from __future__ import annotations
@@ -69,19 +75,39 @@ def batched(observation: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {k: v.unsqueeze(0) for k, v in observation.items()}
 
 
+def state_noise(batch: dict, std: float, joint_std: torch.Tensor) -> dict:
+    """``batch`` (standardised by the :class:`ObservationProcessor`, which calls this in training) with
+    Gaussian noise: ``std`` on the standardised ``state`` / ``state_history``, ``std *
+    joint_std`` rad on ``joint_history``."""
+    out = dict(batch)
+    for key in ("state", "state_history"):
+        if key in batch:
+            out[key] = batch[key] + std * torch.randn_like(batch[key])
+    if "joint_history" in batch:
+        h = batch["joint_history"]
+        out["joint_history"] = h + std * joint_std.to(h) * torch.randn_like(h)
+    return out
+
+
 class ObservationProcessor:
     """Raw batch -> network input with one checkpoint's :class:`~kstar.data.normalize.Normalizer`."""
 
     def __init__(self, normalizer: Normalizer):
         self.normalizer = normalizer
 
-    def __call__(self, batch: dict) -> dict:
+    def __call__(self, batch: dict, noise: float = 0.0) -> dict:
         """``batch`` with ``state`` / ``state_history`` standardised and ``rgb`` / ``points`` scaled; other
-        keys (targets, instruction, joint history) as they are."""
+        keys (targets, instruction, joint history) as they are. ``noise`` > 0 (training with
+        ``PolicyConfig.state_noise``): :func:`state_noise` on the result, the
+        joint history's scale being the joints' state std (the first entries of :func:`state_vector`)."""
         out = dict(batch)
         for key in ("state", "state_history"):
             if key in batch:
                 out[key] = self.normalizer.state(batch[key].float())
         if "rgb" in batch:
             out["rgb"], out["points"] = image_input(batch["rgb"], batch["points"], self.normalizer)
+        if noise > 0:
+            n_joints = batch["joint_history"].shape[-1] if "joint_history" in batch else 0
+            joint_std = torch.as_tensor(self.normalizer.state_std[:n_joints], dtype=torch.float32)
+            out = state_noise(out, noise, joint_std)
         return out

@@ -29,7 +29,7 @@ from torch import nn
 from kstar.data.dense import DenseJointDataset
 from kstar.data.normalize import Normalizer
 from kstar.data.observation import ObservationProcessor, batched, proprio_dim, raw_observation, state_vector
-from kstar.policy.augment import random_shift, state_noise
+from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_head
@@ -48,7 +48,6 @@ class JointTrajectoryPolicy(nn.Module):
         c = config
         self.config, self.robot, self.normalizer = config, robot, normalizer
         self.processor = ObservationProcessor(normalizer)
-        self.joint_std = torch.tensor(normalizer.state_std[: robot.n_joints], dtype=torch.float32)  # state_noise
         self.state_dim, self.text_dim = state_dim, text_dim
         # with cameras the state part is proprioception only (Chi et al. give images + robot state)
         self.obs_dim = proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else state_dim
@@ -65,9 +64,7 @@ class JointTrajectoryPolicy(nn.Module):
         self.head = make_head(c)
 
     def condition(self, batch: dict, text: torch.Tensor) -> torch.Tensor:
-        batch = self.processor(batch)
-        if self.training and self.config.state_noise:
-            batch = state_noise(batch, self.config.state_noise, self.joint_std)
+        batch = self.processor(batch, noise=self.config.state_noise if self.training else 0.0)
         parts = [self.lowdim(batch["state_history"][..., : self.obs_dim].flatten(1), text)]
         if self.config.obs_mode == "rgbd":
             rgb, points = batch["rgb"], batch["points"]

@@ -27,7 +27,7 @@ from kstar.data.normalize import Normalizer
 from kstar.data.observation import ObservationProcessor, proprio_dim
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
-from kstar.policy.augment import random_shift, state_noise
+from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_head
@@ -48,7 +48,6 @@ class KStarPolicy(nn.Module):
         self.robot = robot
         self.normalizer = normalizer
         self.processor = ObservationProcessor(normalizer)
-        self.joint_std = torch.tensor(normalizer.state_std[: robot.n_joints], dtype=torch.float32)  # state_noise
         self.state_dim = state_dim
         self.text_dim = text_dim
         c = config
@@ -74,9 +73,7 @@ class KStarPolicy(nn.Module):
         self, batch: dict, text: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """C from a raw batch (normalised here) and the regularizer's joints (normalised, radians)."""
-        batch = self.processor(batch)
-        if self.training and self.config.state_noise:
-            batch = state_noise(batch, self.config.state_noise, self.joint_std)
+        batch = self.processor(batch, noise=self.config.state_noise if self.training else 0.0)
         if self.config.obs_mode == "rgbd":
             rgb, points = batch["rgb"], batch["points"]
             if self.training and self.config.augment_shift:
