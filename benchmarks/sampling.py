@@ -4,12 +4,14 @@
         [--steps-list 1,2,5,10] [--train-steps 3000] [--episodes 100] [--report docs/results/sampling]
 
 For each head, one ``kstar benchmark`` per task (``lowdim`` KStar, one training seed, 100 demos or 50 for
-gym-aloha's tasks, checkpoint chosen by validation with the config's own 10 steps) under ``OUT/HEAD``,
+gym-aloha's tasks, checkpoint chosen by validation with the config's own steps) under ``OUT/HEAD``,
 then the same checkpoint evaluated at every step count on the same evaluation seeds (100000 upward),
-``--ik-seed current`` unless ``--ik-seed predicted``. Everything resumes (rerun the same command);
-``--report-only`` rebuilds ``REPORT.table.md`` / ``REPORT.json`` from what is done. Rows: task,
-policy, head, steps, success_rate, ms_per_decision, episodes. ``--config cpu`` runs the image rows the
-same way (its stores must hold the ``cpu`` cameras).
+``--ik-seed current`` unless ``--ik-seed predicted``, ``--set FIELD=VALUE`` config fields for every cell
+(recorded in each row; the first table ran before the keyframe recipe became the default and is
+``--set keyframe_merge=0 --set keyframe_samples=false --set keyframe_merge_start=false`` today).
+Everything resumes (rerun the same command); ``--report-only`` rebuilds ``REPORT.table.md`` /
+``REPORT.json`` from what is done. Rows: task, policy, head, steps, success_rate, ms_per_decision,
+episodes. ``--config cpu`` runs the image rows the same way (its stores must hold the ``cpu`` cameras).
 
 Distilled students (``kstar distill``, :mod:`kstar.policy.distill`) join the table as head
 ``HEAD-distilled`` at their own step count when ``STUDENTS/HEAD/TASK`` (``--students``, default
@@ -25,6 +27,7 @@ import subprocess
 from pathlib import Path
 
 from kstar.benchmark import BenchmarkPlan, load_cells, run_benchmark
+from kstar.policy.config import parse_overrides
 from kstar.protocol import EVAL_SEED, eval_file
 
 ALOHA_DEMOS = 50
@@ -48,7 +51,11 @@ def plan_for(args, task: str, head: str, steps: int) -> BenchmarkPlan:
         workers=args.workers,
         denoising_steps=steps,
         ik_seed=args.ik_seed,
-        overrides={"head": head, **({"vit_attention_dropout": 0.1} if args.config == "cpu" else {})},
+        overrides={
+            "head": head,
+            **({"vit_attention_dropout": 0.1} if args.config == "cpu" else {}),
+            **args.overrides,
+        },
     )
 
 
@@ -72,7 +79,7 @@ def rows(args) -> list[dict]:
                 for cell in load_cells(Path(args.out) / head, plan_for(args, task, head, k)):
                     found.append(
                         {"task": task, "policy": args.policy, "config": args.config, "head": head, "steps": k,
-                         "ik_seed": args.ik_seed, **{key: cell[key] for key in keep}}
+                         "ik_seed": args.ik_seed, "overrides": args.set, **{key: cell[key] for key in keep}}
                     )  # fmt: skip
             found += student_rows(args, task, head, keep)
     return found
@@ -96,10 +103,16 @@ def student_rows(args, task: str, head: str, keep: tuple[str, ...]) -> list[dict
 
 
 def pick_default(table: list[dict]) -> dict | None:
-    """Issue 16's rule: the (head, steps) whose success is within 2 points of each task's best at the
-    fewest steps (ties: the higher mean success); None when no setting holds on every task measured."""
+    """Issue 16's rule: the (head, steps) whose success is within 2 points of each task's reference at
+    the fewest steps (ties: the higher mean success); None when no setting holds on every task measured.
+
+    The reference is the task's best success at the most steps measured (10: "within 2 points of
+    DDIM-10 or better", the issue's floor), not the best at any step count: with one seed, 100 episodes
+    carry about 5 points of binomial error, and a 5-step cell 3 points above the 10-step one
+    (transfer cube 93 vs 92%) would otherwise rule out a setting the paired test cannot tell apart."""
     tasks = sorted({r["task"] for r in table})
-    best = {t: max(r["success_rate"] for r in table if r["task"] == t) for t in tasks}
+    most = max(r["steps"] for r in table)
+    best = {t: max(r["success_rate"] for r in table if r["task"] == t and r["steps"] == most) for t in tasks}
     settings = sorted({(r["head"], r["steps"]) for r in table}, key=lambda hs: hs[1])
     ok = []
     for head, steps in settings:
@@ -153,11 +166,19 @@ def main() -> None:
     ap.add_argument("--ik-seed", default="current", choices=("current", "predicted"))
     ap.add_argument("--report", default="docs/results/sampling", help="writes REPORT.json and REPORT.table.md")
     ap.add_argument("--students", default="outputs/distill", help="distilled students: STUDENTS/HEAD/TASK")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="config fields for every cell, as kstar benchmark --set (recorded in each row)",
+    )
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     args.tasks = [t for t in args.tasks.split(",") if t]
     args.heads = [h for h in args.heads.split(",") if h]
     args.steps_list = [int(k) for k in args.steps_list.split(",") if k]
+    args.overrides = parse_overrides(args.set)
     if not args.report_only:
         for task in args.tasks:
             for head in args.heads:

@@ -90,7 +90,8 @@ def test_distilled_student_reproduces_its_teacher_in_one_step(store, tmp_path, t
     ds = make_dataset(teacher.config, store, teacher.robot, normalizer=teacher.normalizer)
     batch = _batch(ds, 16)
     feats = text.encode(list(batch["instruction"]))
-    z = torch.randn(16, teacher.model.action_dim, generator=torch.Generator().manual_seed(1))
+    b = len(batch["instruction"])  # up to 16 (the tiny store has fewer keyframe samples)
+    z = torch.randn(b, teacher.model.action_dim, generator=torch.Generator().manual_seed(1))
     target = teacher.model.sample_action(batch, feats, steps=10, noise=z)[0].clamp(-1, 1)
     before = (teacher.model.sample_action(batch, feats, steps=1, noise=z)[0].clamp(-1, 1) - target).pow(2).mean()
     after = (student.model.sample_action(batch, feats, noise=z)[0].clamp(-1, 1) - target).pow(2).mean()
@@ -272,7 +273,8 @@ def test_eval_denoising_steps_override(trained):
 
     s = evaluate(trained, "lift_ball", episodes=1, denoising_steps=3)
     assert s["denoising_steps"] == 3 and s["results_file"].endswith("_n1_k3.json")
-    assert load_policy(trained).config.inference_steps == 10  # the run's own config is untouched
+    own = preset("lowdim", "kstar").inference_steps
+    assert load_policy(trained).config.inference_steps == own  # the run's own config is untouched
     with pytest.raises(CheckpointError, match="denoising steps must be within 1..100"):
         load_policy(trained, denoising_steps=0)
 

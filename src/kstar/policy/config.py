@@ -37,10 +37,12 @@ class PolicyConfig:
     lam: float = 0.9  # L = lam * L_EE + (1 - lam) * L_joint (paper Eq. 9)
     history: int = 2  # n previous decision points in the graph (T = n + 1)
     chunk: int = 2  # m next keyframes predicted
-    keyframe_merge: float = 0.0  # > 0: merge keyframes whose tool tips moved less than this (m) into the next
-    keyframe_samples: bool = False  # train only on the observations at step 0 and at the keyframes, where the
-    # closed loop asks (the default also samples every step between keyframes, whose targets lie just ahead)
-    keyframe_merge_start: bool = False  # with keyframe_merge > 0: also drop the leading keyframes whose tool tips
+    # keyframe recipe (defaults since session 8, docs/results/sampling.md; 0 / False / False = the paper's
+    # PerAct2 keyframes with every step between them a sample)
+    keyframe_merge: float = 0.01  # > 0: merge keyframes whose tool tips moved less than this (m) into the next
+    keyframe_samples: bool = True  # train only on the observations at step 0 and at the keyframes, where the
+    # closed loop asks (False also samples every step between keyframes, whose targets lie just ahead)
+    keyframe_merge_start: bool = True  # with keyframe_merge > 0: also drop the leading keyframes whose tool tips
     # are within keyframe_merge of step 0's (the arms settling after reset: every Panda demo stops at step 2)
     action_space: str = "keyframe_pose"  # "keyframe_pose" (KStar, ablations, DP-EE) or "joint_trajectory" (DP-J)
     obs_horizon: int = 2  # DP-J: observed control steps To
@@ -74,7 +76,8 @@ class PolicyConfig:
     # generative head (Sec. 3.4): "ddpm" (DDPM training, DDIM sampling) or "flow" (rectified flow, Euler)
     head: str = "ddpm"
     train_timesteps: int = 100
-    inference_steps: int = 10  # DDIM; 1 step (a regression to the mean) halved transfer-cube success
+    inference_steps: int = 2  # DDIM; with the keyframe recipe 2 steps are within 2 points of 10 on the four
+    # tasks of docs/results/sampling.md (1 step loses 5-10 points on ALOHA; without the recipe it lost half)
     head_hidden: int = 512
     head_layers: int = 3
     # distillation (kstar.policy.distill): train this config's inference_steps-step sampler to reproduce

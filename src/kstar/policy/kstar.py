@@ -136,7 +136,7 @@ class KStarPolicy(nn.Module):
         x = self.head.sample(self.denoiser, cond, self.action_dim, steps, generator, noise)
         return x, joints
 
-    @torch.no_grad()
+    @torch.inference_mode()  # evaluation only: no autograd bookkeeping (about 0.5 ms a decision)
     def predict_action(
         self, batch: dict, text: torch.Tensor, steps: int | None = None, generator: torch.Generator | None = None
     ) -> dict:
