@@ -123,6 +123,44 @@ def test_random_shift_moves_rgb_and_points_together():
     assert torch.equal(same, coords)
 
 
+def test_spatial_keypoints_return_the_world_xyz_and_pixel_of_their_attention_peak():
+    from kstar.policy.backbone import spatial_keypoints
+
+    n, k, h, w = 2, 3, 4, 6
+    points = torch.randn(n, 3, 2 * h, 2 * w)  # the point map at twice the feature resolution
+    logits = torch.full((n, k, h, w), -1e4)
+    peaks = [(0, 0), (3, 5), (1, 2)]
+    for c, (i, j) in enumerate(peaks):
+        logits[:, c, i, j] = 0.0
+    kp = spatial_keypoints(logits, points, torch.tensor(1.0))
+    assert kp.shape == (n, k, 5)
+    for c, (i, j) in enumerate(peaks):
+        cell = points[:, :, 2 * i : 2 * i + 2, 2 * j : 2 * j + 2].mean(dim=(2, 3))  # that cell's mean XYZ
+        torch.testing.assert_close(kp[:, c, :3], cell)
+        torch.testing.assert_close(
+            kp[:, c, 3:], torch.tensor([-1 + 2 * j / (w - 1), -1 + 2 * i / (h - 1)]).expand(n, 2)
+        )
+    flat = spatial_keypoints(torch.zeros(n, 1, h, w), points, torch.tensor(1.0))  # no peak: the map's mean
+    torch.testing.assert_close(flat[:, 0, :3], points.mean(dim=(2, 3)))
+
+
+def test_keypoint_readout_widens_the_views_features_and_trains(image_store, panda_pair):
+    from kstar.policy.text import TextEncoder
+
+    torch.manual_seed(0)
+    text = TextEncoder()
+    ds = KeyframeDataset(image_store, _spec(), panda_pair)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
+    feats = text.encode(list(batch["instruction"]))
+    model = build_policy(preset("cpu", "kstar", **VISION_TINY, vit_keypoints=4), ds, text.dim)
+    assert model.backbone.kp.out_channels == 4
+    loss = model.loss(batch, feats)["loss"]
+    loss.backward()
+    assert model.backbone.kp.weight.grad.abs().sum() > 0 and model.backbone.kp_log_temperature.grad.abs() > 0
+    width = model.backbone.out.in_features  # 2 views x (hidden + 4 keypoints x 5) + proprioception
+    assert width == 2 * (TINY_VIT["vit_hidden"] + 4 * 5) + model.config.backbone_dim
+
+
 def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, panda_pair):
     from kstar.policy.text import TextEncoder
 

@@ -9,6 +9,12 @@ token map with a transposed convolution and modulates it with the text features 
 state (joints, grippers, tool poses: what Diffusion Policy gives its image policies) joins the pooled
 views before the output layer.
 
+With ``keypoints = K > 0`` (``vit_keypoints``, an addition to the paper) each view's final FiLM map
+is also read out as K spatial-softmax keypoints (Levine et al. 2016, as robomimic and Diffusion Policy
+read their ResNet maps): a 1x1 convolution gives K attention maps, and each keypoint is the
+attention-weighted mean of the view's image coordinates *and* of its world XYZ point map, so the
+policy gets object positions in the world frame instead of the spatial mean that pooling leaves.
+
 ``LowdimBackbone``: the same FiLM fusion over an MLP encoding of the low-dim state vector.
 """
 
@@ -34,6 +40,20 @@ class FiLM(nn.Module):
 
 
 ACTIVATIONS = {"leaky_relu": nn.functional.leaky_relu, "relu": nn.functional.relu, "gelu": nn.functional.gelu}
+KEYPOINT_DIM = 5  # per keypoint: world x, y, z (as the point maps are normalised) and image u, v in [-1, 1]
+
+
+def spatial_keypoints(logits: torch.Tensor, points: torch.Tensor, temperature: torch.Tensor) -> torch.Tensor:
+    """``logits [N, K, h, w]``, ``points [N, 3, H, W]`` -> ``[N, K, 5]``: the softmax-weighted mean XYZ
+    (the point map averaged down to ``h x w``) and image coordinates of each of the K attention maps."""
+    n, k, h, w = logits.shape
+    att = torch.softmax(logits.flatten(2) / temperature, dim=-1)  # [N, K, h*w]
+    xyz = nn.functional.adaptive_avg_pool2d(points, (h, w)).flatten(2).transpose(1, 2)  # [N, h*w, 3]
+    v, u = torch.meshgrid(
+        torch.linspace(-1, 1, h, device=logits.device), torch.linspace(-1, 1, w, device=logits.device), indexing="ij"
+    )
+    uv = torch.stack([u.flatten(), v.flatten()], dim=-1).to(logits.dtype)  # [h*w, 2]
+    return torch.cat([att @ xyz.to(logits.dtype), att @ uv], dim=-1)
 
 
 class VisionBackbone(nn.Module):
@@ -55,6 +75,7 @@ class VisionBackbone(nn.Module):
         activation: str = "relu",
         proprio_dim: int = 0,
         attention_dropout: float | None = None,
+        keypoints: int = 0,
     ):
         super().__init__()
         if activation not in ACTIVATIONS:
@@ -78,7 +99,12 @@ class VisionBackbone(nn.Module):
         self.proprio_dim = proprio_dim
         if proprio_dim:
             self.proprio = nn.Sequential(nn.Linear(proprio_dim, out_dim), nn.Mish(), nn.Linear(out_dim, out_dim))
-        self.out = nn.Linear(cameras * hidden + (out_dim if proprio_dim else 0), out_dim)
+        self.keypoints = keypoints
+        if keypoints:
+            self.kp = nn.Conv2d(hidden, keypoints, 1)
+            self.kp_log_temperature = nn.Parameter(torch.zeros(()))
+        per_view = hidden + keypoints * KEYPOINT_DIM
+        self.out = nn.Linear(cameras * per_view + (out_dim if proprio_dim else 0), out_dim)
         self.hidden = hidden
 
     @classmethod
@@ -99,6 +125,7 @@ class VisionBackbone(nn.Module):
             attention_dropout=c.vit_attention_dropout,
             activation=c.vit_activation,
             proprio_dim=proprio_dim if c.proprioception else 0,
+            keypoints=c.vit_keypoints,
         )
 
     def forward(
@@ -112,7 +139,11 @@ class VisionBackbone(nn.Module):
         cond = text.repeat_interleave(c, dim=0)
         for up, film in zip(self.ups, self.films, strict=True):
             tok = torch.relu(film(up(tok), cond))
-        pooled = tok.mean(dim=(2, 3)).reshape(b, c * self.hidden)
+        pooled = tok.mean(dim=(2, 3))  # [B*C, D]
+        if self.keypoints:
+            kp = spatial_keypoints(self.kp(tok), x[:, 3:], self.kp_log_temperature.exp())
+            pooled = torch.cat([pooled, kp.flatten(1)], dim=-1)
+        pooled = pooled.reshape(b, -1)
         if self.proprio_dim:
             pooled = torch.cat([pooled, self.proprio(proprio[:, : self.proprio_dim])], dim=-1)
         return self.out(pooled)

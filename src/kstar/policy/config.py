@@ -66,6 +66,8 @@ class PolicyConfig:
     vit_attention_dropout: float = 0.0  # on the attention weights (ViT's attention_probs_dropout_prob); 0.1 costs
     # a quarter of the cpu config's training step (0.49 -> 0.62 s at batch 32 on two cores)
     vit_activation: str = "leaky_relu"  # appendix B.1 ("lrelu"); or "relu", "gelu"
+    vit_keypoints: int = 0  # > 0: also read each view out as this many spatial-softmax keypoints in world XYZ
+    # and image coordinates (kstar.policy.backbone; not in the paper, which does not say how it pools)
     film_layers: int = 3
     backbone_dim: int = 256  # H_B width
     lowdim_hidden: int = 256
