@@ -31,6 +31,7 @@ from kstar.policy.config import parse_overrides
 from kstar.protocol import EVAL_SEED, eval_file
 
 ALOHA_DEMOS = 50
+RECIPE = ("keyframe_merge", "keyframe_merge_start", "keyframe_samples")  # each row records what its run used
 
 
 def demos_for(task: str) -> int:
@@ -72,14 +73,17 @@ def head_dir(args, head: str) -> Path:
 def rows(args) -> list[dict]:
     """The benchmark's cell rows (:func:`kstar.benchmark.load_cells`) of every task, head and step count."""
     keep = ("success_rate", "ms_per_decision", "decisions_per_episode", "episodes", "demos", "selected_step")
+    provenance = ("train_commit", "eval_commit", "config_hash")
     found = []
     for task in args.tasks:
         for head in args.heads:
             for k in args.steps_list:
                 for cell in load_cells(Path(args.out) / head, plan_for(args, task, head, k)):
+                    trained = json.loads((Path(cell["run"]) / "config.json").read_text())
                     found.append(
                         {"task": task, "policy": args.policy, "config": args.config, "head": head, "steps": k,
-                         "ik_seed": args.ik_seed, "overrides": args.set, **{key: cell[key] for key in keep}}
+                         "ik_seed": args.ik_seed, "overrides": args.set, **{key: cell[key] for key in keep},
+                         "keyframes": {f: trained.get(f) for f in RECIPE}, **{key: cell[key] for key in provenance}}
                     )  # fmt: skip
             found += student_rows(args, task, head, keep)
     return found

@@ -232,15 +232,30 @@ def trained(store, tmp_path_factory):
 def test_eval_reports_feasibility_and_workers_agree(trained):
     from kstar.evaluate import evaluate
 
-    one = evaluate(trained, "lift_ball", episodes=2, workers=1)
-    two = evaluate(trained, "lift_ball", episodes=2, workers=2)
+    one = evaluate(trained, "lift_ball", episodes=4, workers=1)
+    two = evaluate(trained, "lift_ball", episodes=4, workers=2)  # this process and one spawned worker
     for key in ("success_rate", "episodes", "ik_failure_rate", "arm_contact_rate", "ms_per_decision"):
         assert key in one
-    assert one["episodes"] == 2 and 1 <= one["decisions_per_episode"] <= 25
+    assert one["episodes"] == 4 and 1 <= one["decisions_per_episode"] <= 25
     for a, b in zip(one["per_episode"], two["per_episode"], strict=True):  # same up to float summation order
         for key in ("seed", "success", "decisions", "ik_failures", "arm_contact_decisions", "invalid_decisions"):
             assert a[key] == b[key]
         assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-6)
+
+
+@pytest.mark.slow
+def test_an_evaluation_worker_takes_seeds_until_none_are_left_and_reports_its_failure(trained):
+    import multiprocessing as mp
+    import queue
+
+    from kstar.evaluate import _worker
+
+    counter, out, seeds = mp.get_context("spawn").Value("i", 1), queue.Queue(), [100000, 100001, 100002]
+    _worker(str(trained), "lift_ball", None, "predicted", 25, seeds, counter, out)  # seed 100000 was taken
+    done = [out.get_nowait() for _ in range(out.qsize())]
+    assert [r.seed for r in done] == [100001, 100002] and counter.value > len(seeds)
+    _worker(str(trained / "missing"), "lift_ball", None, "predicted", 25, seeds, counter, out)
+    assert "evaluation worker failed" in out.get_nowait()
 
 
 @pytest.mark.slow

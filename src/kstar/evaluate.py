@@ -7,7 +7,8 @@ seeded by the policy's predicted joints when the kinematics regularizer is on). 
 record IK failures (an arm's target unreachable within limits: position error over 1 cm or
 orientation error over 0.05 rad), arm-arm contacts during its execution, the smallest joint-limit
 margin along the path, and the policy's own time. A prediction with NaN is an invalid decision (the
-arms stay), not a crash. W worker processes evaluate the same seeds to the same results as one.
+arms stay), not a crash. W worker processes (this one and W - 1 spawned ones, taking episodes from a shared
+counter) evaluate the same seeds to the same results as one.
 Each policy runs its episodes with the rollout it registered: :mod:`kstar.policy.rollout` for the
 keyframe-pose policies, :mod:`kstar.policy.dp_joint` for DP-J.
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import queue
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -75,20 +77,77 @@ def _check(run: Path, task: str) -> None:
         )
 
 
-_w: dict = {}  # per worker process: the loaded policy and environment
+def _take(counter, seeds: Sequence[int]) -> int | None:
+    """The next seed nobody has taken yet (a shared counter: episodes go to whoever is free)."""
+    with counter.get_lock():
+        i = counter.value
+        counter.value += 1
+    return seeds[i] if i < len(seeds) else None
 
 
-def _init_worker(
-    run: str, task: str, denoising_steps: int | None, ik_seed: str, max_decisions: int = MAX_DECISIONS
-) -> None:
+def _worker(run: str, task: str, denoising_steps, ik_seed: str, max_decisions: int, seeds, counter, out) -> None:
+    """A spawned evaluation process: load the policy once, then run episodes until the seeds run out."""
+    try:
+        torch.set_num_threads(1)
+        policy = load_policy(run, denoising_steps)
+        env = make_env(task, image_size=policy.config.image_size)
+        while (s := _take(counter, seeds)) is not None:
+            out.put(run_policy_episode(policy, env, s, ik_seed=ik_seed, max_decisions=max_decisions))
+        env.close()
+    except Exception as e:  # reaches the parent, which raises it
+        out.put(f"evaluation worker failed: {type(e).__name__}: {e}")
+
+
+def _evaluate_in_parallel(policy, env, run: Path, task: str, seeds, workers: int, on_episode, **kw) -> list:
+    """``workers - 1`` spawned processes and this one take episodes from one shared counter.
+
+    This process has the policy loaded already, so it starts on the first episode while the others
+    import torch and the simulator (that start-up is what kept two workers at 1.55x one).
+    """
+    ctx = mp.get_context("spawn")
+    counter, out = ctx.Value("i", 0), ctx.Queue()
+    args = (str(run), task, kw["denoising_steps"], kw["ik_seed"], kw["max_decisions"], list(seeds), counter, out)
+    procs = [ctx.Process(target=_worker, args=args, daemon=True) for _ in range(workers - 1)]
+    for p in procs:
+        p.start()
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    _w["policy"] = policy = load_policy(run, denoising_steps)
-    _w["env"] = make_env(task, image_size=policy.config.image_size)
-    _w["ik_seed"], _w["max_decisions"] = ik_seed, max_decisions
+    results: list[EpisodeEval] = []
 
+    def collect(block: bool) -> None:
+        while len(results) < len(seeds):
+            try:
+                r = out.get(timeout=1.0) if block else out.get_nowait()
+            except queue.Empty:
+                if not block:
+                    return
+                if not any(p.is_alive() for p in procs) and out.empty():
+                    raise KStarError(
+                        f"the evaluation workers exited after {len(results)} of {len(seeds)} episodes "
+                        "(out of memory?); rerun with --workers 1"
+                    ) from None
+                continue
+            if isinstance(r, str):
+                raise KStarError(r)
+            results.append(r)
+            if on_episode is not None:
+                on_episode(r)
 
-def _episode_in_worker(seed: int) -> EpisodeEval:
-    return run_policy_episode(_w["policy"], _w["env"], seed, ik_seed=_w["ik_seed"], max_decisions=_w["max_decisions"])
+    try:
+        while (s := _take(counter, seeds)) is not None:
+            collect(block=False)
+            r = run_policy_episode(policy, env, s, ik_seed=kw["ik_seed"], max_decisions=kw["max_decisions"])
+            results.append(r)
+            if on_episode is not None:
+                on_episode(r)
+        collect(block=True)
+    finally:
+        torch.set_num_threads(threads)
+        for p in procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+    return sorted(results, key=lambda r: r.seed)
 
 
 def evaluate(
@@ -138,14 +197,14 @@ def evaluate(
                 on_episode(results[-1])
         env.close()
     else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(
-            workers, initializer=_init_worker, initargs=(str(run), task, denoising_steps, ik_seed, max_decisions)
-        ) as pool:
-            for r in pool.imap(_episode_in_worker, seeds):
-                results.append(r)
-                if on_episode is not None:
-                    on_episode(r)
+        env = make_env(task, image_size=policy.config.image_size)
+        try:
+            results = _evaluate_in_parallel(
+                policy, env, run, task, seeds, workers, on_episode,
+                denoising_steps=denoising_steps, ik_seed=ik_seed, max_decisions=max_decisions,
+            )  # fmt: skip
+        finally:
+            env.close()
     summary = summarize(task, results, time.perf_counter() - start, workers, task_class(task).phases)
     summary["checkpoint"] = str(run)
     summary["policy"] = policy.config.policy
