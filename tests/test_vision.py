@@ -161,6 +161,29 @@ def test_keypoint_readout_widens_the_views_features_and_trains(image_store, pand
     assert width == 2 * (TINY_VIT["vit_hidden"] + 4 * 5) + model.config.backbone_dim
 
 
+def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, panda_pair):
+    from kstar.policy.text import TextEncoder
+
+    torch.manual_seed(0)
+    text = TextEncoder()
+    ds = KeyframeDataset(image_store, _spec(), panda_pair)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
+    feats = text.encode(list(batch["instruction"]))
+    model = build_policy(preset("cpu", "kstar", **VISION_TINY, aux_object_state=1.0), ds, text.dim)
+    p = proprio_dim(panda_pair.n_joints)
+    assert model.object_dim == batch["state"].shape[1] - p > 0
+    losses = model.loss(batch, feats)
+    losses["loss_aux"].backward()  # the label supervises the vision backbone
+    assert model.backbone.embed.weight.grad.abs().sum() > 0
+    model.eval()
+    objects = dict(batch, state=batch["state"].clone())
+    objects["state"][:, p:] += 3.0
+    with torch.no_grad():
+        assert torch.equal(model.condition(objects, feats)[0], model.condition(batch, feats)[0])
+        assert model.loss(objects, feats)["loss_aux"] != model.loss(batch, feats)["loss_aux"]
+    assert build_policy(preset("cpu", "kstar", **VISION_TINY), ds, text.dim).aux_head is None  # off by default
+
+
 def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, panda_pair):
     from kstar.policy.text import TextEncoder
 

@@ -56,6 +56,8 @@ class PolicyConfig:
     proprioception: bool = True  # rgbd: the backbone also reads joints, grippers and tool poses (never objects)
     augment_shift: int = 4  # rgbd training: random shift of each image by up to this many pixels (0 = off)
     state_noise: float = 0.0  # training: Gaussian noise on the standardised state and joint history (in stds)
+    aux_object_state: float = 0.0  # rgbd training: weight of an auxiliary loss regressing the (standardised)
+    # object state from H_B; the state is a label, never an input (privileged supervision; not in the paper)
     # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
     patch: int = 16
     vit_hidden: int = 64

@@ -67,6 +67,14 @@ class KStarPolicy(nn.Module):
         self.action_dim = c.chunk * 2 * ACTION_PER_ARM
         self.denoiser = Denoiser(self.action_dim, cond_dim, c.head_hidden, c.head_layers)
         self.head = make_head(c)
+        # auxiliary object-state regression from H_B (images only; the object state is a training label,
+        # never an input): object dims = the state vector's entries after the proprioception
+        self.object_dim = state_dim - proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else 0
+        self.aux_head = None
+        if c.aux_object_state > 0 and self.object_dim > 0:
+            self.aux_head = nn.Sequential(
+                nn.Linear(c.backbone_dim, c.backbone_dim), nn.Mish(), nn.Linear(c.backbone_dim, self.object_dim)
+            )
 
     # ------------------------------------------------------------------ conditioning C = [H_B, H_G, H_R]
     def condition(
@@ -124,6 +132,11 @@ class KStarPolicy(nn.Module):
         else:
             out["loss_joint"] = torch.zeros((), device=a0.device)
             out["loss"] = loss_ee
+        if self.aux_head is not None:
+            objects = self.normalizer.state(batch["state"].float())[:, -self.object_dim :]  # standardised
+            h_b = cond[:, : self.config.backbone_dim]
+            out["loss_aux"] = nn.functional.mse_loss(self.aux_head(h_b), objects)
+            out["loss"] = out["loss"] + self.config.aux_object_state * out["loss_aux"]
         return out
 
     @torch.no_grad()
