@@ -159,6 +159,11 @@ def test_keypoint_readout_widens_the_views_features_and_trains(image_store, pand
     assert model.backbone.kp.weight.grad.abs().sum() > 0 and model.backbone.kp_log_temperature.grad.abs() > 0
     width = model.backbone.out.in_features  # 2 views x (hidden + 4 keypoints x 5) + proprioception
     assert width == 2 * (TINY_VIT["vit_hidden"] + 4 * 5) + model.config.backbone_dim
+    pixels = build_policy(
+        preset("cpu", "kstar", **VISION_TINY, vit_keypoints=4, vit_keypoint_pixels=True), ds, text.dim
+    )
+    pixels.loss(batch, feats)["loss"].backward()  # the pixel branch of the attention is trained too
+    assert pixels.backbone.kp_pixels[0].weight.grad.abs().sum() > 0
 
 
 def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, panda_pair):

@@ -14,6 +14,10 @@ is also read out as K spatial-softmax keypoints (Levine et al. 2016, as robomimi
 read their ResNet maps): a 1x1 convolution gives K attention maps, and each keypoint is the
 attention-weighted mean of the view's image coordinates *and* of its world XYZ point map, so the
 policy gets object positions in the world frame instead of the spatial mean that pooling leaves.
+The FiLM map is upsampled from 16-px tokens, so its attention cannot single out an object's pixels
+within a token; ``keypoint_pixels`` adds a two-layer convolution over the RGB + XYZ pixels (stride
+2 to the map's resolution) to the attention logits, so a keypoint can attend to, say, the box's own
+pixels and read their mean XYZ.
 
 ``LowdimBackbone``: the same FiLM fusion over an MLP encoding of the low-dim state vector.
 """
@@ -76,6 +80,7 @@ class VisionBackbone(nn.Module):
         proprio_dim: int = 0,
         attention_dropout: float | None = None,
         keypoints: int = 0,
+        keypoint_pixels: bool = False,
     ):
         super().__init__()
         if activation not in ACTIVATIONS:
@@ -103,6 +108,17 @@ class VisionBackbone(nn.Module):
         if keypoints:
             self.kp = nn.Conv2d(hidden, keypoints, 1)
             self.kp_log_temperature = nn.Parameter(torch.zeros(()))
+        self.kp_pixels = None
+        if keypoints and keypoint_pixels:
+            self.map_size = self.grid * 2**film_layers
+            if image_size % self.map_size:
+                raise ValueError(f"image size {image_size} is not a multiple of the FiLM map's {self.map_size}")
+            stride = image_size // self.map_size
+            self.kp_pixels = nn.Sequential(
+                nn.Conv2d(6, 32, 2 * stride + 1, stride=stride, padding=stride),
+                nn.LeakyReLU(),
+                nn.Conv2d(32, keypoints, 3, padding=1),
+            )
         per_view = hidden + keypoints * KEYPOINT_DIM
         self.out = nn.Linear(cameras * per_view + (out_dim if proprio_dim else 0), out_dim)
         self.hidden = hidden
@@ -126,6 +142,7 @@ class VisionBackbone(nn.Module):
             activation=c.vit_activation,
             proprio_dim=proprio_dim if c.proprioception else 0,
             keypoints=c.vit_keypoints,
+            keypoint_pixels=c.vit_keypoint_pixels,
         )
 
     def forward(
@@ -141,7 +158,10 @@ class VisionBackbone(nn.Module):
             tok = torch.relu(film(up(tok), cond))
         pooled = tok.mean(dim=(2, 3))  # [B*C, D]
         if self.keypoints:
-            kp = spatial_keypoints(self.kp(tok), x[:, 3:], self.kp_log_temperature.exp())
+            logits = self.kp(tok)
+            if self.kp_pixels is not None:
+                logits = logits + self.kp_pixels(x)
+            kp = spatial_keypoints(logits, x[:, 3:], self.kp_log_temperature.exp())
             pooled = torch.cat([pooled, kp.flatten(1)], dim=-1)
         pooled = pooled.reshape(b, -1)
         if self.proprio_dim:

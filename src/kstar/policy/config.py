@@ -70,6 +70,7 @@ class PolicyConfig:
     vit_activation: str = "leaky_relu"  # appendix B.1 ("lrelu"); or "relu", "gelu"
     vit_keypoints: int = 0  # > 0: also read each view out as this many spatial-softmax keypoints in world XYZ
     # and image coordinates (kstar.policy.backbone; not in the paper, which does not say how it pools)
+    vit_keypoint_pixels: bool = False  # with vit_keypoints: the keypoints' attention also sees the pixels
     film_layers: int = 3
     backbone_dim: int = 256  # H_B width
     lowdim_hidden: int = 256
