@@ -1,0 +1,18 @@
+#!/bin/bash
+# Issue 12, session 8: the keyframe recipe with images (cpu config), KStar.
+# push_box: merge 0.01 + keyframe samples + start keyframe dropped; aloha_transfer_cube: merge + samples.
+# Used as: benchmarks/rgbd_session8.sh cell OUT TASK DEMOS POLICY [--set ...] (docs/results/benchmark_rgbd/README.md);
+# OUT/data/TASK_rgbd96 must hold the store (a hard-linked copy of outputs/bench_rgbd/data/TASK_rgbd96).
+export OMP_NUM_THREADS=1 MUJOCO_GL=egl
+cd "$(dirname "$0")/.."
+mkdir -p logs
+cell() {  # cell OUT TASK DEMOS POLICY [args]
+  out=$1; t=$2; d=$3; p=$4; shift 4
+  echo "$(date +%T) start $out $t $p"
+  .venv/bin/kstar benchmark --tasks $t --demos $d --policies $p --seeds 1 --config cpu --steps 2000 \
+    --checkpoint-every 500 --validate 10 --episodes 100 --workers 1 --ik-seed current --out $out \
+    --set vit_attention_dropout=0.1 --set keyframe_merge=0.01 --set keyframe_samples=true "$@" \
+    > logs/$(basename $out)_${t}_$p.log 2>&1
+  echo "$(date +%T) done $out $t $p rc=$?"
+}
+"$@"
