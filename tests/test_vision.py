@@ -123,6 +123,17 @@ def test_random_shift_moves_rgb_and_points_together():
     assert torch.equal(same, coords)
 
 
+def _four_samples(image_store, panda_pair):
+    """The text encoder, the image dataset, a batch of its first four samples and their text features."""
+    from kstar.policy.text import TextEncoder
+
+    torch.manual_seed(0)
+    text = TextEncoder()
+    ds = KeyframeDataset(image_store, _spec(), panda_pair)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
+    return text, ds, batch, text.encode(list(batch["instruction"]))
+
+
 def test_spatial_keypoints_return_the_world_xyz_and_pixel_of_their_attention_peak():
     from kstar.policy.backbone import spatial_keypoints
 
@@ -145,13 +156,7 @@ def test_spatial_keypoints_return_the_world_xyz_and_pixel_of_their_attention_pea
 
 
 def test_keypoint_readout_widens_the_views_features_and_trains(image_store, panda_pair):
-    from kstar.policy.text import TextEncoder
-
-    torch.manual_seed(0)
-    text = TextEncoder()
-    ds = KeyframeDataset(image_store, _spec(), panda_pair)
-    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
-    feats = text.encode(list(batch["instruction"]))
+    text, ds, batch, feats = _four_samples(image_store, panda_pair)
     model = build_policy(preset("cpu", "kstar", **VISION_TINY, vit_keypoints=4), ds, text.dim)
     assert model.backbone.kp.out_channels == 4
     loss = model.loss(batch, feats)["loss"]
@@ -167,13 +172,7 @@ def test_keypoint_readout_widens_the_views_features_and_trains(image_store, pand
 
 
 def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, panda_pair):
-    from kstar.policy.text import TextEncoder
-
-    torch.manual_seed(0)
-    text = TextEncoder()
-    ds = KeyframeDataset(image_store, _spec(), panda_pair)
-    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
-    feats = text.encode(list(batch["instruction"]))
+    text, ds, batch, feats = _four_samples(image_store, panda_pair)
     model = build_policy(preset("cpu", "kstar", **VISION_TINY, aux_object_state=1.0), ds, text.dim)
     p = proprio_dim(panda_pair.n_joints)
     assert model.object_dim == batch["state"].shape[1] - p > 0
@@ -190,12 +189,7 @@ def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, 
 
 
 def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, panda_pair):
-    from kstar.policy.text import TextEncoder
-
-    text = TextEncoder()
-    ds = KeyframeDataset(image_store, _spec(), panda_pair)
-    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
-    feats = text.encode(list(batch["instruction"]))
+    text, ds, batch, feats = _four_samples(image_store, panda_pair)
     p = proprio_dim(panda_pair.n_joints)
     assert batch["state"].shape[1] > p  # lift_ball has object state after the proprioception
     for policy in ("kstar", "dp-ee"):
