@@ -240,7 +240,9 @@ def test_eval_reports_feasibility_and_workers_agree(trained):
     for a, b in zip(one["per_episode"], two["per_episode"], strict=True):  # same up to float summation order
         for key in ("seed", "success", "decisions", "ik_failures", "arm_contact_decisions", "invalid_decisions"):
             assert a[key] == b[key]
-        assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-6)
+        # the processes may run other torch thread counts (every evaluation process uses one): float
+        # sums in another order move a joint margin by about 1e-6 rad, never an outcome
+        assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-4)
 
 
 @pytest.mark.slow
