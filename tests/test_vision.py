@@ -171,6 +171,26 @@ def test_keypoint_readout_widens_the_views_features_and_trains(image_store, pand
     assert pixels.backbone.kp_pixels[0].weight.grad.abs().sum() > 0
 
 
+def test_keypoints_at_stride_one_read_the_xyz_of_the_very_pixel_they_attend():
+    from kstar.policy.backbone import VisionBackbone
+
+    torch.manual_seed(0)
+    bb = VisionBackbone(1, 32, 16, 16, 1, 2, 16, 1, 8, 8, keypoints=2, keypoint_pixels=True, keypoint_stride=1)
+    assert bb.kp_size == 32
+    with torch.no_grad():  # FiLM logits 0; pixel logits 50 x the red channel
+        for p in (*bb.kp.parameters(), *bb.kp_pixels.parameters()):
+            p.zero_()
+        bb.kp_pixels[0].weight[0, 0, 1, 1] = 1.0
+        bb.kp_pixels[2].weight[:, 0] = 50.0
+    x = torch.cat([torch.zeros(1, 3, 32, 32), torch.randn(1, 3, 32, 32)], dim=1)
+    x[0, 0, 21, 6] = 1.0  # one red pixel
+    kp = bb.read_keypoints(torch.zeros(1, 16, 4, 4), x)
+    torch.testing.assert_close(kp[0, :, :3], x[0, 3:, 21, 6].expand(2, 3), atol=1e-4, rtol=0)
+    torch.testing.assert_close(kp[0, :, 3:], torch.tensor([-1 + 12 / 31, -1 + 42 / 31]).expand(2, 2))
+    with pytest.raises(ValueError, match="keypoint stride"):
+        VisionBackbone(1, 32, 16, 16, 1, 2, 16, 1, 8, 8, keypoints=2, keypoint_pixels=True, keypoint_stride=3)
+
+
 def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, panda_pair):
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
     model = build_policy(preset("cpu", "kstar", **VISION_TINY, aux_object_state=1.0), ds, text.dim)

@@ -17,7 +17,11 @@ policy gets object positions in the world frame instead of the spatial mean that
 The FiLM map is upsampled from 16-px tokens, so its attention cannot single out an object's pixels
 within a token; ``keypoint_pixels`` adds a two-layer convolution over the RGB + XYZ pixels (stride
 2 to the map's resolution) to the attention logits, so a keypoint can attend to, say, the box's own
-pixels and read their mean XYZ.
+pixels and read their mean XYZ. The point map is averaged down to the map, so XYZ is resolved to a map
+cell (2 px in ``cpu``: about 2.5 cm on gym-aloha's top view, where the 4 cm cube is 2-3 px wide);
+``keypoint_stride = s > 0`` computes the pixel logits at ``1/s`` of the image instead (``1``: every
+pixel, a 3x3 convolution to 16 channels then a 1x1 to the K logits, the FiLM logits upsampled
+bilinearly), so the readout averages the XYZ of the attended pixels themselves.
 
 ``LowdimBackbone``: the same FiLM fusion over an MLP encoding of the low-dim state vector.
 """
@@ -81,6 +85,7 @@ class VisionBackbone(nn.Module):
         attention_dropout: float | None = None,
         keypoints: int = 0,
         keypoint_pixels: bool = False,
+        keypoint_stride: int = 0,
     ):
         super().__init__()
         if activation not in ACTIVATIONS:
@@ -109,7 +114,16 @@ class VisionBackbone(nn.Module):
             self.kp = nn.Conv2d(hidden, keypoints, 1)
             self.kp_log_temperature = nn.Parameter(torch.zeros(()))
         self.kp_pixels = None
-        if keypoints and keypoint_pixels:
+        self.kp_size: int | None = None  # the keypoint maps' size when it is not the FiLM map's
+        if keypoints and keypoint_pixels and keypoint_stride > 0:
+            if image_size % keypoint_stride:
+                raise ValueError(f"image size {image_size} is not a multiple of the keypoint stride {keypoint_stride}")
+            s = keypoint_stride
+            self.kp_size = image_size // s
+            self.kp_pixels = nn.Sequential(
+                nn.Conv2d(6, 16, 2 * s + 1, stride=s, padding=s), nn.LeakyReLU(), nn.Conv2d(16, keypoints, 1)
+            )
+        elif keypoints and keypoint_pixels:
             self.map_size = self.grid * 2**film_layers
             if image_size % self.map_size:
                 raise ValueError(f"image size {image_size} is not a multiple of the FiLM map's {self.map_size}")
@@ -143,7 +157,17 @@ class VisionBackbone(nn.Module):
             proprio_dim=proprio_dim if c.proprioception else 0,
             keypoints=c.vit_keypoints,
             keypoint_pixels=c.vit_keypoint_pixels,
+            keypoint_stride=c.vit_keypoint_stride,
         )
+
+    def read_keypoints(self, tok: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """FiLM maps ``tok [N, D, h, w]`` and pixels ``x [N, 6, H, W]`` (RGB, XYZ) -> keypoints ``[N, K, 5]``."""
+        logits = self.kp(tok)
+        if self.kp_size is not None:
+            logits = nn.functional.interpolate(logits, size=(self.kp_size,) * 2, mode="bilinear")
+        if self.kp_pixels is not None:
+            logits = logits + self.kp_pixels(x)
+        return spatial_keypoints(logits, x[:, 3:], self.kp_log_temperature.exp())
 
     def forward(
         self, rgb: torch.Tensor, points: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor | None = None
@@ -158,11 +182,7 @@ class VisionBackbone(nn.Module):
             tok = torch.relu(film(up(tok), cond))
         pooled = tok.mean(dim=(2, 3))  # [B*C, D]
         if self.keypoints:
-            logits = self.kp(tok)
-            if self.kp_pixels is not None:
-                logits = logits + self.kp_pixels(x)
-            kp = spatial_keypoints(logits, x[:, 3:], self.kp_log_temperature.exp())
-            pooled = torch.cat([pooled, kp.flatten(1)], dim=-1)
+            pooled = torch.cat([pooled, self.read_keypoints(tok, x).flatten(1)], dim=-1)
         pooled = pooled.reshape(b, -1)
         if self.proprio_dim:
             pooled = torch.cat([pooled, self.proprio(proprio[:, : self.proprio_dim])], dim=-1)

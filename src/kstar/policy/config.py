@@ -71,6 +71,8 @@ class PolicyConfig:
     vit_keypoints: int = 0  # > 0: also read each view out as this many spatial-softmax keypoints in world XYZ
     # and image coordinates (kstar.policy.backbone; not in the paper, which does not say how it pools)
     vit_keypoint_pixels: bool = False  # with vit_keypoints: the keypoints' attention also sees the pixels
+    vit_keypoint_stride: int = 0  # with vit_keypoint_pixels: keypoint maps at 1/stride of the image (1 = every
+    # pixel, XYZ read per pixel); 0 = at the FiLM map's resolution (session 8's cells)
     film_layers: int = 3
     backbone_dim: int = 256  # H_B width
     lowdim_hidden: int = 256
