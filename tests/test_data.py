@@ -255,6 +255,22 @@ def test_the_dataset_serves_raw_observations_that_the_processor_normalises(store
     assert torch.equal(batch["state"][0], sample["state"])  # and leaves the batch it was given alone
 
 
+def test_point_clip_clamps_only_the_points_far_outside_the_workspace(panda_pair):
+    from kstar.data.normalize import Normalizer
+    from kstar.data.observation import ObservationProcessor
+    from kstar.policy import preset
+
+    lo, hi = panda_pair.workspace_bounds
+    norm = Normalizer(lo.tolist(), hi.tolist(), [0.0], [1.0], [0.0], [1.0])
+    points = torch.tensor(np.stack([(lo + hi) / 2, hi, hi + 83.0 * (hi - lo)]).T[:, :, None]).half()  # [3, 3, 1]
+    batch = {"rgb": torch.zeros(1, 1, 3, 3, 1, dtype=torch.uint8), "points": points[None, None]}
+    plain = ObservationProcessor(norm)(batch)["points"][0, 0, :, :, 0]
+    clipped = ObservationProcessor(norm, point_clip=2.0)(batch)["points"][0, 0, :, :, 0]
+    torch.testing.assert_close(clipped[:, :2], plain[:, :2])  # the box's centre and corner: untouched
+    assert plain[:, 2].min() > 100 and torch.equal(clipped[:, 2], torch.full((3,), 2.0))  # the far plane: clamped
+    assert preset("cpu").point_clip == preset("paper").point_clip == 2.0 and preset("lowdim").point_clip == 0
+
+
 def test_keyframe_merge_serves_a_subset_of_the_heuristic_keyframes(store_dir, panda_pair):
     exact = KeyframeDataset(store_dir, DataSpec(), panda_pair, task="lift_ball")
     merged = KeyframeDataset(store_dir, DataSpec(keyframe_merge=0.05), panda_pair, task="lift_ball")

@@ -7,7 +7,10 @@ shared by training and evaluation so that the same simulator state gives the sam
 - ``points``: world XYZ of every pixel from the depth image and the camera's calibration, with the
   depth rounded to float16 and the extrinsics to float32 (as the episode store keeps them) and the
   points rounded to float16, then
-  mapped from the workspace box to ``[-1, 1]`` (:meth:`~kstar.data.normalize.Normalizer.positions`).
+  mapped from the workspace box to ``[-1, 1]`` (:meth:`~kstar.data.normalize.Normalizer.positions`)
+  and, with ``clip = c > 0`` (``PolicyConfig.point_clip``), clamped to ``[-c, c]``: pixels far outside
+  the workspace carry nothing to manipulate, and unclamped they can swamp the input (gym-aloha's
+  background renders at its 83 m far plane, i.e. normalised values near 200 beside the table's 1).
 
 :class:`FrameCache` holds the decoded frames of a set of episodes, channels first:
 ``rgb [F, C, 3, H, W]`` uint8 and ``points [F, C, 3, H, W]`` float16 (world metres), i.e.
@@ -50,9 +53,12 @@ def points_from_depth(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.
     return depth_to_points(depth, intrinsics, ext, dtype=np.float16)
 
 
-def image_input(rgb: torch.Tensor, points: torch.Tensor, normalizer) -> tuple[torch.Tensor, torch.Tensor]:
+def image_input(
+    rgb: torch.Tensor, points: torch.Tensor, normalizer, clip: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Policy input from ``uint8`` RGB and float16 world points, both ``[..., 3, H, W]`` (see module doc)."""
-    return rgb.float().mul_(1 / 255), normalizer.positions(points.float(), dim=-3)
+    pts = normalizer.positions(points.float(), dim=-3)
+    return rgb.float().mul_(1 / 255), pts.clamp_(-clip, clip) if clip > 0 else pts
 
 
 def stack_views(views: Sequence[tuple]) -> tuple[np.ndarray, np.ndarray]:

@@ -92,8 +92,9 @@ def state_noise(batch: dict, std: float, joint_std: torch.Tensor) -> dict:
 class ObservationProcessor:
     """Raw batch -> network input with one checkpoint's :class:`~kstar.data.normalize.Normalizer`."""
 
-    def __init__(self, normalizer: Normalizer):
+    def __init__(self, normalizer: Normalizer, point_clip: float = 0.0):
         self.normalizer = normalizer
+        self.point_clip = point_clip  # > 0: normalised point maps clamped to [-clip, clip] (image_input)
 
     def __call__(self, batch: dict, noise: float = 0.0) -> dict:
         """``batch`` with ``state`` / ``state_history`` standardised and ``rgb`` / ``points`` scaled; other
@@ -105,7 +106,7 @@ class ObservationProcessor:
             if key in batch:
                 out[key] = self.normalizer.state(batch[key].float())
         if "rgb" in batch:
-            out["rgb"], out["points"] = image_input(batch["rgb"], batch["points"], self.normalizer)
+            out["rgb"], out["points"] = image_input(batch["rgb"], batch["points"], self.normalizer, self.point_clip)
         if noise > 0:
             n_joints = batch["joint_history"].shape[-1] if "joint_history" in batch else 0
             joint_std = torch.as_tensor(self.normalizer.state_std[:n_joints], dtype=torch.float32)

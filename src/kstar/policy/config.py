@@ -53,6 +53,8 @@ class PolicyConfig:
     image_size: int = 128
     image_history: int = 0  # rgbd: images also at this many previous keyframes ("we attach the n historical
     # observation images", Sec. 3.2); each one adds a full set of ViT tokens
+    point_clip: float = 0.0  # rgbd: clamp the normalised point maps to [-point_clip, point_clip] (0 = off, as every
+    # run before session 9; the image presets use 2: gym-aloha's background is at its 83 m far plane)
     proprioception: bool = True  # rgbd: the backbone also reads joints, grippers and tool poses (never objects)
     augment_shift: int = 4  # rgbd training: random shift of each image by up to this many pixels (0 = off)
     state_noise: float = 0.0  # training: Gaussian noise on the standardised state and joint history (in stds)
@@ -151,11 +153,12 @@ def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
 
 
 PRESETS = {
-    "paper": PolicyConfig(obs_mode="rgbd", image_size=256, image_history=2),
+    "paper": PolicyConfig(obs_mode="rgbd", image_size=256, image_history=2, point_clip=2.0),
     "cpu": PolicyConfig(
         obs_mode="rgbd",
         cameras=("front", "wrist_left", "wrist_right"),
         image_size=96,
+        point_clip=2.0,
         vit_layers=4,
         backbone_dim=128,
         head_hidden=256,

@@ -47,7 +47,7 @@ class JointTrajectoryPolicy(nn.Module):
         super().__init__()
         c = config
         self.config, self.robot, self.normalizer = config, robot, normalizer
-        self.processor = ObservationProcessor(normalizer)
+        self.processor = ObservationProcessor(normalizer, config.point_clip)
         self.state_dim, self.text_dim = state_dim, text_dim
         # with cameras the state part is proprioception only (Chi et al. give images + robot state)
         self.obs_dim = proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else state_dim

@@ -47,7 +47,7 @@ class KStarPolicy(nn.Module):
         self.config = config
         self.robot = robot
         self.normalizer = normalizer
-        self.processor = ObservationProcessor(normalizer)
+        self.processor = ObservationProcessor(normalizer, config.point_clip)
         self.state_dim = state_dim
         self.text_dim = text_dim
         c = config
