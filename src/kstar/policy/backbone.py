@@ -18,7 +18,7 @@ The FiLM map is upsampled from 16-px tokens, so its attention cannot single out 
 within a token; ``keypoint_pixels`` adds a two-layer convolution over the RGB + XYZ pixels (stride
 2 to the map's resolution) to the attention logits, so a keypoint can attend to, say, the box's own
 pixels and read their mean XYZ. The point map is averaged down to the map, so XYZ is resolved to a map
-cell (2 px in ``cpu``: about 2.5 cm on gym-aloha's top view, where the 4 cm cube is 2-3 px wide);
+cell (2 px in ``cpu``: about 2.5 cm in gym-aloha's views, where the 4 cm cube is 2-3 px wide);
 ``keypoint_stride = s > 0`` computes the pixel logits at ``1/s`` of the image instead (``1``: every
 pixel, a 3x3 convolution to 16 channels then a 1x1 to the K logits, the FiLM logits upsampled
 bilinearly), so the readout averages the XYZ of the attended pixels themselves.
