@@ -171,6 +171,37 @@ def test_keypoint_readout_widens_the_views_features_and_trains(image_store, pand
     assert pixels.backbone.kp_pixels[0].weight.grad.abs().sum() > 0
 
 
+def test_keypoint_norm_standardises_the_keypoints_and_the_exported_ema_keeps_its_statistics(
+    image_store, panda_pair, tmp_path
+):
+    from safetensors.torch import load_file
+
+    text, ds, batch, feats = _four_samples(image_store, panda_pair)
+    cfg = preset("cpu", "kstar", **VISION_TINY, vit_keypoints=4, vit_keypoint_norm=True, vit_keypoint_temperature=0.5)
+    model = build_policy(cfg, ds, text.dim)
+    assert model.backbone.kp_log_temperature.exp().item() == pytest.approx(0.5)
+    seen = {}
+    model.backbone.kp_norm.register_forward_hook(lambda m, i, o: seen.update(x=i[0].detach(), y=o.detach()))
+    model.loss(batch, feats)["loss"].backward()
+    n = 2 * 4 * 5  # two views x four keypoints x (XYZ, u, v)
+    assert seen["y"].shape == (4, n)
+    moving = seen["x"].std(0) > 0.03  # well above the normalisation's epsilon (1e-5 of variance)
+    assert moving.any()
+    torch.testing.assert_close(seen["y"].mean(0), torch.zeros(n), atol=1e-4, rtol=0)
+    spread = seen["y"].std(0, unbiased=False)[moving]
+    torch.testing.assert_close(spread, torch.ones_like(spread), atol=0.02, rtol=0)
+    assert not torch.equal(model.backbone.kp_norm.running_mean, torch.zeros(n))
+    # the exported policy is the EMA: its running statistics are the trained model's, not the initial ones
+    train(cfg, image_store, tmp_path / "run", steps=3, progress=False)
+    ema, trained = (
+        load_file(tmp_path / "run" / "model.safetensors"),
+        load_file(tmp_path / "run" / "train_state" / "model.safetensors"),
+    )
+    key = "backbone.kp_norm.running_var"
+    torch.testing.assert_close(ema[key], trained[key])
+    assert not torch.equal(ema[key], torch.ones(n))
+
+
 def test_keypoints_at_stride_one_read_the_xyz_of_the_very_pixel_they_attend():
     from kstar.policy.backbone import VisionBackbone
 

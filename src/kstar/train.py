@@ -208,6 +208,10 @@ class Optimisation:
 
     def __post_init__(self) -> None:
         self._pairs = (list(self.ema.parameters()), list(self.unwrapped.parameters()))  # for the EMA update
+        # running statistics (batch normalisation) are copied from the trained model, not averaged
+        self._buffers = [
+            (e, m) for e, m in zip(self.ema.buffers(), self.unwrapped.buffers(), strict=True) if e.is_floating_point()
+        ]
 
     @classmethod
     def build(
@@ -255,6 +259,8 @@ class Optimisation:
         decay = min(self.ema_decay, (1 + step) / (10 + step))
         with torch.no_grad():
             torch._foreach_lerp_(*self._pairs, 1 - decay)
+            for e, m in self._buffers:
+                e.copy_(m)
 
     def save_state(self, out: Path, step: int) -> None:
         save_train_state(

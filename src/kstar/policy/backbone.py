@@ -28,6 +28,8 @@ bilinearly), so the readout averages the XYZ of the attended pixels themselves.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -86,6 +88,8 @@ class VisionBackbone(nn.Module):
         keypoints: int = 0,
         keypoint_pixels: bool = False,
         keypoint_stride: int = 0,
+        keypoint_temperature: float = 1.0,
+        keypoint_norm: bool = False,
     ):
         super().__init__()
         if activation not in ACTIVATIONS:
@@ -112,7 +116,7 @@ class VisionBackbone(nn.Module):
         self.keypoints = keypoints
         if keypoints:
             self.kp = nn.Conv2d(hidden, keypoints, 1)
-            self.kp_log_temperature = nn.Parameter(torch.zeros(()))
+            self.kp_log_temperature = nn.Parameter(torch.full((), math.log(keypoint_temperature)))
         self.kp_pixels = None
         self.kp_size: int | None = None  # the keypoint maps' size when it is not the FiLM map's
         if keypoints and keypoint_pixels and keypoint_stride > 0:
@@ -134,6 +138,8 @@ class VisionBackbone(nn.Module):
                 nn.Conv2d(32, keypoints, 3, padding=1),
             )
         per_view = hidden + keypoints * KEYPOINT_DIM
+        # one running mean / variance per view and keypoint feature (views differ: a wrist view moves)
+        self.kp_norm = nn.BatchNorm1d(cameras * keypoints * KEYPOINT_DIM) if keypoints and keypoint_norm else None
         self.out = nn.Linear(cameras * per_view + (out_dim if proprio_dim else 0), out_dim)
         self.hidden = hidden
 
@@ -158,6 +164,8 @@ class VisionBackbone(nn.Module):
             keypoints=c.vit_keypoints,
             keypoint_pixels=c.vit_keypoint_pixels,
             keypoint_stride=c.vit_keypoint_stride,
+            keypoint_temperature=c.vit_keypoint_temperature,
+            keypoint_norm=c.vit_keypoint_norm,
         )
 
     def read_keypoints(self, tok: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -180,9 +188,12 @@ class VisionBackbone(nn.Module):
         cond = text.repeat_interleave(c, dim=0)
         for up, film in zip(self.ups, self.films, strict=True):
             tok = torch.relu(film(up(tok), cond))
-        pooled = tok.mean(dim=(2, 3))  # [B*C, D]
+        pooled = tok.mean(dim=(2, 3)).reshape(b, c, -1)  # [B, C, D]
         if self.keypoints:
-            pooled = torch.cat([pooled, self.read_keypoints(tok, x).flatten(1)], dim=-1)
+            kp = self.read_keypoints(tok, x).reshape(b, -1)  # [B, C*K*5]
+            if self.kp_norm is not None:
+                kp = self.kp_norm(kp)
+            pooled = torch.cat([pooled, kp.reshape(b, c, -1)], dim=-1)
         pooled = pooled.reshape(b, -1)
         if self.proprio_dim:
             pooled = torch.cat([pooled, self.proprio(proprio[:, : self.proprio_dim])], dim=-1)
