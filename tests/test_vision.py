@@ -222,6 +222,27 @@ def test_keypoints_at_stride_one_read_the_xyz_of_the_very_pixel_they_attend():
         VisionBackbone(1, 32, 16, 16, 1, 2, 16, 1, 8, 8, keypoints=2, keypoint_pixels=True, keypoint_stride=3)
 
 
+def test_keypoint_supervision_pulls_keypoints_onto_the_objects(image_store, panda_pair):
+    text, ds, batch, feats = _four_samples(image_store, panda_pair)
+    cfg = preset("cpu", "kstar", **VISION_TINY, vit_keypoints=3, vit_keypoint_pixels=True, aux_keypoints=1.0)
+    model = build_policy(cfg, ds, text.dim)
+    assert model.aux_keypoints == 1  # lift_ball has one object (the ball): keypoint 0 of each view is tied to it
+    ball = model.normalizer.positions(batch["state"][:, -model.object_dim :][:, :3].float())
+    opt = torch.optim.Adam(model.backbone.parameters(), lr=3e-3)
+    first = None
+    for _ in range(60):
+        losses = model.loss(batch, feats)
+        kp = model.backbone.last_keypoints[:, :, 0, :3]  # [B, views, 3]
+        torch.testing.assert_close(losses["loss_keypoints"], ((kp - ball[:, None]) ** 2).mean())
+        first = first if first is not None else losses["loss_keypoints"].item()
+        opt.zero_grad()
+        losses["loss_keypoints"].backward()
+        opt.step()
+    assert losses["loss_keypoints"].item() < first / 2, (first, losses["loss_keypoints"].item())
+    with pytest.raises(ValueError, match="aux_keypoints needs vit_keypoints"):
+        build_policy(preset("cpu", "kstar", **VISION_TINY, aux_keypoints=1.0), ds, text.dim)
+
+
 def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, panda_pair):
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
     model = build_policy(preset("cpu", "kstar", **VISION_TINY, aux_object_state=1.0), ds, text.dim)

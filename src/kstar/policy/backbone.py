@@ -114,6 +114,7 @@ class VisionBackbone(nn.Module):
         if proprio_dim:
             self.proprio = nn.Sequential(nn.Linear(proprio_dim, out_dim), nn.Mish(), nn.Linear(out_dim, out_dim))
         self.keypoints = keypoints
+        self.last_keypoints: torch.Tensor | None = None  # [B, views, K, 5] of the last forward pass
         if keypoints:
             self.kp = nn.Conv2d(hidden, keypoints, 1)
             self.kp_log_temperature = nn.Parameter(torch.full((), math.log(keypoint_temperature)))
@@ -190,7 +191,9 @@ class VisionBackbone(nn.Module):
             tok = torch.relu(film(up(tok), cond))
         pooled = tok.mean(dim=(2, 3)).reshape(b, c, -1)  # [B, C, D]
         if self.keypoints:
-            kp = self.read_keypoints(tok, x).reshape(b, -1)  # [B, C*K*5]
+            kp = self.read_keypoints(tok, x)  # [B*C, K, 5]
+            self.last_keypoints = kp.reshape(b, c, self.keypoints, KEYPOINT_DIM)  # for aux_keypoints' loss
+            kp = kp.reshape(b, -1)  # [B, C*K*5]
             if self.kp_norm is not None:
                 kp = self.kp_norm(kp)
             pooled = torch.cat([pooled, kp.reshape(b, c, -1)], dim=-1)

@@ -60,6 +60,8 @@ class PolicyConfig:
     state_noise: float = 0.0  # training: Gaussian noise on the standardised state and joint history (in stds)
     aux_object_state: float = 0.0  # rgbd training: weight of an auxiliary loss regressing the (standardised)
     # object state from H_B; the state is a label, never an input (privileged supervision; not in the paper)
+    aux_keypoints: float = 0.0  # rgbd training with vit_keypoints: weight of a loss pulling keypoint j of every
+    # view onto object j's position (normalised as the point maps are); a label only, like aux_object_state
     # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
     patch: int = 16
     vit_hidden: int = 64

@@ -70,6 +70,11 @@ class KStarPolicy(nn.Module):
         # auxiliary object-state regression from H_B (images only; the object state is a training label,
         # never an input): object dims = the state vector's entries after the proprioception
         self.object_dim = state_dim - proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else 0
+        self.aux_keypoints = 0  # objects whose position supervises a keypoint (aux_keypoints > 0)
+        if c.aux_keypoints > 0 and self.object_dim > 0:
+            if not c.vit_keypoints or self.object_dim % 7:
+                raise ValueError("aux_keypoints needs vit_keypoints > 0 and an object state of 7-D poses")
+            self.aux_keypoints = min(c.vit_keypoints, self.object_dim // 7)
         self.aux_head = None
         if c.aux_object_state > 0 and self.object_dim > 0:
             self.aux_head = nn.Sequential(
@@ -137,7 +142,18 @@ class KStarPolicy(nn.Module):
             h_b = cond[:, : self.config.backbone_dim]
             out["loss_aux"] = nn.functional.mse_loss(self.aux_head(h_b), objects)
             out["loss"] = out["loss"] + self.config.aux_object_state * out["loss_aux"]
+        if self.aux_keypoints:
+            out["loss_keypoints"] = self._keypoint_loss(batch["state"].float())
+            out["loss"] = out["loss"] + self.config.aux_keypoints * out["loss_keypoints"]
         return out
+
+    def _keypoint_loss(self, state: torch.Tensor) -> torch.Tensor:
+        """``aux_keypoints``: keypoint j of every view regressed onto object j's position, both normalised
+        as the point maps are (so the keypoint's attention is drawn toward the pixels whose XYZ is the
+        object's). Object j is the state's j-th 7-D pose after the proprioception; a label, never an input."""
+        kp = self.backbone.last_keypoints[:, :, : self.aux_keypoints, :3]  # [B, V, J, 3]
+        objects = state[:, -self.object_dim :].reshape(len(state), -1, 7)[:, : self.aux_keypoints, :3]
+        return nn.functional.mse_loss(kp, self.normalizer.positions(objects).unsqueeze(1).expand_as(kp))
 
     @torch.no_grad()
     def sample_action(
