@@ -12,7 +12,9 @@ still lies where the scene sampler put it) this reports, in cm:
   true ones, i.e. how much of the object's position H_B carries;
 - ``keypoint_fit_cm`` (runs with ``vit_keypoints``): the least-squares fit of the object's x / y from
   the single best keypoint's world XYZ (4 parameters fitted on these episodes), i.e. how well one
-  keypoint tracks the object; ``object_std_cm`` is the spread of the object's position for scale.
+  keypoint tracks the object; ``object_std_cm`` is the spread of the object's position for scale;
+- ``supervised_keypoint_error_cm`` (runs with ``aux_keypoints``): per view, the distance of keypoint 0's
+  world XYZ (the one the first object's position supervises) from that object.
 """
 
 from __future__ import annotations
@@ -97,6 +99,13 @@ def main() -> None:
                 {"rmse_cm": best[0] * 100, "view": cfg.cameras[best[1] % len(cfg.cameras)], "keypoint": best[2]}
             )
         out["keypoint_fit_cm"] = fits
+        if getattr(model, "aux_keypoints", 0):  # keypoint 0 of each view, supervised by the first object's position
+            xyz = model.normalizer.unpositions(torch.as_tensor(kp[:, :, 0, :3])).numpy()  # [B, views, 3] in m
+            truth = state[:, -model.object_dim :].numpy()[:, None, :3]
+            err = np.linalg.norm(xyz - truth, axis=-1) * 100
+            out["supervised_keypoint_error_cm"] = {
+                cfg.cameras[v % len(cfg.cameras)]: float(err[:, v].mean()) for v in range(err.shape[1])
+            }
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))
 
 
