@@ -18,6 +18,7 @@ ALOHA = ("aloha_transfer_cube", "aloha_insertion")
 REPORTS = {  # benchmark directory -> (tasks, destination under docs/results/benchmark_rgbd)
     "outputs/rgbd9": (PANDA, "session9/panda"),
     "outputs/rgbd9_aloha": (ALOHA, "session9/aloha"),
+    "outputs/rgbd10": (PANDA, "session10/panda"),
     "outputs/rgbd10_aloha": (ALOHA, "session10/aloha"),
 }
 for out, (tasks, name) in REPORTS.items():
