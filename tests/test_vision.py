@@ -14,6 +14,7 @@ import torch
 from kstar.data.collect import collect
 from kstar.data.dataset import DataSpec, KeyframeDataset, proprio_dim
 from kstar.data.frames import CACHE_DIR, points_from_depth
+from kstar.exceptions import KStarError
 from kstar.policy import preset
 from kstar.policy.augment import random_shift
 from kstar.policy.rollout import observation
@@ -239,7 +240,7 @@ def test_keypoint_supervision_pulls_keypoints_onto_the_objects(image_store, pand
         losses["loss_keypoints"].backward()
         opt.step()
     assert losses["loss_keypoints"].item() < first / 2, (first, losses["loss_keypoints"].item())
-    with pytest.raises(ValueError, match="aux_keypoints needs vit_keypoints"):
+    with pytest.raises(KStarError, match="add --set vit_keypoints"):
         build_policy(preset("cpu", "kstar", **VISION_TINY, aux_keypoints=1.0), ds, text.dim)
 
 

@@ -22,6 +22,10 @@ cell (2 px in ``cpu``: about 2.5 cm in gym-aloha's views, where the 4 cm cube is
 ``keypoint_stride = s > 0`` computes the pixel logits at ``1/s`` of the image instead (``1``: every
 pixel, a 3x3 convolution to 16 channels then a 1x1 to the K logits, the FiLM logits upsampled
 bilinearly), so the readout averages the XYZ of the attended pixels themselves.
+``keypoint_temperature`` starts the softmax's (learned) temperature below 1, so that sharp maps need
+smaller weights; ``keypoint_norm`` batch-normalises the keypoint features, whose variation with a small
+object is ~1e-3 of the point maps' scale; ``last_keypoints`` keeps the last pass's keypoints for the
+keypoint supervision (``aux_keypoints``, :class:`kstar.policy.kstar.KStarPolicy`).
 
 ``LowdimBackbone``: the same FiLM fusion over an MLP encoding of the low-dim state vector.
 """

@@ -26,6 +26,7 @@ from kstar.data.dataset import KeyframeDataset
 from kstar.data.normalize import Normalizer
 from kstar.data.observation import ObservationProcessor, proprio_dim
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
+from kstar.exceptions import KStarError
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
@@ -72,8 +73,10 @@ class KStarPolicy(nn.Module):
         self.object_dim = state_dim - proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else 0
         self.aux_keypoints = 0  # objects whose position supervises a keypoint (aux_keypoints > 0)
         if c.aux_keypoints > 0 and self.object_dim > 0:
-            if not c.vit_keypoints or self.object_dim % 7:
-                raise ValueError("aux_keypoints needs vit_keypoints > 0 and an object state of 7-D poses")
+            if not c.vit_keypoints:
+                raise KStarError("aux_keypoints supervises the keypoint readout: add --set vit_keypoints=32")
+            if self.object_dim % 7:
+                raise KStarError(f"aux_keypoints needs an object state of 7-D poses, this store has {self.object_dim}")
             self.aux_keypoints = min(c.vit_keypoints, self.object_dim // 7)
         self.aux_head = None
         if c.aux_object_state > 0 and self.object_dim > 0:
