@@ -27,7 +27,6 @@ import numpy as np
 import torch
 from torch.utils.data import default_collate
 
-import kstar.policy.backbone as backbone
 from kstar.data.dataset import KeyframeDataset
 from kstar.policy import load_policy
 
@@ -51,19 +50,11 @@ def main() -> None:
     batch = default_collate([{k: v for k, v in it.items() if k not in ("instruction", "task")} for it in items])
     batch["instruction"] = [it["instruction"] for it in items]
     batch.update(ds.images(idx))
-    recorded: list[torch.Tensor] = []
-    readout = backbone.spatial_keypoints
-
-    def record(*a):
-        recorded.append(readout(*a))
-        return recorded[-1]
-
-    backbone.spatial_keypoints = record
     with torch.inference_mode():
         text = policy.text.encode(batch["instruction"])
         cond, _, _ = model.condition(batch, text)
+        keypoints = getattr(model.backbone, "last_keypoints", None)  # [B, views, K, 5] of this pass
         pred = model.predict_action(batch, text, steps=args.steps, generator=torch.Generator().manual_seed(0))
-    backbone.spatial_keypoints = readout
     target = model.normalizer.unpositions(batch["target_pos"][:, 0])
     first = (pred["pos"][:, 0] - target).norm(dim=-1).numpy() * 100  # [B, 2] cm
     state = batch["state"].float()
@@ -83,9 +74,8 @@ def main() -> None:
             guess = model.aux_head(cond[:, : cfg.backbone_dim])[:, :2] * std + mean
         err = (guess.numpy() - obj) * 100
         out["aux_object_error_cm"] = np.sqrt((err**2).mean(0)).tolist()
-    if recorded and obj is not None:
-        kp = recorded[0]  # the conditioning pass's keypoints
-        kp = kp.reshape(len(idx), -1, kp.shape[-2], kp.shape[-1]).numpy()  # [B, views, K, 5]
+    if keypoints is not None and obj is not None:
+        kp = keypoints.numpy()
         fits = []
         for d in range(2):
             best = (np.inf, -1, -1)
