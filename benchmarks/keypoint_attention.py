@@ -20,10 +20,9 @@ import json
 from pathlib import Path
 
 import torch
-from torch.utils.data import default_collate
 
-from kstar.data.dataset import KeyframeDataset
 from kstar.policy import build_model, load_policy
+from object_localisation import first_decisions
 
 
 def main() -> None:
@@ -43,12 +42,7 @@ def main() -> None:
         model = build_model(cfg, model.robot, model.normalizer, int(policy.info["state_dim"]), policy.text.dim)
     model.eval()
     bb = model.backbone
-    ds = KeyframeDataset(args.store, cfg.data_spec(), model.robot, normalizer=model.normalizer)
-    idx = [i for i, (_, step) in enumerate(ds.index) if step == 0][: args.episodes]
-    items = [ds.item(i) for i in idx]
-    batch = default_collate([{k: v for k, v in it.items() if k not in ("instruction", "task")} for it in items])
-    batch["instruction"] = [it["instruction"] for it in items]
-    batch.update(ds.images(idx))
+    batch = first_decisions(model, args.store, args.episodes)
     seen: dict[str, torch.Tensor] = {}
     hooks = [bb.kp.register_forward_hook(lambda m, i, o: seen.update(kp=o))]
     if bb.kp_pixels is not None:
@@ -69,7 +63,7 @@ def main() -> None:
     out = {
         "run": args.run,
         "store": args.store,
-        "episodes": len(idx),
+        "episodes": len(batch["instruction"]),
         "init": args.init,
         "temperature": temperature,
         "cells": flat.shape[-1],

@@ -31,6 +31,17 @@ from kstar.data.dataset import KeyframeDataset
 from kstar.policy import load_policy
 
 
+def first_decisions(model, store: str, episodes: int) -> dict:
+    """The batch of the first decision (step 0) of a store's first ``episodes`` demos, with images."""
+    ds = KeyframeDataset(store, model.config.data_spec(), model.robot, normalizer=model.normalizer)
+    idx = [i for i, (_, step) in enumerate(ds.index) if step == 0][:episodes]
+    items = [ds.item(i) for i in idx]
+    batch = default_collate([{k: v for k, v in it.items() if k not in ("instruction", "task")} for it in items])
+    batch["instruction"] = [it["instruction"] for it in items]
+    batch.update(ds.images(idx))
+    return batch
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run")
@@ -44,12 +55,8 @@ def main() -> None:
     model, cfg = policy.model.eval(), policy.model.config
     if cfg.obs_mode != "rgbd":
         raise SystemExit(f"{args.run} is a {cfg.obs_mode} run: this measures image policies")
-    ds = KeyframeDataset(args.store, cfg.data_spec(), model.robot, normalizer=model.normalizer)
-    idx = [i for i, (_, step) in enumerate(ds.index) if step == 0][: args.episodes]
-    items = [ds.item(i) for i in idx]
-    batch = default_collate([{k: v for k, v in it.items() if k not in ("instruction", "task")} for it in items])
-    batch["instruction"] = [it["instruction"] for it in items]
-    batch.update(ds.images(idx))
+    batch = first_decisions(model, args.store, args.episodes)
+    n = len(batch["instruction"])
     with torch.inference_mode():
         text = policy.text.encode(batch["instruction"])
         cond, _, _ = model.condition(batch, text)
@@ -62,7 +69,7 @@ def main() -> None:
     out: dict = {
         "run": args.run,
         "store": args.store,
-        "episodes": len(idx),
+        "episodes": n,
         "first_decision_error_cm": {"mean": float(first.mean()), "per_arm_mean": first.mean(0).tolist()},
     }
     if obj is not None:
@@ -81,7 +88,7 @@ def main() -> None:
             best = (np.inf, -1, -1)
             for v in range(kp.shape[1]):
                 for k in range(kp.shape[2]):
-                    x = np.c_[kp[:, v, k, :3], np.ones(len(idx))]
+                    x = np.c_[kp[:, v, k, :3], np.ones(n)]
                     coef, *_ = np.linalg.lstsq(x, obj[:, d], rcond=None)
                     rmse = float(np.sqrt(((obj[:, d] - x @ coef) ** 2).mean()))
                     best = min(best, (rmse, v, k))
