@@ -66,7 +66,8 @@ def summary() -> dict:
         path = DOCS / name / "report.json"
         if not path.exists():
             continue
-        for c in json.loads(path.read_text())["cells"]:
+        report = json.loads(path.read_text())
+        for c in report["cells"]:
             key = (c["task"], c["policy"], c["demos"], c["seed"], c.get("config_hash"), c.get("train_commit"))
             if "success_rate" not in c or key in seen:  # a cell copied into a later report is listed once
                 continue
@@ -89,6 +90,8 @@ def summary() -> dict:
                     "config_hash": c.get("config_hash"),
                     "arm_contact_rate": c.get("arm_contact_rate"),
                     "decisions_per_episode": c.get("decisions_per_episode"),
+                    "ik_seed": report["plan"].get("ik_seed", "predicted"),
+                    "denoising_steps": c.get("denoising_steps"),
                 }
             )
     lines = [
@@ -96,22 +99,22 @@ def summary() -> dict:
         "",
         "Written by `python benchmarks/rgbd_reports.py` from the committed `report.json` files of this folder. "
         "Config `cpu` (three 96 px RGB-D cameras, a ViT from scratch); one training seed per cell; 100 "
-        "evaluation episodes from seed 100000 (no demonstration used them), `--ik-seed current`; checkpoint "
+        "evaluation episodes from seed 100000 (no demonstration used them), 10 DDIM steps per decision; checkpoint "
         "chosen by 10 validation episodes from seed 50000. Panda tasks use 100 demonstrations, ALOHA 50. "
         "Success in % with its 95% Wilson interval. The recipes differ from row to row: the *recipe* column "
         "names the section of `README.md` that describes each, and every cell its commit and config hash. "
         "Nothing here is chosen by its evaluation result: every cell that was run is listed.",
         "",
         "| task | policy | recipe | success % [95% CI] | validation % (step) | decisions / episode "
-        "| arm-arm contact / decision % | paper (ACT for ALOHA) | trained at | config | report |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| arm-arm contact / decision % | IK seed | paper (ACT for ALOHA) | trained at | config | report |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task in PANDA + ALOHA:
         for policy in ("kstar", "dp-ee"):
             group = [c for c in cells if c["task"] == task and c["policy"] == policy]
             if not group:
                 lines.append(
-                    f"| {task} | {policy} | (not run) | - | - | - | - | {_reference(task, policy)} | - | - | - |"
+                    f"| {task} | {policy} | (not run) | - | - | - | - | - | {_reference(task, policy)} | - | - | - |"
                 )
             for c in group:
                 lo, hi = c["ci95"]
@@ -120,7 +123,8 @@ def summary() -> dict:
                 dec = "-" if c["decisions_per_episode"] is None else f"{c['decisions_per_episode']:.1f}"
                 lines.append(
                     f"| {task} | {policy} | {c['recipe']} | **{100 * c['success_rate']:.0f}** "
-                    f"[{100 * lo:.0f}, {100 * hi:.0f}] | {val} | {dec} | {contact} | {_reference(task, policy)} "
+                    f"[{100 * lo:.0f}, {100 * hi:.0f}] | {val} | {dec} | {contact} | {c['ik_seed']} "
+                    f"| {_reference(task, policy)} "
                     f"| `{(c['train_commit'] or '-')[:7]}` | `{c['config_hash']}` | [{c['report']}]({c['report']}) |"
                 )
     (DOCS / "summary.md").write_text("\n".join(lines) + "\n")
