@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -17,3 +19,16 @@ def aloha():
     from kstar.robots import load_robot
 
     return load_robot("aloha")
+
+
+@pytest.fixture
+def other_process():
+    """A live process that is not this one (to hold a lock), and its lock-file record."""
+    import socket
+
+    from kstar.locks import _start_time
+
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    yield proc, {"host": socket.gethostname(), "pid": proc.pid, "started": _start_time(proc.pid)}
+    proc.kill()
+    proc.wait()

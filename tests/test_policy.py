@@ -12,6 +12,7 @@ import torch
 
 from kstar.data.collect import collect
 from kstar.data.dataset import KeyframeDataset
+from kstar.data.store import EpisodeStore
 from kstar.exceptions import CheckpointError, DatasetError, KStarError
 from kstar.policy import load_policy, preset
 from kstar.policy.text import TextEncoder
@@ -453,7 +454,33 @@ def test_two_accelerate_processes_train_on_gloo(store, tmp_path):
 
 
 @pytest.mark.slow
-def test_benchmark_runs_resumes_and_reports(tmp_path):
+def test_benchmark_waits_while_another_process_collects_its_store(tmp_path, other_process, monkeypatch):
+    import threading
+
+    import kstar.benchmark as bench
+
+    monkeypatch.setattr(bench, "COLLECT_POLL_S", 0.2)
+    plan = bench.BenchmarkPlan(
+        tasks=("lift_ball",), demos=(1,), policies=("kstar",), seeds=1, steps=2, validate=0, episodes=1,
+        workers=1, overrides=TINY,
+    )  # fmt: skip
+    out = tmp_path / "bench"
+    (out / "data").mkdir(parents=True)
+    (out / "data" / ".lift_ball_lowdim.lock").write_text(json.dumps(other_process[1]))
+    logs: list[str] = []
+    worker = threading.Thread(target=lambda: bench.run_benchmark(plan, out, progress=False, log=logs.append))
+    worker.start()
+    worker.join(timeout=3)
+    assert worker.is_alive() and not (out / "data" / "lift_ball_lowdim").exists()  # it waits, touching nothing
+    assert any(f"waiting, process {other_process[0].pid}" in m for m in logs), logs
+    other_process[0].kill()
+    other_process[0].wait()
+    worker.join(timeout=600)
+    assert not worker.is_alive() and len(EpisodeStore.open(out / "data" / "lift_ball_lowdim")) == 1
+
+
+@pytest.mark.slow
+def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     from kstar.benchmark import BenchmarkPlan, run_benchmark
 
     tiny = {k: v for k, v in TINY.items() if k != "checkpoint_every"}
@@ -462,8 +489,18 @@ def test_benchmark_runs_resumes_and_reports(tmp_path):
         validate=1, episodes=1, workers=1, overrides=tiny,
     )  # fmt: skip
     out = tmp_path / "bench"
-    summary = run_benchmark(plan, out, progress=False, log=lambda m: None)
+    held = out / "runs" / "lift_ball" / "dp-ee" / ".d2_s0.lock"  # the same command running in another shell
+    held.parent.mkdir(parents=True)
+    held.write_text(json.dumps(other_process[1]))
+    logs: list[str] = []
+    summary = run_benchmark(plan, out, progress=False, log=logs.append)
+    assert [c["policy"] for c in summary["cells"]] == ["kstar"]  # the held cell was left to its holder
+    assert any(f"dp-ee 2 demos seed 0: skipped, process {other_process[0].pid}" in m for m in logs), logs
+    other_process[0].kill()
+    other_process[0].wait()
+    summary = run_benchmark(plan, out, progress=False, log=lambda m: None)  # its holder died: taken over
     assert len(summary["cells"]) == 2 and {c["policy"] for c in summary["cells"]} == {"kstar", "dp-ee"}
+    assert not held.exists()
     assert all(c["seed"] == 0 and c["eval_seed"] == 100000 and c["demos"] == 2 for c in summary["cells"])
     report = (out / "report.md").read_text()
     assert "| kstar |" in report and "[98.7]" not in report  # the paper's figures are for 20/100 demos

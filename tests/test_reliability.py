@@ -153,6 +153,42 @@ def test_unwritable_output_and_argument_errors_are_one_line(tmp_path):
     assert _cli("train", "--help").returncode == 0
 
 
+# ------------------------------------------------------------------------------- one writer per directory
+def test_a_directory_another_live_process_holds_is_refused_and_a_dead_ones_lock_taken_over(tmp_path, other_process):
+    from kstar.exceptions import BusyError
+    from kstar.locks import DirectoryLock
+    from kstar.policy import preset
+    from kstar.train import train
+
+    run = tmp_path / "run"
+    with DirectoryLock(run, "run directory") as outer:
+        assert outer.file.exists() and DirectoryLock(run).acquire()  # the holder may take it again
+        inner = DirectoryLock(run)
+        inner.acquire()
+        inner.release()
+        assert outer.file.exists()  # only the outermost holder removes it
+    assert not outer.file.exists()
+    proc, record = other_process
+    outer.file.write_text(json.dumps(record))
+    assert not DirectoryLock(run).acquire()
+    with pytest.raises(BusyError, match=f"in use by process {proc.pid} .*wait for it to finish"):
+        train(preset("lowdim"), tmp_path / "no_store", run, steps=1)  # refused before it reads anything
+    assert not run.exists()
+    proc.kill()
+    proc.wait()
+    with DirectoryLock(run):  # its process is gone: the stale lock is taken over
+        assert json.loads(outer.file.read_text())["pid"] != proc.pid
+
+
+def test_a_store_being_collected_by_another_process_is_refused_in_one_line(tmp_path, other_process):
+    out = tmp_path / "store"
+    (tmp_path / ".store.lock").write_text(json.dumps(other_process[1]))
+    _one_line_error(
+        _cli("collect", "--task", "lift_ball", "--demos", "1", "--out", str(out), "--quiet"), "in use by process"
+    )
+    assert not out.exists()
+
+
 # ---------------------------------------------------------------------------------------- robot descriptions
 def _description(tmp_path: Path, file: Path, end: str, root: str = "", name: str = "d.json") -> Path:
     arm = {"file": str(file), "end": end, "root": root}

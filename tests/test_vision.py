@@ -25,7 +25,18 @@ from tiny import TINY, TINY_VIT
 
 CAMS = ("front", "wrist_left")
 SIZE = 32
-VISION_TINY = dict(TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
+#: the cpu preset's readout options off (keypoints, their supervision, the object-state head), so that each
+#: test below switches on only what it is about; test_the_cpu_preset_builds_and_learns_with_every_part has them
+PLAIN_READOUT = dict(
+    vit_keypoints=0, vit_keypoint_pixels=False, vit_keypoint_norm=False, vit_keypoint_temperature=1.0,
+    aux_keypoints=0.0, aux_object_state=0.0,
+)  # fmt: skip
+VISION_TINY = dict(TINY, **TINY_VIT, **PLAIN_READOUT, cameras=CAMS, image_size=SIZE)
+
+
+def _cpu(policy: str, **fields):
+    """The cpu preset at the tiny sizes with the readout options off, ``fields`` switched on."""
+    return preset("cpu", policy, **{**VISION_TINY, **fields})
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +99,7 @@ def test_frame_cache_on_disk_is_written_once_and_rebuilt_when_half_written(image
 def test_evaluation_builds_the_training_input_for_the_same_state(image_store, panda_pair):
     """Restoring a stored state in closed loop gives exactly the images (and the state) the dataset serves."""
     ds = KeyframeDataset(image_store, _spec(), panda_pair)
-    cfg = preset("cpu", "kstar", **VISION_TINY)
+    cfg = _cpu("kstar")
     policy = SimpleNamespace(config=cfg, normalizer=ds.normalizer)
     env = make_env("lift_ball", image_size=SIZE)
     try:
@@ -158,16 +169,14 @@ def test_spatial_keypoints_return_the_world_xyz_and_pixel_of_their_attention_pea
 
 def test_keypoint_readout_widens_the_views_features_and_trains(image_store, panda_pair):
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
-    model = build_policy(preset("cpu", "kstar", **VISION_TINY, vit_keypoints=4), ds, text.dim)
+    model = build_policy(_cpu("kstar", vit_keypoints=4), ds, text.dim)
     assert model.backbone.kp.out_channels == 4
     loss = model.loss(batch, feats)["loss"]
     loss.backward()
     assert model.backbone.kp.weight.grad.abs().sum() > 0 and model.backbone.kp_log_temperature.grad.abs() > 0
     width = model.backbone.out.in_features  # 2 views x (hidden + 4 keypoints x 5) + proprioception
     assert width == 2 * (TINY_VIT["vit_hidden"] + 4 * 5) + model.config.backbone_dim
-    pixels = build_policy(
-        preset("cpu", "kstar", **VISION_TINY, vit_keypoints=4, vit_keypoint_pixels=True), ds, text.dim
-    )
+    pixels = build_policy(_cpu("kstar", vit_keypoints=4, vit_keypoint_pixels=True), ds, text.dim)
     pixels.loss(batch, feats)["loss"].backward()  # the pixel branch of the attention is trained too
     assert pixels.backbone.kp_pixels[0].weight.grad.abs().sum() > 0
 
@@ -178,7 +187,7 @@ def test_keypoint_norm_standardises_the_keypoints_and_the_exported_ema_keeps_its
     from safetensors.torch import load_file
 
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
-    cfg = preset("cpu", "kstar", **VISION_TINY, vit_keypoints=4, vit_keypoint_norm=True, vit_keypoint_temperature=0.5)
+    cfg = _cpu("kstar", vit_keypoints=4, vit_keypoint_norm=True, vit_keypoint_temperature=0.5)
     model = build_policy(cfg, ds, text.dim)
     assert model.backbone.kp_log_temperature.exp().item() == pytest.approx(0.5)
     seen = {}
@@ -225,7 +234,7 @@ def test_keypoints_at_stride_one_read_the_xyz_of_the_very_pixel_they_attend():
 
 def test_keypoint_supervision_pulls_keypoints_onto_the_objects(image_store, panda_pair):
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
-    cfg = preset("cpu", "kstar", **VISION_TINY, vit_keypoints=3, vit_keypoint_pixels=True, aux_keypoints=1.0)
+    cfg = _cpu("kstar", vit_keypoints=3, vit_keypoint_pixels=True, aux_keypoints=1.0)
     model = build_policy(cfg, ds, text.dim)
     assert model.aux_keypoints == 1  # lift_ball has one object (the ball): keypoint 0 of each view is tied to it
     ball = model.normalizer.positions(batch["state"][:, -model.object_dim :][:, :3].float())
@@ -241,12 +250,37 @@ def test_keypoint_supervision_pulls_keypoints_onto_the_objects(image_store, pand
         opt.step()
     assert losses["loss_keypoints"].item() < first / 2, (first, losses["loss_keypoints"].item())
     with pytest.raises(KStarError, match="add --set vit_keypoints"):
-        build_policy(preset("cpu", "kstar", **VISION_TINY, aux_keypoints=1.0), ds, text.dim)
+        build_policy(_cpu("kstar", aux_keypoints=1.0), ds, text.dim)
+
+
+def test_the_cpu_preset_builds_and_learns_with_every_part(image_store, panda_pair):
+    """The shipped ``cpu`` recipe (keypoints that see the pixels, batch-normalised and supervised, the
+    object-state head, 10 DDIM steps), at the tests' sizes: every part is built and receives gradient."""
+    text, ds, batch, feats = _four_samples(image_store, panda_pair)
+    shipped = preset("cpu", "kstar")
+    assert (shipped.vit_keypoints, shipped.inference_steps, shipped.steps, shipped.lr) == (32, 10, 2000, 5e-4)
+    cfg = preset("cpu", "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
+    model = build_policy(cfg, ds, text.dim)
+    assert model.aux_head is not None and model.aux_keypoints == 1 and model.backbone.kp_norm is not None
+    losses = model.loss(batch, feats)
+    assert {"loss_aux", "loss_keypoints"} <= set(losses)
+    losses["loss"].backward()
+    for part in (model.aux_head, model.backbone.kp, model.backbone.kp_pixels):
+        assert sum(p.grad.abs().sum() for p in part.parameters() if p.grad is not None) > 0
+
+
+def test_dp_j_takes_the_image_preset_without_the_auxiliary_labels_it_has_no_heads_for(panda_pair):
+    from kstar.policy.dp_joint import JointTrajectoryPolicy
+
+    cfg = preset("cpu", "dp-j")
+    assert cfg.vit_keypoints == 32 and cfg.aux_object_state == cfg.aux_keypoints == 0  # the recorded config is true
+    with pytest.raises(KStarError, match="dp-j has no auxiliary"):
+        JointTrajectoryPolicy(preset("cpu", "dp-j", aux_object_state=0.5), panda_pair, None, 30, 384)
 
 
 def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, panda_pair):
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
-    model = build_policy(preset("cpu", "kstar", **VISION_TINY, aux_object_state=1.0), ds, text.dim)
+    model = build_policy(_cpu("kstar", aux_object_state=1.0), ds, text.dim)
     p = proprio_dim(panda_pair.n_joints)
     assert model.object_dim == batch["state"].shape[1] - p > 0
     losses = model.loss(batch, feats)
@@ -258,7 +292,7 @@ def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, 
     with torch.no_grad():
         assert torch.equal(model.condition(objects, feats)[0], model.condition(batch, feats)[0])
         assert model.loss(objects, feats)["loss_aux"] != model.loss(batch, feats)["loss_aux"]
-    assert build_policy(preset("cpu", "kstar", **VISION_TINY), ds, text.dim).aux_head is None  # off by default
+    assert build_policy(_cpu("kstar"), ds, text.dim).aux_head is None  # off at weight 0
 
 
 def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, panda_pair):
@@ -266,7 +300,7 @@ def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, p
     p = proprio_dim(panda_pair.n_joints)
     assert batch["state"].shape[1] > p  # lift_ball has object state after the proprioception
     for policy in ("kstar", "dp-ee"):
-        model = build_policy(preset("cpu", policy, **VISION_TINY), ds, text.dim).eval()
+        model = build_policy(_cpu(policy), ds, text.dim).eval()
         cond = model.condition(batch, feats)[0]
         objects = dict(batch, state=batch["state"].clone())
         objects["state"][:, p:] += 3.0
@@ -278,7 +312,7 @@ def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, p
 
 def test_tiny_visual_kstar_overfits_a_tiny_image_store(image_store, tmp_path):
     losses = []
-    cfg = preset("cpu", "kstar", **VISION_TINY, augment_shift=0, vit_dropout=0.0)
+    cfg = _cpu("kstar", augment_shift=0, vit_dropout=0.0)
     report = train(
         cfg, image_store, tmp_path / "run", steps=300, on_step=lambda s, m: losses.append(m["loss"]), progress=False
     )

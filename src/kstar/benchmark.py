@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,8 +28,9 @@ import numpy as np
 from kstar.data.collect import collect
 from kstar.data.store import EpisodeStore
 from kstar.evaluate import evaluate
-from kstar.exceptions import KStarError
-from kstar.paths import ensure_writable_dir
+from kstar.exceptions import BusyError, KStarError
+from kstar.locks import DirectoryLock
+from kstar.paths import ensure_writable_dir, write_text_atomic
 from kstar.policy import preset
 from kstar.policy.checkpoint import trained_steps
 from kstar.policy.config import PRESETS
@@ -62,6 +65,8 @@ PUBLISHED_ALOHA = {"aloha_transfer_cube": 90.0, "aloha_insertion": 50.0}
 # The paper's ablation on handover_item_easy (Table 4): ST-only 18.3, DP-EE-like 16.3.
 PAPER_ABLATION = {"kstar": 27.0, "st-only": 18.3, "dp-ee": 16.3}
 
+COLLECT_POLL_S = 30  # seconds between looks at a store another process is collecting
+
 FEASIBILITY = (
     ("ik_failure_rate", "IK failures / decision", "pct"),
     ("ik_failures_per_episode", "IK failures / episode", "num"),
@@ -92,7 +97,9 @@ class BenchmarkPlan:
     overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
 
     def cells(self) -> list[tuple[str, int, str, int]]:
-        return [(t, d, p, s) for t in self.tasks for d in self.demos for p in self.policies for s in range(self.seeds)]
+        """``(task, demos, policy, seed)`` in the order they run: seed by seed, so that a table that is still
+        filling holds whole seeds; within a seed, by demo count (as given), task, then policy."""
+        return [(t, d, p, s) for s in range(self.seeds) for d in self.demos for t in self.tasks for p in self.policies]
 
 
 def check_plan(plan: BenchmarkPlan) -> None:
@@ -127,17 +134,11 @@ def run_benchmark(
 
     check_plan(plan)
     out = ensure_writable_dir(out, "benchmark directory")
-    (out / "plan.json").write_text(json.dumps(asdict(plan), indent=1))
+    write_text_atomic(out / "plan.json", json.dumps(asdict(plan), indent=1))
     want = max(plan.demos)
     for task in plan.tasks:
         cfg = preset(plan.config, "kstar", **{**plan.overrides, "robot": task_robot(task)})
-        store = _store(out, task, cfg)
-        exists = (store / "zarr.json").exists()
-        have = len(EpisodeStore.open(store)) if exists else 0
-        if have < want:
-            log(f"collect {task}: {want} demos into {store} (have {have})")
-            cams = tuple(cfg.cameras) if cfg.obs_mode == "rgbd" else ()
-            collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=plan.workers, resume=exists)
+        _collect_or_wait(task, want, _store(out, task, cfg), cfg, plan.workers, log)
     cells = plan.cells()
     for i, (task, demos, policy, seed) in enumerate(cells, 1):
         overrides = {**plan.overrides, "tasks": (task,), "robot": task_robot(task)}
@@ -147,34 +148,71 @@ def run_benchmark(
         steps = plan.steps or cfg.steps
         run = cell_dir(out, task, demos, policy, seed)
         tag = f"[{i}/{len(cells)}] {task} {policy} {demos} demos seed {seed}"
-        if trained_steps(run) < steps:
-            log(f"{tag}: training {steps} steps in {run}")
-            train(
-                cfg,
-                _store(out, task, cfg),
-                run,
-                steps=steps,
-                seed=seed,
-                resume=(run / "train_state").exists(),
-                episodes=range(demos),
-                progress=progress,
-                validate=plan.validate,
-                validate_ik_seed=plan.ik_seed,
-            )
-        if not _eval_file(run, plan, task).exists():
-            log(f"{tag}: evaluating {plan.episodes} episodes")
-            s = evaluate(
-                run,
-                task,
-                episodes=plan.episodes,
-                seed=plan.eval_seed,
-                workers=plan.workers,
-                denoising_steps=plan.denoising_steps,
-                ik_seed=plan.ik_seed,
-            )
-            log(f"{tag}: {s['success_rate']:.0%} success")
+        if trained_steps(run) >= steps and _eval_file(run, plan, task).exists():
+            continue
+        lock = DirectoryLock(run, "run directory")
+        if not lock.acquire():  # another process (the same command in another shell) has this cell
+            log(f"{tag}: skipped, {lock.holder_text()} has it")
+            continue
+        try:
+            _run_cell(plan, out, cfg, run, task, demos, seed, steps, progress, tag, log)
+        finally:
+            lock.release()
         write_report(out, plan)
     return write_report(out, plan)
+
+
+def _collect_or_wait(task: str, want: int, store: Path, cfg, workers: int, log: Callable[[str], None]) -> None:
+    """Collect the store up to ``want`` demos, or wait while another process collects it."""
+    lock = DirectoryLock(store, "episode store")
+    while True:
+        if lock.holder() is not None:  # another process is collecting it: do not even open it
+            log(f"collect {task}: waiting, {lock.holder_text()} is collecting {store}")
+            time.sleep(COLLECT_POLL_S)
+            continue
+        exists = (store / "zarr.json").exists()
+        have = len(EpisodeStore.open(store)) if exists else 0
+        if have >= want:
+            return
+        try:
+            log(f"collect {task}: {want} demos into {store} (have {have})")
+            cams = tuple(cfg.cameras) if cfg.obs_mode == "rgbd" else ()
+            collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=workers, resume=exists)
+            return
+        except BusyError as exc:
+            log(f"collect {task}: waiting, {exc}")
+            time.sleep(COLLECT_POLL_S)
+
+
+def _run_cell(plan, out: Path, cfg, run: Path, task: str, demos: int, seed: int, steps: int, progress: bool,
+              tag: str, log: Callable[[str], None]) -> None:  # fmt: skip
+    """Train (or resume) one cell and evaluate it; the caller holds the cell's lock."""
+    if trained_steps(run) < steps:
+        log(f"{tag}: training {steps} steps in {run}")
+        train(
+            cfg,
+            _store(out, task, cfg),
+            run,
+            steps=steps,
+            seed=seed,
+            resume=(run / "train_state").exists(),
+            episodes=range(demos),
+            progress=progress,
+            validate=plan.validate,
+            validate_ik_seed=plan.ik_seed,
+        )
+    if not _eval_file(run, plan, task).exists():
+        log(f"{tag}: evaluating {plan.episodes} episodes")
+        s = evaluate(
+            run,
+            task,
+            episodes=plan.episodes,
+            seed=plan.eval_seed,
+            workers=plan.workers,
+            denoising_steps=plan.denoising_steps,
+            ik_seed=plan.ik_seed,
+        )
+        log(f"{tag}: {s['success_rate']:.0%} success")
 
 
 def load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
@@ -329,8 +367,8 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
     plots = _plots(out, plan, rows)
     if plots:
         lines += ["", "## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps(summary, indent=1))
+    write_text_atomic(out / "report.md", "\n".join(lines) + "\n")
+    write_text_atomic(out / "report.json", json.dumps(summary, indent=1))
     summary["report"] = str(out / "report.md")
     return summary
 
@@ -483,7 +521,7 @@ def _plots(out: Path, plan: BenchmarkPlan, rows: list[dict]) -> list[Path]:
         axes[0][-1].legend(fontsize=7)
         fig.tight_layout()
         made.append(out / "plots" / "success_vs_demos.png")
-        fig.savefig(made[-1], dpi=110)
+        _savefig_atomic(fig, made[-1])
         plt.close(fig)
     fig, axes = plt.subplots(2, len(plan.tasks), figsize=(3.2 * len(plan.tasks), 5.5), squeeze=False)
     for col, task in enumerate(plan.tasks):
@@ -508,6 +546,12 @@ def _plots(out: Path, plan: BenchmarkPlan, rows: list[dict]) -> list[Path]:
     axes[0][0].legend(fontsize=6)
     fig.tight_layout()
     made.append(out / "plots" / "training_curves.png")
-    fig.savefig(made[-1], dpi=110)
+    _savefig_atomic(fig, made[-1])
     plt.close(fig)
     return made
+
+
+def _savefig_atomic(fig, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)

@@ -68,3 +68,7 @@ class OutputError(KStarError, OSError):
 
 class TrainingDiverged(KStarError):
     """The loss became NaN or infinite."""
+
+
+class BusyError(KStarError):
+    """An output directory (a run, an episode store) that another live process is writing."""

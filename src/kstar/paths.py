@@ -21,3 +21,18 @@ def ensure_writable_dir(path, what: str = "output folder"):
         reason = exc.strerror or type(exc).__name__
         raise OutputError(f"the {what} {path} cannot be written ({reason}); choose another path") from None
     return path
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``path`` through a temporary name and ``os.replace``: a reader (or a second process writing the
+    same report) never sees half a file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide the report from other users
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

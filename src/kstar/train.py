@@ -32,6 +32,7 @@ from kstar import __version__
 from kstar.data.dataset import KeyframeDataset
 from kstar.evaluate import Validator
 from kstar.exceptions import DatasetError, KStarError, TrainingDiverged
+from kstar.locks import holds_lock
 from kstar.paths import ensure_writable_dir
 from kstar.policy import build_model, make_dataset
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
@@ -407,6 +408,7 @@ class TrainLoop:
             self.meter.pause()  # checkpoints and validation are not training time
 
 
+@holds_lock("out", "run directory")
 def train(
     config: PolicyConfig,
     data: Sequence[str | Path] | str | Path,

@@ -25,6 +25,7 @@ import numpy as np
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import STEP_ARRAYS, Episode, EpisodeStore
 from kstar.exceptions import DatasetError, KStarError
+from kstar.locks import holds_lock
 from kstar.paths import ensure_writable_dir
 from kstar.protocol import EpisodeEval
 from kstar.sim.cameras import CAMERA_NAMES
@@ -209,6 +210,7 @@ class _Collector:
             self.on_progress(report.demos, self.demos)
 
 
+@holds_lock("out", "episode store")
 def collect(
     task: str,
     demos: int,

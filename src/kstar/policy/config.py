@@ -160,15 +160,27 @@ def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
 
 PRESETS = {
     "paper": PolicyConfig(obs_mode="rgbd", image_size=256, image_history=2, point_clip=2.0),
+    # the recipe measured on all seven tasks in sessions 9-11 (docs/results/benchmark_rgbd, "S10 long"):
+    # three 96 px views, a 4-layer ViT, 32 spatial-softmax keypoints per view that also see the pixels,
+    # batch-normalised and supervised by the object positions, the object-state head, 10 DDIM steps
     "cpu": PolicyConfig(
         obs_mode="rgbd",
         cameras=("front", "wrist_left", "wrist_right"),
         image_size=96,
         point_clip=2.0,
         vit_layers=4,
+        vit_attention_dropout=0.1,
+        vit_keypoints=32,
+        vit_keypoint_pixels=True,
+        vit_keypoint_norm=True,
+        vit_keypoint_temperature=0.1,
+        aux_keypoints=1.0,
+        aux_object_state=0.5,
         backbone_dim=128,
         head_hidden=256,
-        steps=4000,
+        inference_steps=10,
+        lr=5e-4,
+        steps=2000,
         warmup_steps=200,
         batch_size=32,
         checkpoint_every=500,

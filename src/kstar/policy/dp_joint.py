@@ -29,6 +29,7 @@ from torch import nn
 from kstar.data.dense import DenseJointDataset
 from kstar.data.normalize import Normalizer
 from kstar.data.observation import ObservationProcessor, batched, proprio_dim, raw_observation, state_vector
+from kstar.exceptions import KStarError
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
@@ -46,6 +47,10 @@ class JointTrajectoryPolicy(nn.Module):
     ):
         super().__init__()
         c = config
+        if c.aux_object_state or c.aux_keypoints:
+            raise KStarError(
+                "dp-j has no auxiliary object-state or keypoint heads; drop --set aux_object_state / aux_keypoints"
+            )
         self.config, self.robot, self.normalizer = config, robot, normalizer
         self.processor = ObservationProcessor(normalizer, config.point_clip)
         self.state_dim, self.text_dim = state_dim, text_dim
@@ -183,6 +188,10 @@ register_policy(
             "use_regularizer": False,
             "action_space": "joint_trajectory",
             "inference_steps": 10,
+            # the auxiliary labels of the image presets supervise KStar's H_B (kstar.policy.kstar); this model
+            # has no such heads, so its config says they are off rather than carrying weights it ignores
+            "aux_object_state": 0.0,
+            "aux_keypoints": 0.0,
         },
         description="Diffusion Policy over dense joint positions (the paper's DP-J baseline)",
     )

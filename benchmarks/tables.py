@@ -1,0 +1,140 @@
+"""Issue 17's tables, from whatever cells ``benchmarks/tables.sh`` has finished (``docs/results/tables/``).
+
+For each of the three benchmark directories it rebuilds ``kstar benchmark``'s report for the *whole*
+plan of the issue (the lanes' own reports describe whichever queue command ran last), copies it to
+``docs/results/tables/NAME/``, and writes ``docs/results/tables/README.md``: Table 1 (100 and 20 demos),
+Table 3 (the ablation on all five tasks) and ALOHA, mean +/- std over the training seeds done, the
+paper's figures beside, the paired comparisons, and the commit every cell came from. It refuses to
+put cells of two commits in one table.
+
+    python benchmarks/tables.py [--out outputs/tables] [--docs docs/results/tables]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from kstar.benchmark import PAPER_ABLATION, PAPER_TABLE1, PUBLISHED_ALOHA, BenchmarkPlan, write_report
+
+PANDA = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
+ALOHA = ("aloha_transfer_cube", "aloha_insertion")
+COMMON = dict(config="cpu", seeds=3, validate=10, episodes=100, workers=1, ik_seed="current")
+#: the final plan of each directory (benchmarks/tables.sh fills them in this order)
+PLANS = {
+    "panda100": BenchmarkPlan(tasks=PANDA, demos=(100,), policies=("kstar", "dp-ee", "st-only", "dp-j"), **COMMON),
+    "aloha": BenchmarkPlan(tasks=ALOHA, demos=(50,), policies=("kstar", "dp-ee"), **COMMON),
+    "panda20": BenchmarkPlan(tasks=PANDA, demos=(20,), policies=("kstar", "dp-ee", "dp-j"), **COMMON),
+    "panda100_ik_predicted": BenchmarkPlan(
+        tasks=PANDA, demos=(100,), policies=("kstar",), **{**COMMON, "ik_seed": "predicted"}
+    ),
+}
+DIRS = {"panda100_ik_predicted": "panda100"}
+NAMES = {"kstar": "KStar", "dp-ee": "DP-EE", "st-only": "ST-only", "dp-j": "DP-J"}
+
+
+def _cell(rows: list[dict], task: str, policy: str) -> str:
+    vals = [r["success_rate"] for r in rows if (r["task"], r["policy"]) == (task, policy)]
+    if not vals:
+        return "-"
+    mean = 100 * sum(vals) / len(vals)
+    if len(vals) == 1:
+        return f"{mean:.0f} (1 seed)"
+    std = 100 * (sum((v - mean / 100) ** 2 for v in vals) / len(vals)) ** 0.5
+    return f"{mean:.1f} ± {std:.1f} ({len(vals)} seeds)"
+
+
+def _table(rows: list[dict], tasks, policies, paper) -> list[str]:
+    lines = ["| policy | " + " | ".join(tasks) + " |", "|---" * (len(tasks) + 1) + "|"]
+    for p in policies:
+        cells = []
+        for t in tasks:
+            ref = paper(p, t)
+            cells.append(_cell(rows, t, p) + (f" [{ref:.1f}]" if ref is not None else ""))
+        lines.append(f"| {NAMES[p]} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def build(out: Path, docs: Path) -> dict:
+    docs.mkdir(parents=True, exist_ok=True)
+    reports, commits = {}, set()
+    for name, plan in PLANS.items():
+        bench = out / DIRS.get(name, name)
+        if not bench.exists():
+            continue
+        summary = write_report(bench, plan)
+        reports[name] = summary
+        commits |= {c for r in summary["cells"] for c in (r["train_commit"], r["eval_commit"])}
+        (docs / name).mkdir(exist_ok=True)
+        shutil.copy(bench / "report.md", docs / name / "report.md")
+        slim = {k: v for k, v in summary.items() if k != "report"}
+        (docs / name / "report.json").write_text(json.dumps(slim, indent=1))
+        if (bench / "plots").exists():
+            shutil.copytree(bench / "plots", docs / name / "plots", dirs_exist_ok=True)
+    if len(commits) > 1:
+        raise SystemExit(f"error: the cells come from {len(commits)} commits ({', '.join(sorted(commits))}); "
+                         "one table, one commit: rerun the odd cells at the tables' tag")  # fmt: skip
+    rows = {name: s["cells"] for name, s in reports.items()}
+    done = {name: len(s["cells"]) for name, s in reports.items()}
+    lines = [
+        "# Issue 17: the paper's claims, tested (tables filling)",
+        "",
+        "Built by `python benchmarks/tables.py` from the cells `benchmarks/tables.sh` has finished; every cell "
+        f"at commit {', '.join(sorted(commits)) or '-'}. Images (`--config cpu`: three 96 px RGB-D views), "
+        "100 evaluation episodes per cell from seed 100000 (no demonstration used them), the IK seeded by the "
+        "current joints, each checkpoint's own 10 DDIM steps, checkpoints chosen by 10 validation episodes "
+        "from seed 50000. Success in %, mean ± std over the training seeds done; the paper's figures "
+        "(RLBench2, images) in brackets. Per-cell Wilson intervals, phases, kinematic feasibility and paired "
+        "sign tests are in each directory's `report.md`.",
+        "",
+        "Cells done: " + ", ".join(f"{n} {done[n]} of {len(PLANS[n].cells())}" for n in done) + ".",
+        "",
+    ]
+    p100 = PAPER_TABLE1[100]
+    if "panda100" in rows:
+        lines += ["## Table 1, 100 demonstrations", ""]
+        lines += _table(rows["panda100"], PANDA, ("kstar", "dp-ee", "dp-j"), lambda p, t: p100.get(p, {}).get(t))
+        if rows.get("panda100_ik_predicted"):
+            lines += _table(rows["panda100_ik_predicted"], PANDA, ("kstar",), lambda p, t: None)[2:]
+            lines[-1] = lines[-1].replace("| KStar |", "| KStar, IK seeded by its predicted joints |")
+        lines += ["", "## Table 3, the ablation on every task (the paper shows handover only)", ""]
+        lines += _table(
+            rows["panda100"], PANDA, ("kstar", "st-only", "dp-ee"),
+            lambda p, t: PAPER_ABLATION.get(p) if t == "handover_item_easy" else None,
+        )  # fmt: skip
+        lines.append("")
+    if "panda20" in rows:
+        p20 = PAPER_TABLE1[20]
+        lines += ["## Table 1, 20 demonstrations", ""]
+        lines += _table(rows["panda20"], PANDA, ("kstar", "dp-ee", "dp-j"), lambda p, t: p20.get(p, {}).get(t))
+        lines.append("")
+    if "aloha" in rows:
+        lines += ["## ALOHA (gym-aloha's tasks, 50 scripted demonstrations)", ""]
+        lines += _table(rows["aloha"], ALOHA, ("kstar", "dp-ee"), lambda p, t: None)
+        lines.append("| ACT, published | " + " | ".join(f"[{PUBLISHED_ALOHA[t]:.0f}]" for t in ALOHA) + " |")
+        lines.append("")
+    paired = [c for name in ("panda100", "aloha", "panda20") for c in reports.get(name, {}).get("paired", [])]
+    if paired:
+        lines += ["## Paired comparisons (KStar against each, the same episodes of every seed)", "",
+                  "| task | demos | against | pairs | only KStar | only the other | p (sign test) |",
+                  "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for c in paired:
+            lines.append(f"| {c['task']} | {c['demos']} | {NAMES[c['b']]} | {c['pairs']} | {c['only_a']} | "
+                         f"{c['only_b']} | {c['p_value']:.2g} |")  # fmt: skip
+        lines.append("")
+    (docs / "README.md").write_text("\n".join(lines))
+    return {"commits": sorted(commits), "cells": done}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("outputs/tables"))
+    ap.add_argument("--docs", type=Path, default=Path("docs/results/tables"))
+    args = ap.parse_args()
+    print(json.dumps(build(args.out, args.docs)))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+#!/bin/bash
+# Issue 17: the final tables (docs/results/tables/), every cell from one commit, the tag $TAG.
+#
+#   benchmarks/tables.sh start      two lanes in the background (logs/tables_lane1.log, logs/tables_lane2.log)
+#   benchmarks/tables.sh lane       one lane in the foreground (start it in as many shells as there are cores / 1)
+#   benchmarks/tables.sh commands   print the queue
+#   python benchmarks/tables.py     the tables, from whatever cells are done (docs/results/tables/)
+#
+# The code comes from a git worktree of the tag at $CODE (made here when missing), put first on PYTHONPATH,
+# so that commits to main while the tables fill do not change the code that trains and evaluates them;
+# every cell records its commit, and tables.py refuses to mix commits. Each lane works through the queue
+# below; `kstar benchmark` skips the cells another lane holds (kstar.locks) and those already done, so
+# rerunning this script after an interruption resumes every cell from its last checkpoint.
+#
+# The queue fills the tables seed by seed (a partial table holds whole seeds): the five Panda tasks at
+# 100 demos for KStar, DP-EE and the ST-only ablation, then ALOHA, then seeds 1-2 of both, then the
+# 20-demo column, then DP-J. All cells: the cpu config (images), 100 evaluation episodes from seed
+# 100000, IK seeded by the current joints, checkpoints chosen by 10 validation episodes from seed 50000.
+# The demonstration stores are those of docs/results/benchmark_rgbd (hard-linked, see link_stores).
+set -e
+cd "$(dirname "$0")/.."
+REPO=$PWD
+TAG=${KSTAR_TABLES_TAG:-tables-v1}
+CODE=${KSTAR_TABLES_CODE:-$REPO/../kstar-tables}
+OUT=${KSTAR_TABLES_OUT:-$REPO/outputs/tables}
+PANDA=push_box,lift_ball,handover_item_easy,pick_laptop,sweep_dustpan
+ALOHA=aloha_transfer_cube,aloha_insertion
+COMMON="--config cpu --ik-seed current --workers 1 --validate 10 --episodes 100"
+
+queue() {
+  echo "--tasks $PANDA --demos 100 --policies kstar,dp-ee,st-only --seeds 1 --out $OUT/panda100"
+  echo "--tasks $ALOHA --demos 50 --policies kstar,dp-ee --seeds 1 --out $OUT/aloha"
+  echo "--tasks $PANDA --demos 100 --policies kstar,dp-ee,st-only --seeds 3 --out $OUT/panda100"
+  echo "--tasks $ALOHA --demos 50 --policies kstar,dp-ee --seeds 3 --out $OUT/aloha"
+  echo "--tasks $PANDA --demos 20 --policies kstar,dp-ee --seeds 3 --out $OUT/panda20"
+  echo "--tasks $PANDA --demos 100 --policies kstar,dp-ee,st-only,dp-j --seeds 3 --out $OUT/panda100"
+  echo "--tasks $PANDA --demos 20 --policies kstar,dp-ee,dp-j --seeds 3 --out $OUT/panda20"
+  # KStar's extra row: the same checkpoints, the IK seeded by the predicted joints (evaluation only)
+  echo "--tasks $PANDA --demos 100 --policies kstar --seeds 3 --ik-seed predicted --out $OUT/panda100"
+}
+
+code() {  # the worktree of $TAG
+  if [ ! -d "$CODE/src/kstar" ]; then
+    git worktree add --detach "$CODE" "$TAG" >&2
+  fi
+  test "$(git -C "$CODE" rev-parse HEAD)" = "$(git rev-parse "$TAG^{commit}")" || {
+    echo "error: $CODE is not at $TAG; remove it (git worktree remove $CODE) and rerun" >&2; exit 2; }
+}
+
+link_stores() {  # the 100-demo Panda stores and the 50-demo ALOHA stores already collected, hard-linked
+  mkdir -p "$OUT/panda100/data" "$OUT/aloha/data" "$OUT/panda20"
+  for t in ${PANDA//,/ }; do
+    src=outputs/rgbd9/data/${t}_rgbd96
+    [ -d "$src" ] && [ ! -e "$OUT/panda100/data/${t}_rgbd96" ] && cp -al "$src" "$OUT/panda100/data/"
+  done
+  for t in ${ALOHA//,/ }; do
+    src=outputs/rgbd10_aloha/data/${t}_rgbd96
+    [ -d "$src" ] && [ ! -e "$OUT/aloha/data/${t}_rgbd96" ] && cp -al "$src" "$OUT/aloha/data/"
+  done
+  [ -e "$OUT/panda20/data" ] || ln -s ../panda100/data "$OUT/panda20/data"  # the first 20 of each store
+}
+
+lane() {
+  code
+  link_stores
+  export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1 PYTHONPATH=$CODE/src
+  queue | while read -r args; do
+    echo "$(date +%T) kstar benchmark $COMMON $args"
+    # shellcheck disable=SC2086
+    .venv/bin/kstar benchmark $COMMON $args --quiet </dev/null
+  done
+  echo "$(date +%T) queue done"
+}
+
+case "${1:-}" in
+  commands) queue | sed "s|^|kstar benchmark $COMMON |" ;;
+  lane) lane ;;
+  start)
+    mkdir -p logs
+    code
+    link_stores
+    nohup nice -n 5 "$0" lane >logs/tables_lane1.log 2>&1 &
+    sleep 60  # the second lane starts after the first has claimed its cell
+    nohup nice -n 5 "$0" lane >logs/tables_lane2.log 2>&1 &
+    echo "two lanes started: logs/tables_lane1.log, logs/tables_lane2.log" ;;
+  *) sed -n '2,8p' "$0"; exit 2 ;;
+esac
