@@ -449,6 +449,7 @@ def test_two_accelerate_processes_train_on_gloo(store, tmp_path):
     reports = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
     assert len(reports) == 2 and all(np.isfinite(r["final_loss"]) and r["steps"] == 6 for r in reports)
     assert json.loads((run / "run.json").read_text())["world_size"] == 2
+    assert not (tmp_path / ".ddp.lock").exists()  # rank 0 claimed the run for both ranks and released it
     metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert metrics and all(np.isfinite(m["loss"]) for m in metrics)
 

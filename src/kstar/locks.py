@@ -9,6 +9,7 @@ episodes, both rotate checkpoints). :class:`DirectoryLock` claims ``DIR`` by cre
   started in two shells shares the cells between them;
 - a lock whose process is gone (same host, PID not running or reused by a younger process) is stale and
   is taken over, so an interrupted run resumes without any manual clean-up;
+- the ranks of one ``torchrun`` training share rank 0's claim;
 - a process that already holds the lock may take it again (``kstar benchmark`` holds a cell's lock
   across training and evaluation, and the training inside takes it too); only the outermost holder
   removes the file.
@@ -71,7 +72,10 @@ class DirectoryLock:
         return info
 
     def acquire(self) -> bool:
-        """Claim the directory; False when another live process holds it (never blocks)."""
+        """Claim the directory; False when another live process holds it (never blocks). Under ``torchrun``
+        only rank 0 claims it, for the whole process group (every rank trains into the same run)."""
+        if os.environ.get("RANK", "0") != "0":
+            return True
         ensure_writable_dir(self.file.parent, f"folder of the {self.what}")
         for _ in range(3):
             try:
