@@ -7,7 +7,13 @@ Table 3 (the ablation on all five tasks) and ALOHA, mean +/- std over the traini
 paper's figures beside, the paired comparisons, and the commit every cell came from. It refuses to
 put cells of two commits in one table.
 
-    python benchmarks/tables.py [--out outputs/tables] [--docs docs/results/tables]
+A machine's ``outputs/`` does not always outlive a session, so the lanes keep every finished cell's
+small files (``CELL_FILES``: configuration, normalisation statistics, metrics, validation, evaluations and
+the training state's step counter; no weights) in ``docs/results/tables/cells/``, which is committed, and
+put them back before they start: ``kstar benchmark`` then counts those cells as done. A cell is finished
+when every plan of ``PLANS`` that holds it has its evaluation (KStar's 100-demo cells: both IK seeds).
+
+    python benchmarks/tables.py [build|archive|restore] [--out outputs/tables] [--docs docs/results/tables]
 """
 
 from __future__ import annotations
@@ -17,7 +23,15 @@ import json
 import shutil
 from pathlib import Path
 
-from kstar.benchmark import PAPER_ABLATION, PAPER_TABLE1, PUBLISHED_ALOHA, BenchmarkPlan, write_report
+from kstar.benchmark import (
+    PAPER_ABLATION,
+    PAPER_TABLE1,
+    PUBLISHED_ALOHA,
+    BenchmarkPlan,
+    _eval_file,
+    cell_dir,
+    write_report,
+)
 
 PANDA = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
 ALOHA = ("aloha_transfer_cube", "aloha_insertion")
@@ -33,6 +47,48 @@ PLANS = {
 }
 DIRS = {"panda100_ik_predicted": "panda100"}
 NAMES = {"kstar": "KStar", "dp-ee": "DP-EE", "st-only": "ST-only", "dp-j": "DP-J"}
+
+
+#: what a finished cell keeps (paths inside its run directory); the weights stay on the machine
+CELL_FILES = ("run.json", "config.json", "stats.json", "metrics.jsonl", "validation.jsonl", "train_state/trainer.json")
+
+
+def finished_cells(out: Path) -> dict[Path, list[Path]]:
+    """Each finished cell's run directory under ``out``, with the evaluation files that finish it."""
+    need: dict[Path, list[Path]] = {}
+    for name, plan in PLANS.items():
+        bench = out / DIRS.get(name, name)
+        for task, demos, policy, seed in plan.cells():
+            run = cell_dir(bench, task, demos, policy, seed)
+            need.setdefault(run, []).append(_eval_file(run, plan, task))
+    return {run: evals for run, evals in need.items() if all(f.is_file() for f in evals)}
+
+
+def archive(out: Path, cells: Path) -> list[str]:
+    """Copy the small files of every finished cell under ``out`` to ``cells`` (kept in git)."""
+    done = []
+    for run, evals in finished_cells(out).items():
+        rel = run.relative_to(out)
+        for f in [run / c for c in CELL_FILES] + evals:
+            dest = cells / rel / f.relative_to(run)
+            if f.is_file() and not (dest.is_file() and dest.read_bytes() == f.read_bytes()):
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy(f, dest)
+        done.append(str(rel))
+    return done
+
+
+def restore(out: Path, cells: Path) -> list[str]:
+    """Put the archived cells back under ``out`` where their run directory is missing."""
+    done = []
+    for trainer in sorted(cells.glob("*/runs/*/*/*/train_state/trainer.json")):
+        src = trainer.parent.parent
+        run = out / src.relative_to(cells)
+        if run.exists():
+            continue
+        shutil.copytree(src, run)
+        done.append(str(src.relative_to(cells)))
+    return done
 
 
 def _cell(rows: list[dict], task: str, policy: str) -> str:
@@ -130,10 +186,17 @@ def build(out: Path, docs: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("action", nargs="?", choices=("build", "archive", "restore"), default="build",
+                    help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT")  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--docs", type=Path, default=Path("docs/results/tables"))
     args = ap.parse_args()
-    print(json.dumps(build(args.out, args.docs)))
+    if args.action == "archive":
+        print(json.dumps({"archived": archive(args.out, args.docs / "cells")}))
+    elif args.action == "restore":
+        print(json.dumps({"restored": restore(args.out, args.docs / "cells")}))
+    else:
+        print(json.dumps(build(args.out, args.docs)))
 
 
 if __name__ == "__main__":

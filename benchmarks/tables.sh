@@ -12,11 +12,16 @@
 # below; `kstar benchmark` skips the cells another lane holds (kstar.locks) and those already done, so
 # rerunning this script after an interruption resumes every cell from its last checkpoint.
 #
-# The queue fills the tables seed by seed (a partial table holds whole seeds): the five Panda tasks at
-# 100 demos for KStar, DP-EE and the ST-only ablation, then ALOHA, then seeds 1-2 of both, then the
-# 20-demo column, then DP-J. All cells: the cpu config (images), 100 evaluation episodes from seed
-# 100000, IK seeded by the current joints, checkpoints chosen by 10 validation episodes from seed 50000.
-# The demonstration stores are those of docs/results/benchmark_rgbd (hard-linked, see link_stores).
+# The queue fills the tables seed by seed (a partial table holds whole seeds), one command per task so that a
+# lane trains as soon as its task's store is there, the lanes starting on different tasks: the five Panda
+# tasks at 100 demos for KStar, DP-EE and the ST-only ablation (KStar also evaluated with the IK seeded by
+# its predicted joints), then ALOHA, then seeds 1 and 2 of both, then the 20-demo column, then DP-J. All
+# cells: the cpu config (images), 100 evaluation episodes from seed 100000, IK seeded by the current joints,
+# checkpoints chosen by 10 validation episodes from seed 50000. The demonstration stores are collected
+# where missing (the experts are deterministic: the same stores as docs/results/benchmark_rgbd, which
+# link_stores hard-links when they are on this machine). After each command the lane archives the finished
+# cells' small files to docs/results/tables/cells/ (commit them), and a lane starting on a machine without
+# outputs/ restores them first (benchmarks/tables.py), so no finished cell is trained twice.
 set -e
 cd "$(dirname "$0")/.."
 REPO=$PWD
@@ -27,16 +32,33 @@ PANDA=push_box,lift_ball,handover_item_easy,pick_laptop,sweep_dustpan
 ALOHA=aloha_transfer_cube,aloha_insertion
 COMMON="--config cpu --ik-seed current --workers 1 --validate 10 --episodes 100"
 
-queue() {
-  echo "--tasks $PANDA --demos 100 --policies kstar,dp-ee,st-only --seeds 1 --out $OUT/panda100"
-  echo "--tasks $ALOHA --demos 50 --policies kstar,dp-ee --seeds 1 --out $OUT/aloha"
-  echo "--tasks $PANDA --demos 100 --policies kstar,dp-ee,st-only --seeds 3 --out $OUT/panda100"
-  echo "--tasks $ALOHA --demos 50 --policies kstar,dp-ee --seeds 3 --out $OUT/aloha"
-  echo "--tasks $PANDA --demos 20 --policies kstar,dp-ee --seeds 3 --out $OUT/panda20"
-  echo "--tasks $PANDA --demos 100 --policies kstar,dp-ee,st-only,dp-j --seeds 3 --out $OUT/panda100"
-  echo "--tasks $PANDA --demos 20 --policies kstar,dp-ee,dp-j --seeds 3 --out $OUT/panda20"
-  # KStar's extra row: the same checkpoints, the IK seeded by the predicted joints (evaluation only)
-  echo "--tasks $PANDA --demos 100 --policies kstar --seeds 3 --ik-seed predicted --out $OUT/panda100"
+tasks() {  # $1 comma-separated tasks, printed one per line, rotated by $LANE - 1 (lanes start on different tasks)
+  local list=(${1//,/ }) n i
+  n=${#list[@]}
+  for ((i = 0; i < n; i++)); do echo "${list[$(((i + ${LANE:-1} - 1) % n))]}"; done
+}
+
+queue() {  # one command per task, so that a lane trains as soon as its task's store is collected
+  local t
+  # 1. seed 0 of the five Panda tasks at 100 demos (KStar, DP-EE, ST-only), then KStar's extra row: the
+  #    same checkpoints, the IK seeded by the predicted joints (evaluation only, while the weights are here)
+  for t in $(tasks $PANDA); do
+    echo "--tasks $t --demos 100 --policies kstar,dp-ee,st-only --seeds 1 --out $OUT/panda100"
+    echo "--tasks $t --demos 100 --policies kstar --seeds 1 --ik-seed predicted --out $OUT/panda100"
+  done
+  for t in $(tasks $ALOHA); do echo "--tasks $t --demos 50 --policies kstar,dp-ee --seeds 1 --out $OUT/aloha"; done
+  # 2. seeds 1 and 2 of the same, one seed at a time
+  for n in 2 3; do
+    for t in $(tasks $PANDA); do
+      echo "--tasks $t --demos 100 --policies kstar,dp-ee,st-only --seeds $n --out $OUT/panda100"
+      echo "--tasks $t --demos 100 --policies kstar --seeds $n --ik-seed predicted --out $OUT/panda100"
+    done
+    for t in $(tasks $ALOHA); do echo "--tasks $t --demos 50 --policies kstar,dp-ee --seeds $n --out $OUT/aloha"; done
+  done
+  # 3. the 20-demo column (the first 20 demos of each store), then DP-J in both columns
+  for t in $(tasks $PANDA); do echo "--tasks $t --demos 20 --policies kstar,dp-ee --seeds 3 --out $OUT/panda20"; done
+  for t in $(tasks $PANDA); do echo "--tasks $t --demos 100 --policies dp-j --seeds 3 --out $OUT/panda100"; done
+  for t in $(tasks $PANDA); do echo "--tasks $t --demos 20 --policies dp-j --seeds 3 --out $OUT/panda20"; done
 }
 
 code() {  # the worktree of $TAG
@@ -64,10 +86,12 @@ lane() {
   code
   link_stores
   export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1 PYTHONPATH=$CODE/src
+  .venv/bin/python benchmarks/tables.py restore  # the cells finished in earlier sessions (docs/results/tables/cells)
   queue | while read -r args; do
     echo "$(date +%T) kstar benchmark $COMMON $args"
     # shellcheck disable=SC2086
-    .venv/bin/kstar benchmark $COMMON $args --quiet </dev/null
+    .venv/bin/kstar benchmark $COMMON $args --quiet </dev/null || echo "$(date +%T) failed (exit $?)"
+    .venv/bin/python benchmarks/tables.py archive
   done
   echo "$(date +%T) queue done"
 }
@@ -79,9 +103,9 @@ case "${1:-}" in
     mkdir -p logs
     code
     link_stores
-    nohup nice -n 5 "$0" lane >logs/tables_lane1.log 2>&1 &
-    sleep 60  # the second lane starts after the first has claimed its cell
-    nohup nice -n 5 "$0" lane >logs/tables_lane2.log 2>&1 &
+    LANE=1 nohup nice -n 5 "$0" lane >logs/tables_lane1.log 2>&1 &
+    sleep 60  # the second lane starts after the first has claimed its store
+    LANE=2 nohup nice -n 5 "$0" lane >logs/tables_lane2.log 2>&1 &
     echo "two lanes started: logs/tables_lane1.log, logs/tables_lane2.log" ;;
   *) sed -n '2,8p' "$0"; exit 2 ;;
 esac
