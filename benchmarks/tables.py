@@ -186,8 +186,13 @@ def build(out: Path, docs: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("action", nargs="?", choices=("build", "archive", "restore"), default="build",
-                    help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT")  # fmt: skip
+    ap.add_argument(
+        "action",
+        nargs="?",
+        choices=("build", "archive", "restore"),
+        default="build",
+        help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT",
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--docs", type=Path, default=Path("docs/results/tables"))
     args = ap.parse_args()
