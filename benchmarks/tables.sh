@@ -38,21 +38,21 @@ tasks() {  # $1 comma-separated tasks, printed one per line, rotated by $LANE - 
   for ((i = 0; i < n; i++)); do echo "${list[$(((i + ${LANE:-1} - 1) % n))]}"; done
 }
 
+panda100() {  # $1 task, $2 seeds: KStar, KStar with the predicted-joint IK seed, then DP-EE and ST-only
+  echo "--tasks $1 --demos 100 --policies kstar --seeds $2 --out $OUT/panda100"
+  echo "--tasks $1 --demos 100 --policies kstar --seeds $2 --ik-seed predicted --out $OUT/panda100"
+  echo "--tasks $1 --demos 100 --policies kstar,dp-ee,st-only --seeds $2 --out $OUT/panda100"
+}
+
 queue() {  # one command per task, so that a lane trains as soon as its task's store is collected
   local t
-  # 1. seed 0 of the five Panda tasks at 100 demos (KStar, DP-EE, ST-only), then KStar's extra row: the
-  #    same checkpoints, the IK seeded by the predicted joints (evaluation only, while the weights are here)
-  for t in $(tasks $PANDA); do
-    echo "--tasks $t --demos 100 --policies kstar,dp-ee,st-only --seeds 1 --out $OUT/panda100"
-    echo "--tasks $t --demos 100 --policies kstar --seeds 1 --ik-seed predicted --out $OUT/panda100"
-  done
+  # 1. seed 0 of the five Panda tasks at 100 demos: KStar, its extra row (the same checkpoint, the IK seeded
+  #    by the predicted joints: evaluated at once, while the weights are on this machine), DP-EE, ST-only
+  for t in $(tasks $PANDA); do panda100 "$t" 1; done
   for t in $(tasks $ALOHA); do echo "--tasks $t --demos 50 --policies kstar,dp-ee --seeds 1 --out $OUT/aloha"; done
   # 2. seeds 1 and 2 of the same, one seed at a time
   for n in 2 3; do
-    for t in $(tasks $PANDA); do
-      echo "--tasks $t --demos 100 --policies kstar,dp-ee,st-only --seeds $n --out $OUT/panda100"
-      echo "--tasks $t --demos 100 --policies kstar --seeds $n --ik-seed predicted --out $OUT/panda100"
-    done
+    for t in $(tasks $PANDA); do panda100 "$t" $n; done
     for t in $(tasks $ALOHA); do echo "--tasks $t --demos 50 --policies kstar,dp-ee --seeds $n --out $OUT/aloha"; done
   done
   # 3. the 20-demo column (the first 20 demos of each store), then DP-J in both columns
