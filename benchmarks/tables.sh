@@ -26,6 +26,7 @@ set -e
 cd "$(dirname "$0")/.."
 REPO=$PWD
 TAG=${KSTAR_TABLES_TAG:-tables-v1}
+TAG_COMMIT=45b4385cceca2b46cbf9f795ecc654bd4db06570  # tables-v1, made here when a clone lacks the tag
 CODE=${KSTAR_TABLES_CODE:-$REPO/../kstar-tables}
 OUT=${KSTAR_TABLES_OUT:-$REPO/outputs/tables}
 PANDA=push_box,lift_ball,handover_item_easy,pick_laptop,sweep_dustpan
@@ -62,6 +63,9 @@ queue() {  # one command per task, so that a lane trains as soon as its task's s
 }
 
 code() {  # the worktree of $TAG
+  if [ "$TAG" = tables-v1 ] && ! git rev-parse -q --verify "refs/tags/$TAG" >/dev/null; then
+    git tag "$TAG" "$TAG_COMMIT"
+  fi
   if [ ! -d "$CODE/src/kstar" ]; then
     git worktree add --detach "$CODE" "$TAG" >&2
   fi
