@@ -67,6 +67,7 @@ code() {  # the worktree of $TAG
     git tag "$TAG" "$TAG_COMMIT"
   fi
   if [ ! -d "$CODE/src/kstar" ]; then
+    git worktree prune  # a worktree registered here whose folder is gone
     git worktree add --detach "$CODE" "$TAG" >&2
   fi
   test "$(git -C "$CODE" rev-parse HEAD)" = "$(git rev-parse "$TAG^{commit}")" || {
