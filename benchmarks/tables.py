@@ -53,10 +53,11 @@ NAMES = {"kstar": "KStar", "dp-ee": "DP-EE", "st-only": "ST-only", "dp-j": "DP-J
 CELL_FILES = ("run.json", "config.json", "stats.json", "metrics.jsonl", "validation.jsonl", "train_state/trainer.json")
 
 
-def finished_cells(out: Path) -> dict[Path, list[Path]]:
-    """Each finished cell's run directory under ``out``, with the evaluation files that finish it."""
+def finished_cells(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict[Path, list[Path]]:
+    """Each finished cell's run directory under ``out``, with the evaluation files that finish it: those of
+    every plan (``PLANS`` by default, each in ``out / NAME``, or the directory ``DIRS`` names) that holds it."""
     need: dict[Path, list[Path]] = {}
-    for name, plan in PLANS.items():
+    for name, plan in (PLANS if plans is None else plans).items():
         bench = out / DIRS.get(name, name)
         for task, demos, policy, seed in plan.cells():
             run = cell_dir(bench, task, demos, policy, seed)
@@ -64,10 +65,10 @@ def finished_cells(out: Path) -> dict[Path, list[Path]]:
     return {run: evals for run, evals in need.items() if all(f.is_file() for f in evals)}
 
 
-def archive(out: Path, cells: Path) -> list[str]:
+def archive(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[str]:
     """Copy the small files of every finished cell under ``out`` to ``cells`` (kept in git)."""
     done = []
-    for run, evals in finished_cells(out).items():
+    for run, evals in finished_cells(out, plans).items():
         rel = run.relative_to(out)
         for f in [run / c for c in CELL_FILES] + evals:
             dest = cells / rel / f.relative_to(run)

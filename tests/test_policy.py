@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -512,6 +515,19 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     before = weights.stat().st_mtime_ns
     again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # everything done: nothing re-run
     assert weights.stat().st_mtime_ns == before and len(again["cells"]) == 2
+    # benchmarks/tables.py: the finished cells' small files outlive a machine whose outputs are gone
+    spec = importlib.util.spec_from_file_location("tables", Path(__file__).parents[1] / "benchmarks" / "tables.py")
+    tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tables)
+    kept = tmp_path / "kept"
+    assert len(tables.archive(tmp_path, kept, {"bench": plan})) == 2
+    assert not list(kept.rglob("*.safetensors"))
+    shutil.rmtree(out / "runs")
+    assert len(tables.restore(tmp_path, kept)) == 2
+    again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # restored cells count as done
+    assert not weights.exists() and [c["success_rate"] for c in again["cells"]] == [
+        c["success_rate"] for c in summary["cells"]
+    ]
     proc = subprocess.run(
         [sys.executable, "-m", "kstar.cli", "benchmark", "--tasks", "lift_ball", "--policies", "kstar,dp-x",
          "--out", str(tmp_path / "b2")],
