@@ -53,16 +53,21 @@ NAMES = {"kstar": "KStar", "dp-ee": "DP-EE", "st-only": "ST-only", "dp-j": "DP-J
 CELL_FILES = ("run.json", "config.json", "stats.json", "metrics.jsonl", "validation.jsonl", "train_state/trainer.json")
 
 
-def finished_cells(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict[Path, list[Path]]:
-    """Each finished cell's run directory under ``out``, with the evaluation files that finish it: those of
-    every plan (``PLANS`` by default, each in ``out / NAME``, or the directory ``DIRS`` names) that holds it."""
+def _cells_needed(out: Path, plans: dict[str, BenchmarkPlan] | None) -> dict[Path, list[Path]]:
+    """Every cell's run directory under ``out`` with the evaluation files that finish it: those of every plan
+    (``PLANS`` by default, each in ``out / NAME``, or the directory ``DIRS`` names) that holds it."""
     need: dict[Path, list[Path]] = {}
     for name, plan in (PLANS if plans is None else plans).items():
         bench = out / DIRS.get(name, name)
         for task, demos, policy, seed in plan.cells():
             run = cell_dir(bench, task, demos, policy, seed)
             need.setdefault(run, []).append(_eval_file(run, plan, task))
-    return {run: evals for run, evals in need.items() if all(f.is_file() for f in evals)}
+    return need
+
+
+def finished_cells(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict[Path, list[Path]]:
+    """The cells of :func:`_cells_needed` whose evaluation files are all there."""
+    return {run: evals for run, evals in _cells_needed(out, plans).items() if all(f.is_file() for f in evals)}
 
 
 def archive(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[str]:
@@ -79,16 +84,14 @@ def archive(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = Non
     return done
 
 
-def restore(out: Path, cells: Path) -> list[str]:
+def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[str]:
     """Put the archived cells back under ``out`` where their run directory is missing."""
     done = []
-    for trainer in sorted(cells.glob("*/runs/*/*/*/train_state/trainer.json")):
-        src = trainer.parent.parent
-        run = out / src.relative_to(cells)
-        if run.exists():
-            continue
-        shutil.copytree(src, run)
-        done.append(str(src.relative_to(cells)))
+    for run in _cells_needed(out, plans):
+        src = cells / run.relative_to(out)
+        if (src / "train_state" / "trainer.json").is_file() and not run.exists():
+            shutil.copytree(src, run)
+            done.append(str(src.relative_to(cells)))
     return done
 
 

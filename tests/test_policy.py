@@ -523,7 +523,7 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     assert len(tables.archive(tmp_path, kept, {"bench": plan})) == 2
     assert not list(kept.rglob("*.safetensors"))
     shutil.rmtree(out / "runs")
-    assert len(tables.restore(tmp_path, kept)) == 2
+    assert len(tables.restore(tmp_path, kept, {"bench": plan})) == 2
     again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # restored cells count as done
     assert not weights.exists() and [c["success_rate"] for c in again["cells"]] == [
         c["success_rate"] for c in summary["cells"]
