@@ -13,7 +13,7 @@ the training state's step counter; no weights) in ``docs/results/tables/cells/``
 put them back before they start: ``kstar benchmark`` then counts those cells as done. A cell is finished
 when every plan of ``PLANS`` that holds it has its evaluation (KStar's 100-demo cells: both IK seeds).
 
-    python benchmarks/tables.py [build|archive|restore] [--out outputs/tables] [--docs docs/results/tables]
+    python benchmarks/tables.py [build|archive|restore|status] [--out outputs/tables] [--docs docs/results/tables]
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import time
 from pathlib import Path
 
 from kstar.benchmark import (
@@ -93,6 +94,36 @@ def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = Non
             shutil.copytree(src, run)
             done.append(str(src.relative_to(cells)))
     return done
+
+
+def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None, now: float | None = None) -> dict:
+    """Where the tables stand: per plan the cells finished, and every cell that is training or waiting for its
+    evaluations, with its step and its training rate (the trainer's samples per second over the last ten
+    logged steps; validation and evaluation time not counted)."""
+    now = time.time() if now is None else now
+    need, done = _cells_needed(out, plans), finished_cells(out, plans)
+    counts: dict[str, list[int]] = {}
+    for name, plan in (PLANS if plans is None else plans).items():
+        bench = out / DIRS.get(name, name)
+        cells = [cell_dir(bench, *c) for c in plan.cells()]
+        counts[name] = [sum(c in done for c in cells), len(cells)]
+    busy = []
+    for run in need:
+        metrics = run / "metrics.jsonl"
+        if run in done or not metrics.is_file():
+            continue
+        logged = [json.loads(line) for line in metrics.read_text().splitlines()[-10:] if line.strip()]
+        step = logged[-1]["step"] if logged else 0
+        config = json.loads((run / "config.json").read_text())
+        total = config["steps"]
+        sps = [m["samples_per_second"] for m in logged if m.get("samples_per_second")]
+        rate = sum(sps) / len(sps) * 60 / config["batch_size"] if sps else None
+        busy.append({
+            "cell": str(run.relative_to(out)), "step": step, "steps": total,
+            "steps_per_minute": None if rate is None else round(rate, 1),
+            "idle_minutes": round((now - metrics.stat().st_mtime) / 60, 1),
+        })  # fmt: skip
+    return {"finished": counts, "in_progress": busy}
 
 
 def _cell(rows: list[dict], task: str, policy: str) -> str:
@@ -193,15 +224,26 @@ def main() -> None:
     ap.add_argument(
         "action",
         nargs="?",
-        choices=("build", "archive", "restore"),
+        choices=("build", "archive", "restore", "status"),
         default="build",
-        help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT",
+        help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT; "
+        "status: cells finished per plan and those in progress",
     )
+    ap.add_argument("--json", action="store_true", help="status as JSON")
     ap.add_argument("--out", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--docs", type=Path, default=Path("docs/results/tables"))
     args = ap.parse_args()
     if args.action == "archive":
         print(json.dumps({"archived": archive(args.out, args.docs / "cells")}))
+    elif args.action == "status":
+        st = status(args.out)
+        if args.json:
+            print(json.dumps(st))
+            return
+        print("finished: " + ", ".join(f"{n} {d} of {t}" for n, (d, t) in st["finished"].items()))
+        for c in st["in_progress"]:
+            rate = f", {c['steps_per_minute']} steps/min" if c["steps_per_minute"] else ""
+            print(f"  {c['cell']}: step {c['step']} of {c['steps']}{rate}, last logged {c['idle_minutes']} min ago")
     elif args.action == "restore":
         print(json.dumps({"restored": restore(args.out, args.docs / "cells")}))
     else:

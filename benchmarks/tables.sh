@@ -5,6 +5,7 @@
 #   benchmarks/tables.sh lane       one lane in the foreground (start it in as many shells as there are cores / 1)
 #   benchmarks/tables.sh commands   print the queue
 #   python benchmarks/tables.py     the tables, from whatever cells are done (docs/results/tables/)
+#   python benchmarks/tables.py status   cells finished per plan, and those training (step, steps/min)
 #
 # The code comes from a git worktree of the tag at $CODE (made here when missing), put first on PYTHONPATH,
 # so that commits to main while the tables fill do not change the code that trains and evaluates them;

@@ -520,10 +520,22 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     tables = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tables)
     kept = tmp_path / "kept"
+    assert tables.status(tmp_path, {"bench": plan}) == {"finished": {"bench": [2, 2]}, "in_progress": []}
     assert len(tables.archive(tmp_path, kept, {"bench": plan})) == 2
     assert not list(kept.rglob("*.safetensors"))
     shutil.rmtree(out / "runs")
+    assert tables.status(tmp_path, {"bench": plan})["finished"] == {"bench": [0, 2]}
     assert len(tables.restore(tmp_path, kept, {"bench": plan})) == 2
+    assert tables.status(tmp_path, {"bench": plan})["finished"] == {"bench": [2, 2]}
+    evals = list((out / "runs" / "lift_ball" / "dp-ee" / "d2_s0").glob("eval_*.json"))
+    kept_eval = [(f, f.read_bytes()) for f in evals]
+    for f in evals:
+        f.unlink()  # a cell whose evaluation has not run yet is reported in progress, with its step and rate
+    [busy] = tables.status(tmp_path, {"bench": plan})["in_progress"]
+    assert busy["cell"] == "bench/runs/lift_ball/dp-ee/d2_s0" and busy["step"] == busy["steps"] == 300
+    assert busy["steps_per_minute"] > 0
+    for f, data in kept_eval:
+        f.write_bytes(data)
     again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # restored cells count as done
     assert not weights.exists() and [c["success_rate"] for c in again["cells"]] == [
         c["success_rate"] for c in summary["cells"]
