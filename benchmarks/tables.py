@@ -4,7 +4,8 @@ For each of the three benchmark directories it rebuilds ``kstar benchmark``'s re
 plan of the issue (the lanes' own reports describe whichever queue command ran last), copies it to
 ``docs/results/tables/NAME/``, and writes ``docs/results/tables/README.md``: Table 1 (100 and 20 demos),
 Table 3 (the ablation on all five tasks) and ALOHA, mean +/- std over the training seeds done, the
-paper's figures beside, the paired comparisons, and the commit every cell came from. It refuses to
+paper's figures beside, the paired comparisons (KStar against each; for the ablation also ST-only against
+DP-EE, what the graph adds), and the commit every cell came from. It refuses to
 put cells of two commits in one table.
 
 A machine's ``outputs/`` does not always outlive a session, so the lanes keep every finished cell's
@@ -31,6 +32,7 @@ from kstar.benchmark import (
     BenchmarkPlan,
     _eval_file,
     cell_dir,
+    paired_comparison,
     write_report,
 )
 
@@ -215,6 +217,16 @@ def build(out: Path, docs: Path) -> dict:
             lines.append(f"| {c['task']} | {c['demos']} | {NAMES[c['b']]} | {c['pairs']} | {c['only_a']} | "
                          f"{c['only_b']} | {c['p_value']:.2g} |")  # fmt: skip
         lines.append("")
+    ablation = [
+        c for t in PANDA if (c := paired_comparison(rows.get("panda100", []), t, 100, "st-only", "dp-ee")) is not None
+    ]  # fmt: skip
+    if ablation:
+        lines += ["## The ablation, paired: what the graph adds (ST-only against DP-EE, the same episodes)", "",
+                  "| task | pairs | only ST-only | only DP-EE | p (sign test) |", "|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {c['task']} | {c['pairs']} | {c['only_a']} | {c['only_b']} | {c['p_value']:.2g} |"
+                  for c in ablation]  # fmt: skip
+        lines.append("")
+        (docs / "panda100" / "ablation_paired.json").write_text(json.dumps(ablation, indent=1))
     (docs / "README.md").write_text("\n".join(lines))
     return {"commits": sorted(commits), "cells": done}
 
