@@ -150,6 +150,16 @@ def _table(rows: list[dict], tasks, policies, paper) -> list[str]:
     return lines
 
 
+def _pairs(title: str, a: str, b: str, found: list[dict]) -> list[str]:
+    """A section of paired comparisons (:func:`kstar.benchmark.paired_comparison`), one row per task."""
+    if not found:
+        return []
+    lines = [f"## {title} (the same episodes)", "", f"| task | pairs | only {a} | only {b} | p (sign test) |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    lines += [f"| {c['task']} | {c['pairs']} | {c['only_a']} | {c['only_b']} | {c['p_value']:.2g} |" for c in found]
+    return lines + [""]
+
+
 def build(out: Path, docs: Path) -> dict:
     docs.mkdir(parents=True, exist_ok=True)
     reports, commits = {}, set()
@@ -217,16 +227,15 @@ def build(out: Path, docs: Path) -> dict:
             lines.append(f"| {c['task']} | {c['demos']} | {NAMES[c['b']]} | {c['pairs']} | {c['only_a']} | "
                          f"{c['only_b']} | {c['p_value']:.2g} |")  # fmt: skip
         lines.append("")
-    ablation = [
-        c for t in PANDA if (c := paired_comparison(rows.get("panda100", []), t, 100, "st-only", "dp-ee")) is not None
-    ]  # fmt: skip
-    if ablation:
-        lines += ["## The ablation, paired: what the graph adds (ST-only against DP-EE, the same episodes)", "",
-                  "| task | pairs | only ST-only | only DP-EE | p (sign test) |", "|---|---|---|---|---|"]  # fmt: skip
-        lines += [f"| {c['task']} | {c['pairs']} | {c['only_a']} | {c['only_b']} | {c['p_value']:.2g} |"
-                  for c in ablation]  # fmt: skip
-        lines.append("")
-        (docs / "panda100" / "ablation_paired.json").write_text(json.dumps(ablation, indent=1))
+    cells100 = rows.get("panda100", [])
+    ablation = [c for t in PANDA if (c := paired_comparison(cells100, t, 100, "st-only", "dp-ee")) is not None]
+    lines += _pairs("The ablation, paired: what the graph adds, ST-only against DP-EE", "ST-only", "DP-EE", ablation)
+    both = cells100 + [{**r, "policy": "predicted"} for r in rows.get("panda100_ik_predicted", [])]
+    ik = [c for t in PANDA if (c := paired_comparison(both, t, 100, "predicted", "kstar")) is not None]
+    lines += _pairs("KStar's IK seeded by its predicted joints against the current joints", "predicted", "current", ik)
+    for name, found in (("panda100/ablation_paired.json", ablation), ("panda100_ik_predicted/paired.json", ik)):
+        if found:
+            (docs / name).write_text(json.dumps(found, indent=1))
     (docs / "README.md").write_text("\n".join(lines))
     return {"commits": sorted(commits), "cells": done}
 

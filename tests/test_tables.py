@@ -1,0 +1,41 @@
+"""Issue 17's committed tables are what ``benchmarks/tables.py`` builds from the committed cells: restored on a
+machine without ``outputs/`` (this one), the archived cells give back ``docs/results/tables/README.md`` to the
+character, so no figure in it was typed by hand or left behind by a cell that is no longer there."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+DOCS = ROOT / "docs" / "results" / "tables"
+
+
+def _tables():
+    spec = importlib.util.spec_from_file_location("tables", ROOT / "benchmarks" / "tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
+    tables = _tables()
+    out, docs = tmp_path / "outputs", tmp_path / "docs"
+    restored = tables.restore(out, DOCS / "cells")
+    assert restored, "no archived cells in docs/results/tables/cells"
+    for name in tables.PLANS:
+        (out / tables.DIRS.get(name, name)).mkdir(parents=True, exist_ok=True)
+    summary = tables.build(out, docs)
+    assert len(summary["commits"]) == 1  # one table, one commit
+    assert (docs / "README.md").read_text() == (DOCS / "README.md").read_text(), (
+        "docs/results/tables/README.md differs from what benchmarks/tables.py builds from the archived cells: "
+        "rerun `python benchmarks/tables.py` and commit docs/results/tables"
+    )
+    for name in summary["cells"]:
+        built = json.loads((docs / name / "report.json").read_text())
+        committed = json.loads((DOCS / name / "report.json").read_text())
+        assert [(c["task"], c["policy"], c["seed"], c["success_rate"]) for c in built["cells"]] == [
+            (c["task"], c["policy"], c["seed"], c["success_rate"]) for c in committed["cells"]
+        ]
+    assert tables.status(out)["finished"]["panda100"][0] == summary["cells"]["panda100"]
