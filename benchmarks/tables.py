@@ -98,11 +98,11 @@ def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = Non
     return done
 
 
-def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None, now: float | None = None) -> dict:
+def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict:
     """Where the tables stand: per plan the cells finished, and every cell that is training or waiting for its
     evaluations, with its step and its training rate (the trainer's samples per second over the last ten
     logged steps; validation and evaluation time not counted)."""
-    now = time.time() if now is None else now
+    now = time.time()
     need, done = _cells_needed(out, plans), finished_cells(out, plans)
     counts: dict[str, list[int]] = {}
     for name, plan in (PLANS if plans is None else plans).items():
