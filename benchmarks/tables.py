@@ -6,7 +6,9 @@ plan of the issue (the lanes' own reports describe whichever queue command ran l
 Table 3 (the ablation on all five tasks) and ALOHA, mean +/- std over the training seeds done, the
 paper's figures beside, the paired comparisons (KStar against each; for the ablation also ST-only against
 DP-EE, what the graph adds), and the commit every cell came from. It refuses to
-put cells of two commits in one table.
+put cells of two commits in one table. It also rewrites the marked blocks of ``docs/results/claims.md``
+(``<!-- tables:NAME -->`` ... ``<!-- /tables:NAME -->``, :data:`CLAIM_BLOCKS`) from the same cells, so the
+claims quote the tables' figures without typing them.
 
 A machine's ``outputs/`` does not always outlive a session, so the lanes keep every finished cell's
 small files (``CELL_FILES``: configuration, normalisation statistics, metrics, validation, evaluations and
@@ -160,7 +162,137 @@ def _pairs(title: str, a: str, b: str, found: list[dict]) -> list[str]:
     return lines + [""]
 
 
-def build(out: Path, docs: Path) -> dict:
+def _rate(vals: list[float], ci: list[float] | None = None) -> str:
+    """Success of one policy on one task: with one seed the rate and its Wilson interval, else mean ± std."""
+    if not vals:
+        return "-"
+    if len(vals) == 1:
+        return f"{100 * vals[0]:.0f}" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]" if ci else "")
+    mean = sum(vals) / len(vals)
+    std = (sum((v - mean) ** 2 for v in vals) / len(vals)) ** 0.5
+    return f"{100 * mean:.1f} ± {100 * std:.1f}"
+
+
+def _pct(vals: list[float]) -> str:
+    """A small rate (contacts, IK failures) in %, one decimal, mean ± std over the seeds."""
+    mean = sum(vals) / len(vals)
+    if len(vals) == 1:
+        return f"{100 * mean:.1f}%"
+    return f"{100 * mean:.1f} ± {100 * (sum((v - mean) ** 2 for v in vals) / len(vals)) ** 0.5:.1f}%"
+
+
+def _policy_rate(rows: list[dict], task: str, policy: str, key: str = "success_rate") -> str:
+    found = [r for r in rows if (r["task"], r["policy"]) == (task, policy)]
+    return _rate([r[key] for r in found], found[0].get("ci95") if len(found) == 1 and key == "success_rate" else None)
+
+
+def _pair(rows: list[dict], task: str, demos: int, a: str, b: str) -> str:
+    c = paired_comparison(rows, task, demos, a, b)
+    return "-" if c is None else f"{c['only_a']} / {c['only_b']}, p = {c['p_value']:.2g}"
+
+
+def _seeds(rows: list[dict], task: str, policies) -> str:
+    seeds = [sorted({r["seed"] for r in rows if (r["task"], r["policy"]) == (task, p)}) for p in policies]
+    return "/".join(str(len(s)) for s in seeds)
+
+
+#: the blocks of docs/results/claims.md that :func:`claim_blocks` writes
+CLAIM_BLOCKS = ("claim1", "claim2", "claim3", "claim4")
+
+
+def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
+    """The tables of ``docs/results/claims.md`` that quote issue 17's cells (``rows``: each plan's cells).
+    One seed: the rate and its 95% Wilson interval; more: mean ± std over the seeds. The paired columns
+    count the episodes (of every seed) only one of the two policies solved, with the sign test."""
+    p100, predicted_ik = rows.get("panda100", []), rows.get("panda100_ik_predicted", [])
+    blocks: dict[str, list[str]] = {}
+    head = ["| task | demos | seeds (KStar/DP-EE) | KStar | DP-EE | only KStar / only DP-EE | paper KStar / DP-EE |",
+            "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, demos, key in (("claim1", 100, "panda100"), ("claim1", 50, "aloha"), ("claim2", 20, "panda20")):
+        found = rows.get(key, [])
+        for task in PANDA if key != "aloha" else ALOHA:
+            if not any(r["task"] == task for r in found):
+                continue
+            if key == "aloha":
+                paper = f"ACT {PUBLISHED_ALOHA[task]:.0f} (published, sim)"
+            else:
+                ref = PAPER_TABLE1[demos]
+                paper = f"{ref['kstar'][task]:.1f} / {ref['dp-ee'][task]:.1f}"
+            blocks.setdefault(name, list(head)).append(
+                f"| {task} | {demos} | {_seeds(found, task, ('kstar', 'dp-ee'))} | "
+                f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
+                f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |"
+            )  # fmt: skip
+    lines = ["| task | seeds (full/ST-only/DP-EE) | KStar (full) | ST-only (no regularizer) | DP-EE (neither) | "
+             "the graph: only ST-only / only DP-EE | the regularizer: only KStar / only ST-only | "
+             "paper full / ST-only / DP-EE |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for task in PANDA:
+        if not any(r["task"] == task and r["policy"] == "st-only" for r in p100):
+            continue
+        paper = " / ".join(f"{PAPER_ABLATION[p]:.1f}" for p in ("kstar", "st-only", "dp-ee"))
+        lines.append(
+            f"| {task} | {_seeds(p100, task, ('kstar', 'st-only', 'dp-ee'))} | "
+            + " | ".join(_policy_rate(p100, task, p) for p in ("kstar", "st-only", "dp-ee"))
+            + f" | {_pair(p100, task, 100, 'st-only', 'dp-ee')} | {_pair(p100, task, 100, 'kstar', 'st-only')} | "
+            + (paper if task == "handover_item_easy" else "-") + " |"
+        )  # fmt: skip
+    if len(lines) > 2:
+        blocks["claim3"] = lines
+    lines = ["| task | demos | arm-arm contacts / decision: KStar | ST-only | DP-EE | IK failures / decision, "
+             "worst cell | KStar, IK seeded by its predicted joints: success | only predicted / only current |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    both = p100 + [{**r, "policy": "predicted"} for r in predicted_ik]
+    for key, demos, tasks in (("panda100", 100, PANDA), ("aloha", 50, ALOHA)):
+        found = rows.get(key, [])
+        for task in tasks:
+            cells = [r for r in found if r["task"] == task]
+            if not cells:
+                continue
+            contacts = []
+            for p in ("kstar", "st-only", "dp-ee"):
+                mine = [r for r in cells if r["policy"] == p]
+                per_episode = [r["arm_contact_episode_rate"] for r in mine]
+                contacts.append(
+                    "-"
+                    if not mine
+                    else _pct([r["arm_contact_rate"] for r in mine])
+                    + (f" ({_pct(per_episode)} of episodes)" if any(per_episode) else "")
+                )
+            worst = max(
+                [r["ik_failure_rate"] for r in cells]
+                + [r["ik_failure_rate"] for r in predicted_ik if r["task"] == task]
+            )
+            predicted = _policy_rate(predicted_ik, task, "kstar") if key == "panda100" else "-"
+            pair = _pair(both, task, 100, "predicted", "kstar") if key == "panda100" else "-"
+            lines.append(
+                f"| {task} | {demos} | " + " | ".join(contacts) + f" | {100 * worst:.1f}% | {predicted} | {pair} |"
+            )
+    if len(lines) > 2:
+        blocks["claim4"] = lines
+    return blocks
+
+
+def write_claims(path: Path, blocks: dict[str, list[str]]) -> None:
+    """Replace each ``<!-- tables:NAME -->`` ... ``<!-- /tables:NAME -->`` block of ``path`` with ``blocks[NAME]``
+    (a block with no cells yet says so); a file without the markers is left as it is."""
+    text = path.read_text()
+    for name in CLAIM_BLOCKS:
+        start, end = f"<!-- tables:{name} -->", f"<!-- /tables:{name} -->"
+        if start not in text:
+            continue
+        if end not in text.split(start, 1)[1]:
+            raise SystemExit(f"error: {path} opens {start} but never closes it with {end}: add the closing marker")
+        before, rest = text.split(start, 1)
+        after = rest.split(end, 1)[1]
+        body = blocks.get(name) or ["(no cells of the tables yet)"]
+        text = before + start + "\n" + "\n".join(body) + "\n" + end + after
+    path.write_text(text)
+
+
+def build(out: Path, docs: Path, claims: Path | None = None) -> dict:
+    """Rebuild the reports and ``docs / README.md`` from the cells under ``out``, and the marked blocks of
+    ``claims`` (``docs/results/claims.md`` beside ``docs`` by default) when it exists."""
     docs.mkdir(parents=True, exist_ok=True)
     reports, commits = {}, set()
     for name, plan in PLANS.items():
@@ -237,6 +369,9 @@ def build(out: Path, docs: Path) -> dict:
         if found:
             (docs / name).write_text(json.dumps(found, indent=1))
     (docs / "README.md").write_text("\n".join(lines))
+    claims = docs.parent / "claims.md" if claims is None else claims
+    if claims.is_file():
+        write_claims(claims, claim_blocks(rows))
     return {"commits": sorted(commits), "cells": done}
 
 

@@ -1,6 +1,7 @@
 """Issue 17's committed tables are what ``benchmarks/tables.py`` builds from the committed cells: restored on a
 machine without ``outputs/`` (this one), the archived cells give back ``docs/results/tables/README.md`` to the
-character, so no figure in it was typed by hand or left behind by a cell that is no longer there."""
+character, and the marked blocks of ``docs/results/claims.md`` as they are committed, so no figure in them was
+typed by hand or left behind by a cell that is no longer there."""
 
 from __future__ import annotations
 
@@ -26,11 +27,19 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
     assert restored, "no archived cells in docs/results/tables/cells"
     for name in tables.PLANS:
         (out / tables.DIRS.get(name, name)).mkdir(parents=True, exist_ok=True)
-    summary = tables.build(out, docs)
+    claims = tmp_path / "claims.md"
+    committed_claims = (ROOT / "docs" / "results" / "claims.md").read_text()
+    claims.write_text(committed_claims)
+    summary = tables.build(out, docs, claims)
     assert len(summary["commits"]) == 1  # one table, one commit
     assert (docs / "README.md").read_text() == (DOCS / "README.md").read_text(), (
         "docs/results/tables/README.md differs from what benchmarks/tables.py builds from the archived cells: "
         "rerun `python benchmarks/tables.py` and commit docs/results/tables"
+    )
+    assert "<!-- tables:claim1 -->\n| task |" in committed_claims  # the claims quote the tables' blocks
+    assert claims.read_text() == committed_claims, (
+        "the tables' blocks of docs/results/claims.md differ from what benchmarks/tables.py builds: "
+        "rerun `python benchmarks/tables.py` and commit docs/results/claims.md"
     )
     for name in summary["cells"]:
         built = json.loads((docs / name / "report.json").read_text())
@@ -39,3 +48,24 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
             (c["task"], c["policy"], c["seed"], c["success_rate"]) for c in committed["cells"]
         ]
     assert tables.status(out)["finished"]["panda100"][0] == summary["cells"]["panda100"]
+
+
+def test_claims_blocks_refuse_an_unclosed_marker(tmp_path):
+    tables = _tables()
+    claims = tmp_path / "claims.md"
+    claims.write_text("before\n<!-- tables:claim1 -->\nold\n<!-- /tables:claim1 -->\n<!-- tables:claim3 -->\nafter\n")
+    try:
+        tables.write_claims(claims, {"claim1": ["| new |"]})
+    except SystemExit as e:
+        assert "never closes" in str(e) and "claim3" in str(e)
+    else:
+        raise AssertionError("an unclosed block was accepted")
+    assert "old" in claims.read_text()  # nothing written
+    claims.write_text(
+        "a\n<!-- tables:claim1 -->\nold\n<!-- /tables:claim1 -->\nb\n<!-- tables:claim2 -->\n<!-- /tables:claim2 -->\n"
+    )
+    tables.write_claims(claims, {"claim1": ["| new |"]})
+    assert claims.read_text() == (
+        "a\n<!-- tables:claim1 -->\n| new |\n<!-- /tables:claim1 -->\nb\n"
+        "<!-- tables:claim2 -->\n(no cells of the tables yet)\n<!-- /tables:claim2 -->\n"
+    )
