@@ -100,10 +100,19 @@ def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = Non
     return done
 
 
+def _trained(run: Path) -> bool:
+    """Whether the cell's training has run all its steps (its last training state is at the final step)."""
+    state, config = run / "train_state" / "trainer.json", run / "config.json"
+    if not (state.is_file() and config.is_file()):
+        return False
+    return json.loads(state.read_text())["step"] >= json.loads(config.read_text())["steps"]
+
+
 def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict:
-    """Where the tables stand: per plan the cells finished, and every cell that is training or waiting for its
+    """Where the tables stand: per plan the cells finished; every cell that is training or waiting for its
     evaluations, with its step and its training rate (the trainer's samples per second over the last ten
-    logged steps; validation and evaluation time not counted)."""
+    logged steps; validation and evaluation time not counted); and the cells left to train (not at their last step)
+    and the trained ones still missing an evaluation."""
     now = time.time()
     need, done = _cells_needed(out, plans), finished_cells(out, plans)
     counts: dict[str, list[int]] = {}
@@ -127,7 +136,12 @@ def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict:
             "steps_per_minute": None if rate is None else round(rate, 1),
             "idle_minutes": round((now - metrics.stat().st_mtime) / 60, 1),
         })  # fmt: skip
-    return {"finished": counts, "in_progress": busy}
+    trained = {run for run in need if run in done or _trained(run)}
+    left = {
+        "to_train": len(need) - len(trained),
+        "to_evaluate": sum(run in trained and run not in done for run in need),
+    }
+    return {"finished": counts, "in_progress": busy, "left": left}
 
 
 def _cell(rows: list[dict], task: str, policy: str) -> str:
@@ -397,6 +411,7 @@ def main() -> None:
             print(json.dumps(st))
             return
         print("finished: " + ", ".join(f"{n} {d} of {t}" for n, (d, t) in st["finished"].items()))
+        print(f"left: {st['left']['to_train']} cells to train, {st['left']['to_evaluate']} trained cells to evaluate")
         for c in st["in_progress"]:
             rate = f", {c['steps_per_minute']} steps/min" if c["steps_per_minute"] else ""
             print(f"  {c['cell']}: step {c['step']} of {c['steps']}{rate}, last logged {c['idle_minutes']} min ago")

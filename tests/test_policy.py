@@ -520,11 +520,14 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     tables = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tables)
     kept = tmp_path / "kept"
-    assert tables.status(tmp_path, {"bench": plan}) == {"finished": {"bench": [2, 2]}, "in_progress": []}
+    assert tables.status(tmp_path, {"bench": plan}) == {
+        "finished": {"bench": [2, 2]}, "in_progress": [], "left": {"to_train": 0, "to_evaluate": 0}
+    }  # fmt: skip
     assert len(tables.archive(tmp_path, kept, {"bench": plan})) == 2
     assert not list(kept.rglob("*.safetensors"))
     shutil.rmtree(out / "runs")
     assert tables.status(tmp_path, {"bench": plan})["finished"] == {"bench": [0, 2]}
+    assert tables.status(tmp_path, {"bench": plan})["left"] == {"to_train": 2, "to_evaluate": 0}
     assert len(tables.restore(tmp_path, kept, {"bench": plan})) == 2
     assert tables.status(tmp_path, {"bench": plan})["finished"] == {"bench": [2, 2]}
     evals = list((out / "runs" / "lift_ball" / "dp-ee" / "d2_s0").glob("eval_*.json"))
@@ -532,6 +535,7 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     for f in evals:
         f.unlink()  # a cell whose evaluation has not run yet is reported in progress, with its step and rate
     [busy] = tables.status(tmp_path, {"bench": plan})["in_progress"]
+    assert tables.status(tmp_path, {"bench": plan})["left"] == {"to_train": 0, "to_evaluate": 1}
     assert busy["cell"] == "bench/runs/lift_ball/dp-ee/d2_s0" and busy["step"] == busy["steps"] == 300
     assert busy["steps_per_minute"] > 0
     for f, data in kept_eval:
