@@ -253,35 +253,36 @@ def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
         )  # fmt: skip
     if len(lines) > 2:
         blocks["claim3"] = lines
-    lines = ["| task | demos | arm-arm contacts / decision: KStar | ST-only | DP-EE | IK failures / decision, "
-             "worst cell | KStar, IK seeded by its predicted joints: success | only predicted / only current |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| task | demos | IK failures / decision: KStar | ST-only | DP-EE | arm-arm contacts / decision: KStar | "
+             "ST-only | DP-EE | KStar, IK seeded by its predicted joints: success | its IK failures / decision | "
+             "only predicted / only current |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     both = p100 + [{**r, "policy": "predicted"} for r in predicted_ik]
+    policies = ("kstar", "st-only", "dp-ee")
     for key, demos, tasks in (("panda100", 100, PANDA), ("aloha", 50, ALOHA)):
         found = rows.get(key, [])
         for task in tasks:
             cells = [r for r in found if r["task"] == task]
             if not cells:
                 continue
+            mine = {p: [r for r in cells if r["policy"] == p] for p in policies}
+            ik = [_pct([r["ik_failure_rate"] for r in mine[p]]) if mine[p] else "-" for p in policies]
             contacts = []
-            for p in ("kstar", "st-only", "dp-ee"):
-                mine = [r for r in cells if r["policy"] == p]
-                per_episode = [r["arm_contact_episode_rate"] for r in mine]
+            for p in policies:
+                per_episode = [r["arm_contact_episode_rate"] for r in mine[p]]
                 contacts.append(
                     "-"
-                    if not mine
-                    else _pct([r["arm_contact_rate"] for r in mine])
+                    if not mine[p]
+                    else _pct([r["arm_contact_rate"] for r in mine[p]])
                     + (f" ({_pct(per_episode)} of episodes)" if any(per_episode) else "")
                 )
-            worst = max(
-                [r["ik_failure_rate"] for r in cells]
-                + [r["ik_failure_rate"] for r in predicted_ik if r["task"] == task]
-            )
-            predicted = _policy_rate(predicted_ik, task, "kstar") if key == "panda100" else "-"
-            pair = _pair(both, task, 100, "predicted", "kstar") if key == "panda100" else "-"
-            lines.append(
-                f"| {task} | {demos} | " + " | ".join(contacts) + f" | {100 * worst:.1f}% | {predicted} | {pair} |"
-            )
+            seeded = [r for r in predicted_ik if r["task"] == task] if key == "panda100" else []
+            predicted = [
+                _policy_rate(seeded, task, "kstar") if seeded else "-",
+                _pct([r["ik_failure_rate"] for r in seeded]) if seeded else "-",
+                _pair(both, task, 100, "predicted", "kstar") if seeded else "-",
+            ]
+            lines.append(f"| {task} | {demos} | " + " | ".join(ik + contacts + predicted) + " |")
     if len(lines) > 2:
         blocks["claim4"] = lines
     return blocks
