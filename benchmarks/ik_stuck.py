@@ -38,11 +38,6 @@ from kstar.sim.ik import rotation_error
 from kstar.sim.tasks import make_env
 
 
-def _residual(ik, qpos, pos, mat, q) -> tuple[float, float]:
-    e_pos, e_rot = ik._pose_error(q, pos, mat)
-    return float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot))
-
-
 def _link0(env, arm: int) -> np.ndarray | None:
     """The arm's base (robosuite's ``robot{i}_link0``), where the scene has one."""
     model = env.mj_model
