@@ -144,15 +144,20 @@ def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict:
     return {"finished": counts, "in_progress": busy, "left": left}
 
 
+def _mean_std(vals: list[float]) -> tuple[float, float]:
+    """Mean and population std over the training seeds."""
+    mean = sum(vals) / len(vals)
+    return mean, (sum((v - mean) ** 2 for v in vals) / len(vals)) ** 0.5
+
+
 def _cell(rows: list[dict], task: str, policy: str) -> str:
     vals = [r["success_rate"] for r in rows if (r["task"], r["policy"]) == (task, policy)]
     if not vals:
         return "-"
-    mean = 100 * sum(vals) / len(vals)
+    mean, std = _mean_std(vals)
     if len(vals) == 1:
-        return f"{mean:.0f} (1 seed)"
-    std = 100 * (sum((v - mean / 100) ** 2 for v in vals) / len(vals)) ** 0.5
-    return f"{mean:.1f} ± {std:.1f} ({len(vals)} seeds)"
+        return f"{100 * mean:.0f} (1 seed)"
+    return f"{100 * mean:.1f} ± {100 * std:.1f} ({len(vals)} seeds)"
 
 
 def _table(rows: list[dict], tasks, policies, paper) -> list[str]:
@@ -180,24 +185,21 @@ def _rate(vals: list[float], ci: list[float] | None = None) -> str:
     """Success of one policy on one task: with one seed the rate and its Wilson interval, else mean ± std."""
     if not vals:
         return "-"
+    mean, std = _mean_std(vals)
     if len(vals) == 1:
-        return f"{100 * vals[0]:.0f}" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]" if ci else "")
-    mean = sum(vals) / len(vals)
-    std = (sum((v - mean) ** 2 for v in vals) / len(vals)) ** 0.5
+        return f"{100 * mean:.0f}" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]" if ci else "")
     return f"{100 * mean:.1f} ± {100 * std:.1f}"
 
 
 def _pct(vals: list[float]) -> str:
     """A small rate (contacts, IK failures) in %, one decimal, mean ± std over the seeds."""
-    mean = sum(vals) / len(vals)
-    if len(vals) == 1:
-        return f"{100 * mean:.1f}%"
-    return f"{100 * mean:.1f} ± {100 * (sum((v - mean) ** 2 for v in vals) / len(vals)) ** 0.5:.1f}%"
+    mean, std = _mean_std(vals)
+    return f"{100 * mean:.1f}%" if len(vals) == 1 else f"{100 * mean:.1f} ± {100 * std:.1f}%"
 
 
-def _policy_rate(rows: list[dict], task: str, policy: str, key: str = "success_rate") -> str:
+def _policy_rate(rows: list[dict], task: str, policy: str) -> str:
     found = [r for r in rows if (r["task"], r["policy"]) == (task, policy)]
-    return _rate([r[key] for r in found], found[0].get("ci95") if len(found) == 1 and key == "success_rate" else None)
+    return _rate([r["success_rate"] for r in found], found[0]["ci95"] if len(found) == 1 else None)
 
 
 def _pair(rows: list[dict], task: str, demos: int, a: str, b: str) -> str:
