@@ -7,8 +7,8 @@ Table 3 (the ablation on all five tasks) and ALOHA, mean +/- std over the traini
 paper's figures beside, the paired comparisons (KStar against each; for the ablation also ST-only against
 DP-EE, what the graph adds), and the commit every cell came from. It refuses to
 put cells of two commits in one table. It also rewrites the marked blocks of ``docs/results/claims.md``
-(``<!-- tables:NAME -->`` ... ``<!-- /tables:NAME -->``, :data:`CLAIM_BLOCKS`) from the same cells, so the
-claims quote the tables' figures without typing them.
+(``<!-- tables:NAME -->`` ... ``<!-- /tables:NAME -->``, :data:`CLAIM_BLOCKS`) and the results table of the
+project's README from the same cells, so the claims and the README quote the tables' figures without typing them.
 
 A machine's ``outputs/`` does not always outlive a session, so the lanes keep every finished cell's
 small files (``CELL_FILES``: configuration, normalisation statistics, metrics, validation, evaluations and
@@ -212,8 +212,44 @@ def _seeds(rows: list[dict], task: str, policies) -> str:
     return "/".join(str(len(s)) for s in seeds)
 
 
-#: the blocks of docs/results/claims.md that :func:`claim_blocks` writes
-CLAIM_BLOCKS = ("claim1", "claim2", "claim3", "claim4")
+#: the marked blocks :func:`claim_blocks` writes: claim1-4 in docs/results/claims.md, readme in README.md
+CLAIM_BLOCKS = ("claim1", "claim2", "claim3", "claim4", "readme")
+
+
+def readme_block(rows: dict[str, list[dict]]) -> list[str]:
+    """The README's results table: every policy of every task the tables have, one row per task and
+    column of demonstrations, the rate (one seed) or mean ± std (more), the paper's figures beside."""
+    predicted = rows.get("panda100_ik_predicted", [])
+    lines = ["| task | demos | training seeds | KStar | KStar, IK seeded by its predicted joints | ST-only | DP-EE "
+             "| DP-J | paper KStar / DP-EE |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    commits = set()
+    for key, demos, tasks in (("panda100", 100, PANDA), ("panda20", 20, PANDA), ("aloha", 50, ALOHA)):
+        found = rows.get(key, [])
+        for task in tasks:
+            cells = [r for r in found if r["task"] == task]
+            if not cells:
+                continue
+            commits |= {r["train_commit"] for r in cells}
+            counts = sorted({len({r["seed"] for r in cells if r["policy"] == p}) for p in {r["policy"] for r in cells}})
+            seeds = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"  # the policies differ
+            mine = [r for r in predicted if r["task"] == task] if key == "panda100" else []
+            rates = [_policy_rate(cells, task, "kstar"), _policy_rate(mine, task, "kstar") if mine else "-"]
+            rates += [_policy_rate(cells, task, p) for p in ("st-only", "dp-ee", "dp-j")]
+            if key == "aloha":
+                paper = f"ACT {PUBLISHED_ALOHA[task]:.0f}"
+            else:
+                ref = PAPER_TABLE1[demos]
+                paper = f"{ref['kstar'][task]:.1f} / {ref['dp-ee'][task]:.1f}"
+            lines.append(f"| {task} | {demos} | {seeds} | " + " | ".join(rates) + f" | {paper} |")
+    if len(lines) == 2:
+        return []
+    return lines + [
+        "",
+        f"Images (`--config cpu`), commit {', '.join(sorted(commits))}, 100 evaluation episodes per cell from "
+        "seed 100000, the IK seeded by the current joints unless said; one seed: the rate [95% Wilson "
+        "interval], more: mean ± std over the seeds; `-`: not run yet. Built by `benchmarks/tables.py`.",
+    ]
 
 
 def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
@@ -287,29 +323,32 @@ def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
             lines.append(f"| {task} | {demos} | " + " | ".join(ik + contacts + predicted) + " |")
     if len(lines) > 2:
         blocks["claim4"] = lines
+    if readme := readme_block(rows):
+        blocks["readme"] = readme
     return blocks
 
 
 def write_claims(path: Path, blocks: dict[str, list[str]]) -> None:
-    """Replace each ``<!-- tables:NAME -->`` ... ``<!-- /tables:NAME -->`` block of ``path`` with ``blocks[NAME]``
-    (a block with no cells yet says so); a file without the markers is left as it is."""
-    text = path.read_text()
+    """Replace each block of ``path`` between the lines ``<!-- tables:NAME -->`` and ``<!-- /tables:NAME -->``
+    (markers are whole lines, so prose may quote them) with ``blocks[NAME]`` (a block with no cells yet says so);
+    a file without the markers is left as it is."""
+    lines = path.read_text().split("\n")
     for name in CLAIM_BLOCKS:
         start, end = f"<!-- tables:{name} -->", f"<!-- /tables:{name} -->"
-        if start not in text:
+        if start not in lines:
             continue
-        if end not in text.split(start, 1)[1]:
+        i = lines.index(start)
+        if end not in lines[i + 1 :]:
             raise SystemExit(f"error: {path} opens {start} but never closes it with {end}: add the closing marker")
-        before, rest = text.split(start, 1)
-        after = rest.split(end, 1)[1]
-        body = blocks.get(name) or ["(no cells of the tables yet)"]
-        text = before + start + "\n" + "\n".join(body) + "\n" + end + after
-    path.write_text(text)
+        j = lines.index(end, i + 1)
+        lines[i + 1 : j] = blocks.get(name) or ["(no cells of the tables yet)"]
+    path.write_text("\n".join(lines))
 
 
-def build(out: Path, docs: Path, claims: Path | None = None) -> dict:
+def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None = None) -> dict:
     """Rebuild the reports and ``docs / README.md`` from the cells under ``out``, and the marked blocks of
-    ``claims`` (``docs/results/claims.md`` beside ``docs`` by default) when it exists."""
+    ``claims`` (``docs/results/claims.md`` beside ``docs`` by default) when it exists, and of ``readme``
+    (the project's README) when given."""
     docs.mkdir(parents=True, exist_ok=True)
     reports, commits = {}, set()
     for name, plan in PLANS.items():
@@ -387,8 +426,10 @@ def build(out: Path, docs: Path, claims: Path | None = None) -> dict:
             (docs / name).write_text(json.dumps(found, indent=1))
     (docs / "README.md").write_text("\n".join(lines))
     claims = docs.parent / "claims.md" if claims is None else claims
-    if claims.is_file():
-        write_claims(claims, claim_blocks(rows))
+    blocks = claim_blocks(rows)
+    for path in (claims, readme):
+        if path is not None and path.is_file():
+            write_claims(path, blocks)
     return {"commits": sorted(commits), "cells": done}
 
 
@@ -405,6 +446,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="status as JSON")
     ap.add_argument("--out", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--docs", type=Path, default=Path("docs/results/tables"))
+    ap.add_argument("--readme", type=Path, default=Path("README.md"), help="the README whose results block to rewrite")
     args = ap.parse_args()
     if args.action == "archive":
         print(json.dumps({"archived": archive(args.out, args.docs / "cells")}))
@@ -421,7 +463,7 @@ def main() -> None:
     elif args.action == "restore":
         print(json.dumps({"restored": restore(args.out, args.docs / "cells")}))
     else:
-        print(json.dumps(build(args.out, args.docs)))
+        print(json.dumps(build(args.out, args.docs, readme=args.readme)))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Issue 17's committed tables are what ``benchmarks/tables.py`` builds from the committed cells: restored on a
 machine without ``outputs/`` (this one), the archived cells give back ``docs/results/tables/README.md`` to the
-character, and the marked blocks of ``docs/results/claims.md`` as they are committed, so no figure in them was
-typed by hand or left behind by a cell that is no longer there."""
+character, and the marked blocks of ``docs/results/claims.md`` and ``README.md`` as they are committed, so no
+figure in them was typed by hand or left behind by a cell that is no longer there."""
 
 from __future__ import annotations
 
@@ -30,7 +30,10 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
     claims = tmp_path / "claims.md"
     committed_claims = (ROOT / "docs" / "results" / "claims.md").read_text()
     claims.write_text(committed_claims)
-    summary = tables.build(out, docs, claims)
+    readme = tmp_path / "README.md"
+    committed_readme = (ROOT / "README.md").read_text()
+    readme.write_text(committed_readme)
+    summary = tables.build(out, docs, claims, readme)
     assert len(summary["commits"]) == 1  # one table, one commit
     assert (docs / "README.md").read_text() == (DOCS / "README.md").read_text(), (
         "docs/results/tables/README.md differs from what benchmarks/tables.py builds from the archived cells: "
@@ -40,6 +43,11 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
     assert claims.read_text() == committed_claims, (
         "the tables' blocks of docs/results/claims.md differ from what benchmarks/tables.py builds: "
         "rerun `python benchmarks/tables.py` and commit docs/results/claims.md"
+    )
+    assert "<!-- tables:readme -->\n| task |" in committed_readme
+    assert readme.read_text() == committed_readme, (
+        "the results block of README.md differs from what benchmarks/tables.py builds: "
+        "rerun `python benchmarks/tables.py` and commit README.md"
     )
     for name in summary["cells"]:
         built = json.loads((docs / name / "report.json").read_text())
@@ -62,10 +70,12 @@ def test_claims_blocks_refuse_an_unclosed_marker(tmp_path):
         raise AssertionError("an unclosed block was accepted")
     assert "old" in claims.read_text()  # nothing written
     claims.write_text(
+        "quoted: `<!-- tables:claim4 -->` in prose is no marker\n"
         "a\n<!-- tables:claim1 -->\nold\n<!-- /tables:claim1 -->\nb\n<!-- tables:claim2 -->\n<!-- /tables:claim2 -->\n"
     )
     tables.write_claims(claims, {"claim1": ["| new |"]})
     assert claims.read_text() == (
+        "quoted: `<!-- tables:claim4 -->` in prose is no marker\n"
         "a\n<!-- tables:claim1 -->\n| new |\n<!-- /tables:claim1 -->\nb\n"
         "<!-- tables:claim2 -->\n(no cells of the tables yet)\n<!-- /tables:claim2 -->\n"
     )
