@@ -1,6 +1,6 @@
 """What an IK failure should do: the evaluation's rule against two alternatives, on the same episodes.
 
-    python benchmarks/ik_fallback.py RUN TASK --mode stay|resample|best-effort [--episodes 100] [--json]
+    python benchmarks/ik_fallback.py RUN TASK --mode stay|resample|best-effort [--episodes 100] [--trace] [--json]
 
 ``docs/results/ik_stuck/`` found that KStar's sweep failures are all IK-stuck: the policy asks for a broom
 pose a few cm out of reach, the executor keeps the arm where it is (RLBench2's rule, which
@@ -68,9 +68,10 @@ def _reachable(executor: PoseExecutor, commands: list[ArmCommand]) -> bool:
     return not any(executor.plan(a, qpos, q0[env.arm_slice(a)], c)[1] for a, c in enumerate(commands))
 
 
-def episode(policy, env, seed: int, mode: str, samples: int) -> dict:
+def episode(policy, env, seed: int, mode: str, samples: int, trace: bool = False) -> dict:
     """One episode under ``mode`` (module docstring): success, decisions, decisions with an IK failure, and
-    how many extra samples ``resample`` drew."""
+    how many extra samples ``resample`` drew; ``trace``: per decision, the targets, the tool-tip positions
+    reached, whether each arm's IK failed, and the task's furthest phase so far."""
     start = time.perf_counter()
     env.reset(seed)
     executor = BestEffortExecutor(env) if mode == "best-effort" else PoseExecutor(env)
@@ -79,6 +80,7 @@ def episode(policy, env, seed: int, mode: str, samples: int) -> dict:
     history: list[np.ndarray] = []
     frames: list = []
     decisions = failed = extra = 0
+    steps: list[dict] = []
     for _ in range(MAX_DECISIONS):
         batch = observation(policy, env, history, frames)
         with torch.inference_mode():
@@ -94,10 +96,17 @@ def episode(policy, env, seed: int, mode: str, samples: int) -> dict:
         decisions += 1
         report = executor.execute(commands)
         failed += int(report.ik_failures > 0)
+        if trace:
+            steps.append({
+                "target": [[round(float(x), 3) for x in c.pos] for c in commands],
+                "reached": [[round(float(x), 3) for x in p[:3]] for p in env.tool_poses()],
+                "ik_failed": [a.ik_failed for a in report.arms], "furthest_phase": env.furthest_phase,
+            })  # fmt: skip
         if env.succeeded:
             break
     return {"seed": seed, "success": bool(env.succeeded), "decisions": decisions, "ik_failure_decisions": failed,
-            "extra_samples": extra, "wall_seconds": round(time.perf_counter() - start, 2)}  # fmt: skip
+            "extra_samples": extra, "wall_seconds": round(time.perf_counter() - start, 2),
+            **({"trace": steps} if trace else {})}  # fmt: skip
 
 
 def main() -> None:
@@ -110,6 +119,7 @@ def main() -> None:
     parser.add_argument("--seeds", help="comma-separated episode seeds instead of --episodes/--seed")
     parser.add_argument("--samples", type=int, default=8, help="resample: most decisions drawn per step")
     parser.add_argument("--tolerance", type=float, default=0.10, help="best-effort: farthest move target (m)")
+    parser.add_argument("--trace", action="store_true", help="per decision: targets, reached poses, phase")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     BestEffortExecutor.tolerance = args.tolerance
@@ -119,7 +129,7 @@ def main() -> None:
     env = make_env(args.task, image_size=policy.config.image_size)
     eps = []
     for i, s in enumerate(seeds):
-        eps.append(episode(policy, env, s, args.mode, args.samples))
+        eps.append(episode(policy, env, s, args.mode, args.samples, args.trace))
         if not args.json:
             e = eps[-1]
             print(f"[{i + 1}/{len(seeds)}] seed {s}: {'success' if e['success'] else 'failure'}, "
