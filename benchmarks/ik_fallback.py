@@ -43,7 +43,7 @@ class BestEffortExecutor(PoseExecutor):
     """:class:`PoseExecutor`, except that an arm whose IK fails moves to the best solution found when that
     ends within ``tolerance`` m of the target (still counted as an IK failure)."""
 
-    tolerance = 0.10
+    tolerance = 0.10  # m; set per instance by :func:`episode`
 
     def plan(self, arm, qpos, cur, cmd, joint_seed=None):
         path, failed = super().plan(arm, qpos, cur, cmd, joint_seed)
@@ -68,13 +68,14 @@ def _reachable(executor: PoseExecutor, commands: list[ArmCommand]) -> bool:
     return not any(executor.plan(a, qpos, q0[env.arm_slice(a)], c)[1] for a, c in enumerate(commands))
 
 
-def episode(policy, env, seed: int, mode: str, samples: int, trace: bool = False) -> dict:
+def episode(policy, env, seed: int, mode: str, samples: int, trace: bool = False, tolerance: float = 0.10) -> dict:
     """One episode under ``mode`` (module docstring): success, decisions, decisions with an IK failure, and
     how many extra samples ``resample`` drew; ``trace``: per decision, the targets, the tool-tip positions
     reached, whether each arm's IK failed, and the task's furthest phase so far."""
     start = time.perf_counter()
     env.reset(seed)
     executor = BestEffortExecutor(env) if mode == "best-effort" else PoseExecutor(env)
+    executor.tolerance = tolerance  # best-effort only
     text = policy.text.encode([env.instruction])
     gen = torch.Generator().manual_seed(seed)
     history: list[np.ndarray] = []
@@ -122,14 +123,13 @@ def main() -> None:
     parser.add_argument("--trace", action="store_true", help="per decision: targets, reached poses, phase")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    BestEffortExecutor.tolerance = args.tolerance
     seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else range(args.seed, args.seed + args.episodes)
     policy = load_policy(args.run)
     policy.model.eval()
     env = make_env(args.task, image_size=policy.config.image_size)
     eps = []
     for i, s in enumerate(seeds):
-        eps.append(episode(policy, env, s, args.mode, args.samples, args.trace))
+        eps.append(episode(policy, env, s, args.mode, args.samples, args.trace, args.tolerance))
         if not args.json:
             e = eps[-1]
             print(f"[{i + 1}/{len(seeds)}] seed {s}: {'success' if e['success'] else 'failure'}, "
