@@ -212,6 +212,14 @@ def _seeds(rows: list[dict], task: str, policies) -> str:
     return "/".join(str(len(s)) for s in seeds)
 
 
+def _paper(key: str, demos: int, task: str) -> str:
+    """The published figures beside a row: ACT's for ALOHA, else the paper's KStar / DP-EE."""
+    if key == "aloha":
+        return f"ACT {PUBLISHED_ALOHA[task]:.0f}"
+    ref = PAPER_TABLE1[demos]
+    return f"{ref['kstar'][task]:.1f} / {ref['dp-ee'][task]:.1f}"
+
+
 #: the marked blocks :func:`claim_blocks` writes: claim1-4 in docs/results/claims.md, readme in README.md
 CLAIM_BLOCKS = ("claim1", "claim2", "claim3", "claim4", "readme")
 
@@ -236,12 +244,7 @@ def readme_block(rows: dict[str, list[dict]]) -> list[str]:
             mine = [r for r in predicted if r["task"] == task] if key == "panda100" else []
             rates = [_policy_rate(cells, task, "kstar"), _policy_rate(mine, task, "kstar") if mine else "-"]
             rates += [_policy_rate(cells, task, p) for p in ("st-only", "dp-ee", "dp-j")]
-            if key == "aloha":
-                paper = f"ACT {PUBLISHED_ALOHA[task]:.0f}"
-            else:
-                ref = PAPER_TABLE1[demos]
-                paper = f"{ref['kstar'][task]:.1f} / {ref['dp-ee'][task]:.1f}"
-            lines.append(f"| {task} | {demos} | {seeds} | " + " | ".join(rates) + f" | {paper} |")
+            lines.append(f"| {task} | {demos} | {seeds} | " + " | ".join(rates) + f" | {_paper(key, demos, task)} |")
     if len(lines) == 2:
         return []
     return lines + [
@@ -265,11 +268,7 @@ def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
         for task in PANDA if key != "aloha" else ALOHA:
             if not any(r["task"] == task for r in found):
                 continue
-            if key == "aloha":
-                paper = f"ACT {PUBLISHED_ALOHA[task]:.0f} (published, sim)"
-            else:
-                ref = PAPER_TABLE1[demos]
-                paper = f"{ref['kstar'][task]:.1f} / {ref['dp-ee'][task]:.1f}"
+            paper = _paper(key, demos, task) + (" (published, sim)" if key == "aloha" else "")
             blocks.setdefault(name, list(head)).append(
                 f"| {task} | {demos} | {_seeds(found, task, ('kstar', 'dp-ee'))} | "
                 f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
