@@ -1,0 +1,142 @@
+"""The keyframe oracle: each demonstration's own keyframes executed by the evaluation's executor, exact or
+perturbed. How precisely must a decision place its target for the task to succeed?
+
+    python benchmarks/keyframe_oracle.py STORE [--run RUN] [--noise 0,1,2,4] [--bias-from OPEN_LOOP.json] [--json]
+
+For every episode of ``STORE`` (its seed, so the scene is the demonstration's), resets the task and
+executes the demonstration's commanded keyframe targets (tool-tip pose and gripper of both arms, in
+order) through :class:`kstar.sim.executor.PoseExecutor` with the evaluation's IK seed (``current``),
+as the closed loop executes a policy's decisions. Exact, this is the success a perfect next-best-pose
+policy gets (the keyframe abstraction's ceiling, with the executor's motion between keyframes instead
+of the expert's). The keyframes are PerAct2's, or with ``--run`` the ones that run's policy was trained
+to decide at (its config's ``keyframe_merge``: close keyframes merged), so that decision k here is decision
+k of the closed loop and of ``open_loop.py --by-decision``. Perturbed:
+
+- ``--noise S``: every target position moved by independent Gaussian noise of ``S`` cm per axis
+  (a comma list gives a curve; the noise draw is seeded by the episode seed and ``S``);
+- ``--bias-from J``: every target moved by a policy's mean signed error per decision and arm, from
+  ``benchmarks/open_loop.py --by-decision --json`` on held-out demos (``J``): does the policy's
+  systematic error alone make the task fail?
+
+No camera is rendered: about a second per episode on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from kstar.benchmark import wilson_interval
+from kstar.data.keyframes import drop_start_keyframes, merge_close_keyframes
+from kstar.data.store import Episode, EpisodeStore
+from kstar.sim.executor import ArmCommand, PoseExecutor
+from kstar.sim.tasks import make_env
+
+
+def load_bias(path: Path) -> dict[int, np.ndarray]:
+    """Decision -> ``[2, 3]`` mean signed error (m) from an ``open_loop.py --by-decision --json`` file."""
+    rows = json.loads(path.read_text()).get("by_decision")
+    if not rows:
+        raise SystemExit(f"{path}: no by_decision rows; run benchmarks/open_loop.py with --by-decision --json")
+    return {r["decision"]: np.asarray([a["error_mean_cm"] for a in r["arms"]]) / 100 for r in rows}
+
+
+def decision_keyframes(demo: Episode, merge: float = 0.0, merge_start: bool = False) -> np.ndarray:
+    """The demo's keyframes, merged as a policy config's ``keyframe_merge`` (m) and ``keyframe_merge_start`` ask."""
+    keys = demo.keyframes
+    if merge > 0:
+        tips, grips = demo.steps["tool_poses"][..., :3], demo.steps["gripper_open"]
+        keys = merge_close_keyframes(keys, tips, grips, merge)
+        if merge_start:
+            keys = drop_start_keyframes(keys, tips, grips, merge)
+    return np.asarray(keys, dtype=np.int64)
+
+
+def episode(env, demo: Episode, keys: np.ndarray, noise_cm: float = 0.0, bias: dict | None = None) -> dict:
+    """Execute ``demo``'s keyframes ``keys`` on ``env`` reset to its seed: success, decisions, IK failures."""
+    env.reset(demo.seed)
+    executor = PoseExecutor(env)
+    rng = np.random.default_rng([demo.seed, int(round(noise_cm * 1000))])
+    poses, grip = demo.steps["commanded_tool_poses"], demo.steps["gripper_open"]
+    failed = decisions = 0
+    for k, step in enumerate(keys):
+        pos = poses[step][:, :3].astype(float) + rng.normal(0.0, noise_cm / 100, size=(2, 3))
+        if bias is not None:
+            pos = pos + bias.get(k, 0.0)
+        commands = [ArmCommand(pos[a], poses[step][a, 3:] / np.linalg.norm(poses[step][a, 3:]), bool(grip[step][a]))
+                    for a in range(2)]  # fmt: skip
+        report = executor.execute(commands)
+        decisions += 1
+        failed += int(report.ik_failures > 0)
+        if env.succeeded:
+            break
+    return {"seed": demo.seed, "success": bool(env.succeeded), "decisions": decisions, "ik_failure_decisions": failed,
+            "furthest_phase": env.furthest_phase}  # fmt: skip
+
+
+def summary(eps: list[dict]) -> dict:
+    n, k = len(eps), sum(e["success"] for e in eps)
+    return {"episodes": n, "successes": k, "success_rate": k / n, "ci95": [round(x, 3) for x in wilson_interval(k, n)],
+            "ik_failure_decisions": sum(e["ik_failure_decisions"] for e in eps),
+            "failed_seeds": [e["seed"] for e in eps if not e["success"]]}  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("store", type=Path, help="a demonstration store (kstar collect)")
+    parser.add_argument("--run", type=Path, help="decide at the keyframes this trained run's config merges")
+    parser.add_argument("--noise", default="0", help="comma-separated Gaussian noise per axis, cm (default 0)")
+    parser.add_argument("--bias-from", type=Path, help="open_loop.py --by-decision --json output: add its bias")
+    parser.add_argument("--episodes", type=int, default=None, help="only the store's first N episodes")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    try:
+        levels = [float(x) for x in args.noise.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"--noise takes comma-separated numbers (cm), got {args.noise!r}") from None
+    if not levels or min(levels) < 0:
+        raise SystemExit(f"--noise takes numbers >= 0 (cm), got {args.noise!r}")
+    store = EpisodeStore.open(args.store)
+    names = store.episode_names()[: args.episodes]
+    demos = [store.read(n, cameras=False) for n in names]
+    task = store.meta["task"]
+    env = make_env(task, seed=demos[0].seed, image_size=int(store.meta.get("image_size", 96)))
+    bias = load_bias(args.bias_from) if args.bias_from else None
+    merge, merge_start = 0.0, False
+    if args.run:
+        try:
+            cfg = json.loads((args.run / "config.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise SystemExit(f"{args.run}: no readable config.json ({exc}); pass a trained run directory") from None
+        merge, merge_start = float(cfg.get("keyframe_merge", 0.0)), bool(cfg.get("keyframe_merge_start", False))
+    keys = [decision_keyframes(d, merge, merge_start) for d in demos]
+    rows = []
+    for s in levels:
+        eps = []
+        for i, demo in enumerate(demos):
+            eps.append(episode(env, demo, keys[i], s, bias))
+            if not args.json:
+                e = eps[-1]
+                print(f"noise {s} cm [{i + 1}/{len(demos)}] seed {demo.seed}: "
+                      f"{'success' if e['success'] else 'failure'} in {e['decisions']}", flush=True)  # fmt: skip
+        rows.append({"noise_cm": s, **summary(eps), "per_episode": eps})
+    env.close()
+    out = {
+        "store": str(args.store), "task": task, "run": str(args.run) if args.run else None, "keyframe_merge": merge,
+        "decisions_per_demo": [len(k) for k in keys], "bias_from": str(args.bias_from) if bias else None,
+        "levels": rows,
+    }  # fmt: skip
+    if args.json:
+        print(json.dumps(out))
+        return
+    for r in rows:
+        lo, hi = r["ci95"]
+        print(f"noise {r['noise_cm']} cm{' + bias' if bias else ''}: success {r['successes']}/{r['episodes']} "
+              f"[{lo:.0%}, {hi:.0%}], IK-failure decisions {r['ik_failure_decisions']}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
