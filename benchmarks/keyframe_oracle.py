@@ -13,12 +13,22 @@ to decide at (its config's ``keyframe_merge``: close keyframes merged), so that 
 k of the closed loop and of ``open_loop.py --by-decision``. Perturbed:
 
 - ``--noise S``: every target position moved by independent Gaussian noise of ``S`` cm per axis
-  (a comma list gives a curve; the noise draw is seeded by the episode seed and ``S``);
+  (a comma list gives a curve; the noise draw is seeded by the episode seed and ``S``); ``--axes``
+  (e.g. ``z``), ``--arms`` and ``--decisions`` (e.g. ``5,6``) restrict it, to find what is sensitive;
 - ``--bias-from J``: every target moved by a policy's mean signed error per decision and arm, from
   ``benchmarks/open_loop.py --by-decision --json`` on held-out demos (``J``): does the policy's
   systematic error alone make the task fail?
+- ``--offset D:A:dx,dy,dz``: a fixed offset (cm) of arm ``A``'s targets at decisions ``D`` (``5,6:0:0,0,0.2``
+  raises the broom by 2 mm for the stroke), added to the bias.
 
-No camera is rendered: about a second per episode on one core.
+``--query`` (with ``--run``): before each decision, the run's policy is also asked what it would do at
+the state the oracle reached (rendered and observed as the closed loop does, its sampler generator
+seeded by the episode seed); ``query`` reports per decision and arm the signed error (cm) of its
+prediction from the demonstration's target. Beside ``open_loop.py --by-decision`` (the same policy on
+the demonstration's own recorded states) this separates an error the policy makes on the expert's
+states from one it makes on the states the evaluation's executor reaches for the same targets.
+
+Without ``--query`` no camera is rendered: a few seconds per episode on one core.
 """
 
 from __future__ import annotations
@@ -28,10 +38,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from kstar.benchmark import wilson_interval
 from kstar.data.keyframes import drop_start_keyframes, merge_close_keyframes
 from kstar.data.store import Episode, EpisodeStore
+from kstar.policy.rollout import observation
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.tasks import make_env
 
@@ -55,15 +67,52 @@ def decision_keyframes(demo: Episode, merge: float = 0.0, merge_start: bool = Fa
     return np.asarray(keys, dtype=np.int64)
 
 
-def episode(env, demo: Episode, keys: np.ndarray, noise_cm: float = 0.0, bias: dict | None = None) -> dict:
-    """Execute ``demo``'s keyframes ``keys`` on ``env`` reset to its seed: success, decisions, IK failures."""
+def parse_offset(text: str) -> dict[int, np.ndarray]:
+    """``"5,6:0:0,0,0.2"`` -> decision -> ``[2, 3]`` offset (m): arm 0 raised 2 mm at decisions 5 and 6."""
+    try:
+        decisions, arm, xyz = text.split(":")
+        d = np.zeros((2, 3))
+        d[int(arm)] = [float(v) / 100 for v in xyz.split(",")]
+        return {int(k): d for k in decisions.split(",")}
+    except (ValueError, IndexError):
+        raise SystemExit(f"--offset takes DECISIONS:ARM:dx,dy,dz in cm (e.g. 5,6:0:0,0,0.2), got {text!r}") from None
+
+
+def episode(
+    env,
+    demo: Episode,
+    keys: np.ndarray,
+    noise_cm: float = 0.0,
+    bias: dict | None = None,
+    policy=None,
+    mask: np.ndarray | None = None,
+    decisions_noised: set[int] | None = None,
+) -> dict:
+    """Execute ``demo``'s keyframes ``keys`` on ``env`` reset to its seed: success, decisions, IK failures;
+    with ``policy``, its prediction's error at each decision (``query_error_cm [decisions, 2, 3]``).
+    ``mask [2, 3]`` (arms, axes) and ``decisions_noised`` restrict the noise."""
+    mask = np.ones((2, 3)) if mask is None else mask
     env.reset(demo.seed)
+    history: list[np.ndarray] = []
+    frames: list = []
+    query = []
+    if policy is not None:
+        text = policy.text.encode([env.instruction])
+        gen = torch.Generator().manual_seed(demo.seed)
     executor = PoseExecutor(env)
     rng = np.random.default_rng([demo.seed, int(round(noise_cm * 1000))])
     poses, grip = demo.steps["commanded_tool_poses"], demo.steps["gripper_open"]
     failed = decisions = 0
     for k, step in enumerate(keys):
-        pos = poses[step][:, :3].astype(float) + rng.normal(0.0, noise_cm / 100, size=(2, 3))
+        if policy is not None:
+            with torch.inference_mode():
+                pred = policy.model.predict_action(observation(policy, env, history, frames), text, generator=gen)
+            history.append(env.joint_positions().astype(np.float32))
+            query.append(((pred["pos"][0, 0].double().numpy() - poses[step][:, :3]) * 100).round(2).tolist())
+        noise = rng.normal(0.0, noise_cm / 100, size=(2, 3)) * mask
+        if decisions_noised is not None and k not in decisions_noised:
+            noise = 0.0
+        pos = poses[step][:, :3].astype(float) + noise
         if bias is not None:
             pos = pos + bias.get(k, 0.0)
         commands = [ArmCommand(pos[a], poses[step][a, 3:] / np.linalg.norm(poses[step][a, 3:]), bool(grip[step][a]))
@@ -73,15 +122,48 @@ def episode(env, demo: Episode, keys: np.ndarray, noise_cm: float = 0.0, bias: d
         failed += int(report.ik_failures > 0)
         if env.succeeded:
             break
-    return {"seed": demo.seed, "success": bool(env.succeeded), "decisions": decisions, "ik_failure_decisions": failed,
-            "furthest_phase": env.furthest_phase}  # fmt: skip
+    out = {
+        "seed": demo.seed,
+        "success": bool(env.succeeded),
+        "decisions": decisions,
+        "ik_failure_decisions": failed,
+        "furthest_phase": env.furthest_phase,
+    }
+    if policy is not None:
+        out["query_error_cm"] = query
+    return out
+
+
+def query_summary(eps: list[dict]) -> list[dict]:
+    """Per decision and arm: the mean and std over episodes of the policy's signed error (cm) at the
+    oracle's states, and the mean distance."""
+    rows = []
+    for k in range(max(len(e["query_error_cm"]) for e in eps)):
+        err = np.asarray([e["query_error_cm"][k] for e in eps if len(e["query_error_cm"]) > k])  # [n, 2, 3]
+        arms = [
+            {
+                "error_mean_cm": err[:, a].mean(0).round(2).tolist(),
+                "error_std_cm": err[:, a].std(0).round(2).tolist(),
+                "distance_mean_cm": float(np.linalg.norm(err[:, a], axis=-1).mean().round(2)),
+            }
+            for a in range(2)
+        ]
+        rows.append({"decision": k, "states": len(err), "arms": arms})
+    return rows
 
 
 def summary(eps: list[dict]) -> dict:
     n, k = len(eps), sum(e["success"] for e in eps)
-    return {"episodes": n, "successes": k, "success_rate": k / n, "ci95": [round(x, 3) for x in wilson_interval(k, n)],
-            "ik_failure_decisions": sum(e["ik_failure_decisions"] for e in eps),
-            "failed_seeds": [e["seed"] for e in eps if not e["success"]]}  # fmt: skip
+    extra = {"query": query_summary(eps)} if "query_error_cm" in eps[0] else {}
+    return {
+        **extra,
+        "episodes": n,
+        "successes": k,
+        "success_rate": k / n,
+        "ci95": [round(x, 3) for x in wilson_interval(k, n)],
+        "ik_failure_decisions": sum(e["ik_failure_decisions"] for e in eps),
+        "failed_seeds": [e["seed"] for e in eps if not e["success"]],
+    }
 
 
 def main() -> None:
@@ -89,7 +171,12 @@ def main() -> None:
     parser.add_argument("store", type=Path, help="a demonstration store (kstar collect)")
     parser.add_argument("--run", type=Path, help="decide at the keyframes this trained run's config merges")
     parser.add_argument("--noise", default="0", help="comma-separated Gaussian noise per axis, cm (default 0)")
+    parser.add_argument("--axes", default="xyz", help="the axes --noise moves (default xyz)")
+    parser.add_argument("--arms", default="0,1", help="the arms --noise moves (default 0,1)")
+    parser.add_argument("--decisions", help="comma-separated decisions --noise moves (default all)")
     parser.add_argument("--bias-from", type=Path, help="open_loop.py --by-decision --json output: add its bias")
+    parser.add_argument("--query", action="store_true", help="ask --run's policy at every decision too")
+    parser.add_argument("--offset", help="DECISIONS:ARM:dx,dy,dz (cm) added to those targets, e.g. 5,6:0:0,0,0.2")
     parser.add_argument("--episodes", type=int, default=None, help="only the store's first N episodes")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -99,12 +186,25 @@ def main() -> None:
         raise SystemExit(f"--noise takes comma-separated numbers (cm), got {args.noise!r}") from None
     if not levels or min(levels) < 0:
         raise SystemExit(f"--noise takes numbers >= 0 (cm), got {args.noise!r}")
+    if not args.axes or set(args.axes) - set("xyz"):
+        raise SystemExit(f"--axes takes letters of xyz, got {args.axes!r}")
+    try:
+        arms = {int(a) for a in args.arms.split(",")}
+        noised = {int(k) for k in args.decisions.split(",")} if args.decisions else None
+    except ValueError:
+        raise SystemExit("--arms and --decisions take comma-separated integers") from None
+    if arms - {0, 1}:
+        raise SystemExit(f"--arms takes 0 and/or 1, got {args.arms!r}")
+    mask = np.asarray([[float(a in arms and c in args.axes) for c in "xyz"] for a in range(2)])
     store = EpisodeStore.open(args.store)
     names = store.episode_names()[: args.episodes]
     demos = [store.read(n, cameras=False) for n in names]
     task = store.meta["task"]
     env = make_env(task, seed=demos[0].seed, image_size=int(store.meta.get("image_size", 96)))
     bias = load_bias(args.bias_from) if args.bias_from else None
+    if args.offset:
+        offset = parse_offset(args.offset)
+        bias = {k: (bias or {}).get(k, 0.0) + offset.get(k, 0.0) for k in set(bias or {}) | set(offset)}
     merge, merge_start = 0.0, False
     if args.run:
         try:
@@ -113,11 +213,19 @@ def main() -> None:
             raise SystemExit(f"{args.run}: no readable config.json ({exc}); pass a trained run directory") from None
         merge, merge_start = float(cfg.get("keyframe_merge", 0.0)), bool(cfg.get("keyframe_merge_start", False))
     keys = [decision_keyframes(d, merge, merge_start) for d in demos]
+    policy = None
+    if args.query:
+        if not args.run:
+            raise SystemExit("--query asks a trained policy: pass its run directory with --run")
+        from kstar.policy import load_policy
+
+        policy = load_policy(args.run)
+        policy.model.eval()
     rows = []
     for s in levels:
         eps = []
         for i, demo in enumerate(demos):
-            eps.append(episode(env, demo, keys[i], s, bias))
+            eps.append(episode(env, demo, keys[i], s, bias, policy, mask, noised))
             if not args.json:
                 e = eps[-1]
                 print(f"noise {s} cm [{i + 1}/{len(demos)}] seed {demo.seed}: "
@@ -125,10 +233,18 @@ def main() -> None:
         rows.append({"noise_cm": s, **summary(eps), "per_episode": eps})
     env.close()
     out = {
-        "store": str(args.store), "task": task, "run": str(args.run) if args.run else None, "keyframe_merge": merge,
-        "decisions_per_demo": [len(k) for k in keys], "bias_from": str(args.bias_from) if bias else None,
+        "store": str(args.store),
+        "task": task,
+        "run": str(args.run) if args.run else None,
+        "keyframe_merge": merge,
+        "decisions_per_demo": [len(k) for k in keys],
+        "noise_axes": args.axes,
+        "noise_arms": sorted(arms),
+        "noise_decisions": sorted(noised) if noised is not None else "all",
+        "bias_from": str(args.bias_from) if args.bias_from else None,
+        "offset": args.offset,
         "levels": rows,
-    }  # fmt: skip
+    }
     if args.json:
         print(json.dumps(out))
         return

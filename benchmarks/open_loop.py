@@ -8,7 +8,8 @@ or of every demonstration in ``--data`` (a store the run never saw, e.g. the exp
 evaluation seeds), predicts the next keyframe and reports the distance between the predicted and the
 demonstrated tool-tip position (per arm, in cm: mean, median, 90th percentile), the gripper accuracy
 and, with the regularizer, the error of the predicted joints. Plots the training loss from
-``metrics.jsonl``.
+``metrics.jsonl``. ``--trained N`` measures the first N demos the run trained on instead: the fit, to
+tell an error the policy makes on what it saw from one it makes on what it did not.
 
 ``--samples N`` draws N diffusion samples per state (new noise each): the spread of the head's
 distribution at a state (``spread_cm``: RMS distance of the samples from their mean). ``--by-decision``
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 
 from kstar.data.dataset import KeyframeDataset
+from kstar.data.rotations import rot6d_to_matrix
 from kstar.policy import load_policy
 
 
@@ -36,6 +38,7 @@ def main() -> None:
     parser.add_argument("run")
     parser.add_argument("--steps", type=int, default=None, help="denoising steps (default: the config's)")
     parser.add_argument("--data", help="evaluate on every demo of these stores (comma-separated) instead")
+    parser.add_argument("--trained", type=int, help="evaluate on the first N demos the run trained on (the fit)")
     parser.add_argument("--samples", type=int, default=1, help="diffusion samples per state (default 1)")
     parser.add_argument("--by-decision", action="store_true", help="break the errors down by decision")
     parser.add_argument("--plot", help="write the training curve here (PNG)")
@@ -46,6 +49,8 @@ def main() -> None:
     info = policy.info
     if args.samples < 1:
         raise SystemExit(f"--samples must be at least 1, got {args.samples}")
+    if args.data and args.trained:
+        raise SystemExit("--data and --trained measure different demos: pass one of them")
     if args.data:
         stores = [d for d in args.data.split(",") if d]
         seen = {str(Path(d).resolve()) for d in info["data"]}
@@ -60,6 +65,8 @@ def main() -> None:
         total = sum(len(EpisodeStore.open(d)) for d in stores)
         trained = set(info.get("train_episodes") or range(total))
         held = [i for i in range(total) if i not in trained]
+        if args.trained:
+            held = sorted(trained)[: args.trained]
         if not held:
             raise SystemExit(
                 "the run trained on every demo: train with --holdout K, or pass --data with demos of other seeds"
@@ -70,20 +77,24 @@ def main() -> None:
     loader = torch.utils.data.DataLoader(ds, batch_size=64, shuffle=False)
     errs, grip_ok, joint_err = [], [], []
     preds, targets, decisions = [], [], []  # [B, S, 2, 3], [B, 2, 3] metres; decision index per sample
+    angles = []  # [B, S, 2] degrees between the predicted and the demonstrated tool orientation
     gen = torch.Generator().manual_seed(0)
     for batch in loader:
         feats = policy.text.encode(list(batch["instruction"]))
         target = policy.normalizer.unpositions(batch["target_pos"][:, 0])
-        pos = []
+        pos, ang = [], []
+        target_rot = rot6d_to_matrix(batch["target_rot6d"][:, 0])  # [B, 2, 3, 3]
         for _ in range(args.samples):
             pred = policy.model.predict_action(batch, feats, steps=args.steps, generator=gen)
             pos.append(pred["pos"][:, 0])
+            ang.append(rotation_angle_deg(rot6d_to_matrix(pred["rot6d"][:, 0]), target_rot))
             errs.append((pred["pos"][:, 0] - target).norm(dim=-1).numpy() * 100)  # [B, 2] cm
             grip_ok.append((pred["gripper_open"][:, 0] == (batch["target_gripper"][:, 0] > 0.5)).numpy())
             if pred["joints"] is not None:
                 tj = policy.normalizer.unjoints(batch["target_joints"][:, 0])
                 joint_err.append((pred["joints"][:, 0] - tj).abs().mean(-1).numpy())
         preds.append(torch.stack(pos, 1).numpy())
+        angles.append(np.stack(ang, 1))
         targets.append(target.numpy())
         for e_idx, step in zip(batch["episode"].tolist(), batch["step"].tolist(), strict=True):
             decisions.append(decision_index(ds.episodes[e_idx].keyframes, step))
@@ -91,7 +102,8 @@ def main() -> None:
     out = {
         "run": str(run),
         "data": [str(d) for d in stores],
-        "held_out_demos": len(held),
+        "held_out_demos": 0 if args.trained else len(held),
+        "trained_demos": len(held) if args.trained else 0,
         "denoising_steps": args.steps or policy.config.inference_steps,
         "samples_per_state": args.samples,
         "samples": int(len(e)),
@@ -101,6 +113,10 @@ def main() -> None:
             "p90": float(np.percentile(e, 90)),
             "per_arm_mean": e.mean(axis=0).tolist(),
         },
+        "orientation_error_deg": {
+            "mean": float(np.concatenate(angles).mean()),
+            "per_arm_mean": np.concatenate(angles).mean(axis=(0, 1)).tolist(),
+        },
         "gripper_accuracy": float(np.concatenate(grip_ok).mean()),
         "joint_error_rad": float(np.concatenate(joint_err).mean()) if joint_err else None,
         "train_steps": info.get("step"),
@@ -109,7 +125,7 @@ def main() -> None:
     if args.samples > 1:
         out["spread_cm"] = spread_cm(p).mean(axis=0).tolist()  # per arm
     if args.by_decision:
-        out["by_decision"] = by_decision(p, t, d)
+        out["by_decision"] = by_decision(p, t, d, np.concatenate(angles))
     if args.plot:
         import matplotlib
 
@@ -143,8 +159,15 @@ def spread_cm(pred: np.ndarray) -> np.ndarray:
     return np.sqrt(((pred - pred.mean(axis=1, keepdims=True)) ** 2).sum(-1).mean(axis=1)) * 100
 
 
-def by_decision(pred: np.ndarray, target: np.ndarray, decision: np.ndarray) -> list[dict]:
-    """Per decision and arm: the demonstrated target and the samples' signed error per axis (cm)."""
+def rotation_angle_deg(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+    """Angle (degrees) of the rotation between ``[..., 3, 3]`` matrices ``a`` and ``b``."""
+    cos = ((a.transpose(-1, -2) @ b).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).numpy()
+
+
+def by_decision(pred: np.ndarray, target: np.ndarray, decision: np.ndarray, angle: np.ndarray) -> list[dict]:
+    """Per decision and arm: the demonstrated target, the samples' signed error per axis (cm), their
+    orientation error (degrees, ``angle [B, S, 2]``)."""
     rows = []
     for k in sorted(set(decision.tolist())):
         m = decision == k
@@ -160,6 +183,7 @@ def by_decision(pred: np.ndarray, target: np.ndarray, decision: np.ndarray) -> l
                     "error_std_cm": err[:, :, arm].reshape(-1, 3).std(0).round(2).tolist(),
                     "distance_mean_cm": float(np.linalg.norm(err[:, :, arm], axis=-1).mean().round(2)),
                     "spread_cm": float(spread_cm(p)[:, arm].mean().round(2)) if p.shape[1] > 1 else None,
+                    "orientation_error_deg": float(angle[m][:, :, arm].mean().round(2)),
                 }
             )
         rows.append(row)
