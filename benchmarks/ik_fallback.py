@@ -71,7 +71,8 @@ def _reachable(executor: PoseExecutor, commands: list[ArmCommand]) -> bool:
 def episode(policy, env, seed: int, mode: str, samples: int, trace: bool = False, tolerance: float = 0.10) -> dict:
     """One episode under ``mode`` (module docstring): success, decisions, decisions with an IK failure, and
     how many extra samples ``resample`` drew; ``trace``: per decision, the targets, the tool-tip positions
-    reached, whether each arm's IK failed, and the task's furthest phase so far."""
+    reached, whether each arm's IK failed, the task's furthest phase so far, and every object's pose
+    (position, wxyz quaternion) after the decision."""
     start = time.perf_counter()
     env.reset(seed)
     executor = BestEffortExecutor(env) if mode == "best-effort" else PoseExecutor(env)
@@ -102,6 +103,7 @@ def episode(policy, env, seed: int, mode: str, samples: int, trace: bool = False
                 "target": [[round(float(x), 3) for x in c.pos] for c in commands],
                 "reached": [[round(float(x), 3) for x in p[:3]] for p in env.tool_poses()],
                 "ik_failed": [a.ik_failed for a in report.arms], "furthest_phase": env.furthest_phase,
+                "objects": {n: [round(float(x), 4) for x in v] for n, v in env.object_poses().items()},
             })  # fmt: skip
         if env.succeeded:
             break
@@ -120,7 +122,7 @@ def main() -> None:
     parser.add_argument("--seeds", help="comma-separated episode seeds instead of --episodes/--seed")
     parser.add_argument("--samples", type=int, default=8, help="resample: most decisions drawn per step")
     parser.add_argument("--tolerance", type=float, default=0.10, help="best-effort: farthest move target (m)")
-    parser.add_argument("--trace", action="store_true", help="per decision: targets, reached poses, phase")
+    parser.add_argument("--trace", action="store_true", help="per decision: targets, poses reached, phase, objects")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else range(args.seed, args.seed + args.episodes)

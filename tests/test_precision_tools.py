@@ -1,4 +1,5 @@
-"""benchmarks/keyframe_oracle.py: a demonstration's keyframes, executed by the evaluation's executor."""
+"""The precision tools of benchmarks/: the keyframe oracle (a demonstration's keyframes through the
+evaluation's executor) and open_loop.py's per-decision error and spread."""
 
 from __future__ import annotations
 
@@ -7,18 +8,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from kstar.data.collect import collect
 from kstar.data.store import EpisodeStore
 from kstar.sim.tasks import make_env
 
 
-def _oracle():
-    path = Path(__file__).parents[1] / "benchmarks" / "keyframe_oracle.py"
-    spec = importlib.util.spec_from_file_location("keyframe_oracle", path)
+def _script(name: str):
+    path = Path(__file__).parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _oracle():
+    return _script("keyframe_oracle")
 
 
 @pytest.fixture(scope="module")
@@ -56,3 +62,26 @@ def test_offsets_parse_and_bad_ones_are_refused():
     for bad in ("5:0", "5,6:2:0,0,1", "a:0:0,0,1", "5:0:0,0"):
         with pytest.raises(SystemExit, match="--offset takes"):
             oracle.parse_offset(bad)
+
+
+def test_open_loop_counts_decisions_as_the_closed_loop_and_measures_bias_and_spread():
+    ol = _script("open_loop")
+    keys = np.asarray([10, 20, 30])
+    assert [ol.decision_index(keys, s) for s in (0, 10, 20)] == [0, 1, 2]  # the samples: start, keyframes
+    target = np.zeros((4, 2, 3))
+    same = np.zeros((4, 3, 2, 3))
+    np.testing.assert_allclose(ol.spread_cm(same), 0.0)
+    pm = np.zeros((4, 2, 2, 3))
+    pm[:, 0, :, 2], pm[:, 1, :, 2] = 0.01, -0.01  # two samples 1 cm above and below: spread 1 cm
+    np.testing.assert_allclose(ol.spread_cm(pm), 1.0)
+    biased = pm + np.asarray([0.0, 0.02, 0.0])  # and both 2 cm off in y
+    rows = ol.by_decision(biased, target, np.asarray([0, 0, 1, 1]), np.zeros((4, 2, 2)))
+    assert [r["decision"] for r in rows] == [0, 1] and rows[0]["states"] == 2
+    arm = rows[1]["arms"][0]
+    np.testing.assert_allclose(arm["error_mean_cm"], [0.0, 2.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(arm["error_std_cm"], [0.0, 0.0, 1.0], atol=1e-6)
+    assert arm["spread_cm"] == 1.0 and arm["distance_mean_cm"] == pytest.approx(5**0.5, abs=0.01)
+    eye = torch.eye(3).expand(2, 3, 3)
+    quarter = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]).expand(2, 3, 3)
+    np.testing.assert_allclose(ol.rotation_angle_deg(eye, quarter), [90.0, 90.0], atol=1e-3)
+    np.testing.assert_allclose(ol.rotation_angle_deg(eye, eye), [0.0, 0.0], atol=1e-3)

@@ -1,0 +1,167 @@
+"""sweep_dustpan: the broom head's height at the stroke against success, and the keyframe oracle's tolerance.
+
+    python benchmarks/sweep_height.py TRACE.json [--oracle docs/results/keyframe_oracle] [--plot out.png] [--json]
+
+``TRACE.json`` is ``benchmarks/ik_fallback.py RUN sweep_dustpan --mode stay --trace --json`` (the closed
+loop as evaluated, with every object's pose after each decision). Per episode: how far above the table
+the broom head's bottom is at the start of the stroke (after decision ``--stroke``, the demos' 2 mm
+clearance is the reference), where the hand holds the broom (the tool tip's height above the head after
+the lift, decision ``--lift``), and success; ``--demos STORE`` measures the same in demonstrations
+(keyframes merged as the tables' policies merge them: 1 cm, the start's dropped). ``--oracle`` adds the
+keyframe oracle's results (``benchmarks/keyframe_oracle.py``: the demos' keyframes with noise or
+offsets) to the JSON and the plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from kstar.sim.tasks.sweep_dustpan import HEAD, T
+
+
+def episodes(trace: dict, stroke: int, lift: int) -> list[dict]:
+    rows = []
+    for ep in trace["per_episode"]:
+        steps = ep["trace"]
+        if len(steps) <= max(stroke, lift):
+            continue  # succeeded before the stroke: nothing to measure
+        broom = steps[stroke]["objects"]["broom"]
+        rows.append({
+            "seed": ep["seed"], "success": ep["success"],
+            "head_clearance_mm": round((broom[2] - HEAD[2] - T) * 1000, 1),
+            "hand_above_head_cm": round((steps[lift]["reached"][0][2] - steps[lift]["objects"]["broom"][2]) * 100, 2),
+            "furthest_phase": steps[-1]["furthest_phase"],
+        })  # fmt: skip
+    return rows
+
+
+def demo_reference(store: Path, stroke: int, lift: int) -> dict:
+    """The demos' head clearance (mm) at the stroke and hand height above the head (cm) after the lift."""
+    from keyframe_oracle import decision_keyframes  # benchmarks/, on the path when run as a script
+    from kstar.data.store import EpisodeStore
+
+    st = EpisodeStore.open(store)
+    clear, hand = [], []
+    for name in st.episode_names():
+        ep = st.read(name, cameras=False)
+        keys = decision_keyframes(ep, 0.01, True)
+        obj, tool = ep.steps["object_state"], ep.steps["tool_poses"]  # the broom's pose comes first
+        clear.append((obj[keys[stroke], 2] - HEAD[2] - T) * 1000)
+        hand.append((tool[keys[lift], 0, 2] - obj[keys[lift], 2]) * 100)
+    return {"store": str(store), "demos": len(clear), "head_clearance_mm": [round(min(clear), 1), round(max(clear), 1)],
+            "hand_above_head_cm": [round(min(hand), 2), round(max(hand), 2)]}  # fmt: skip
+
+
+def oracle_results(folder: Path) -> dict[str, dict]:
+    """``keyframe_oracle.py --json`` files of ``folder``: name -> (noise, offset, successes, episodes)."""
+    out = {}
+    for f in sorted(folder.glob("*.json")):
+        try:
+            d = json.loads(f.read_text())
+        except ValueError:  # not a finished result (one being written)
+            continue
+        if "levels" not in d:
+            continue
+        for r in d["levels"]:
+            key = f.stem if len(d["levels"]) == 1 else f"{f.stem}@{r['noise_cm']}"
+            out[key] = {"noise_cm": r["noise_cm"], "axes": d.get("noise_axes", "xyz"),
+                        "arms": d.get("noise_arms", [0, 1]), "decisions": d.get("noise_decisions", "all"),
+                        "offset": d.get("offset"), "bias_from": d.get("bias_from"),
+                        "successes": r["successes"], "episodes": r["episodes"]}  # fmt: skip
+    return out
+
+
+def _offset_z_mm(offset: str | None) -> float | None:
+    """The z of a ``keyframe_oracle.py --offset`` on arm 0 (``"5,6:0:0,0,0.2"`` -> 2.0 mm), else None."""
+    try:
+        _, arm, xyz = offset.split(":")
+        dx, dy, dz = (float(v) for v in xyz.split(","))
+    except (AttributeError, ValueError):
+        return None
+    return dz * 10 if arm == "0" and dx == dy == 0 else None
+
+
+def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | None = None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
+    curve = sorted((v["noise_cm"], v["successes"] / v["episodes"]) for k, v in oracle.items() if "@" in k)
+    if curve:
+        ax = axes[0]
+        ax.plot([c[0] for c in curve], [100 * c[1] for c in curve], "o-", label="all axes, both arms")
+        singles = [v for k, v in oracle.items() if "@" not in k and v["noise_cm"] > 0]
+        for i, v in enumerate(singles):
+            what = (f"{v['axes']} only" if v["axes"] != "xyz" else f"arm {v['arms']}" if v["arms"] != [0, 1]
+                    else f"decisions {v['decisions']}")  # fmt: skip
+            jitter = 0.06 * (i - (len(singles) - 1) / 2)  # side by side where rates coincide
+            rate = 100 * v["successes"] / v["episodes"]
+            ax.plot(v["noise_cm"] + jitter, rate, "s", label=f"{v['noise_cm']:g} cm, {what}")
+        ax.set_xlabel("Gaussian noise on every keyframe target, cm per axis")
+        ax.set_ylabel("keyframe oracle success, %")
+        ax.set_title("the demos' keyframes, perturbed (20 episodes)")
+        ax.legend(fontsize=7)
+    ax = axes[1]
+    lifts = sorted((_offset_z_mm(v["offset"]), 100 * v["successes"] / v["episodes"]) for v in oracle.values()
+                   if v["offset"] and v["noise_cm"] == 0 and _offset_z_mm(v["offset"]) is not None)  # fmt: skip
+    if lifts:
+        ax.plot([x for x, _ in lifts], [y for _, y in lifts], "o-")
+        ax.set_xlabel("the broom's stroke targets (decisions 5, 6) raised by, mm")
+        ax.set_ylabel("keyframe oracle success, %")
+        ax.set_title("the demos' keyframes, the stroke raised")
+    ax = axes[2]
+    for ok, colour in ((True, "tab:green"), (False, "tab:red")):
+        pts = [r for r in rows if r["success"] == ok]
+        ax.scatter([r["head_clearance_mm"] for r in pts], [r["hand_above_head_cm"] for r in pts], c=colour,
+                   label="success" if ok else "failure")  # fmt: skip
+    if demos:
+        ax.axvline(demos["head_clearance_mm"][0], color="grey", ls="--", lw=1, label="the demos")
+        ax.axhline(demos["hand_above_head_cm"][0], color="grey", ls="--", lw=1)
+    ax.set_xlabel("broom head above the table at the stroke's start, mm")
+    ax.set_ylabel("hand above the head, cm")
+    ax.set_title("KStar's closed loop (traced episodes)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("trace", type=Path)
+    parser.add_argument("--stroke", type=int, default=5, help="the decision that starts the stroke (default 5)")
+    parser.add_argument("--lift", type=int, default=3, help="the decision that lifts the broom (default 3)")
+    parser.add_argument("--oracle", type=Path, help="a folder of keyframe_oracle.py --json results")
+    parser.add_argument("--demos", type=Path, help="a sweep_dustpan demo store: the demos' values beside")
+    parser.add_argument("--plot", type=Path)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    trace = json.loads(args.trace.read_text())
+    if not trace.get("per_episode") or "objects" not in trace["per_episode"][0].get("trace", [{}])[0]:
+        raise SystemExit(f"{args.trace}: no object poses per decision; rerun ik_fallback.py with --trace")
+    rows = episodes(trace, args.stroke, args.lift)
+    oracle = oracle_results(args.oracle) if args.oracle else {}
+    demos = demo_reference(args.demos, args.stroke, args.lift) if args.demos else None
+    if args.plot:
+        plot(rows, oracle, args.plot, demos)
+    if args.json:
+        print(json.dumps({"trace": str(args.trace), "demos": demos, "episodes": rows, "oracle": oracle}))
+        return
+    if demos:
+        print(f"demos ({demos['demos']}): head {demos['head_clearance_mm']} mm above the table at the stroke, "
+              f"hand {demos['hand_above_head_cm']} cm above the head")  # fmt: skip
+    print("| seed | success | head above the table at the stroke, mm | hand above the head, cm | furthest phase |")
+    print("|---|---|---|---|---|")
+    for r in sorted(rows, key=lambda r: r["head_clearance_mm"]):
+        print(f"| {r['seed']} | {'yes' if r['success'] else 'no'} | {r['head_clearance_mm']} | "
+              f"{r['hand_above_head_cm']} | {r['furthest_phase']} |")  # fmt: skip
+    for k, v in oracle.items():
+        print(f"oracle {k}: {v['successes']}/{v['episodes']}")
+
+
+if __name__ == "__main__":
+    main()
