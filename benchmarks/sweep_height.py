@@ -108,6 +108,9 @@ def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | No
     ax = axes[1]
     lifts = sorted((_offset_z_mm(v["offset"]), 100 * v["successes"] / v["episodes"]) for v in oracle.values()
                    if v["offset"] and v["noise_cm"] == 0 and _offset_z_mm(v["offset"]) is not None)  # fmt: skip
+    exact = [v for v in oracle.values() if v["noise_cm"] == 0 and not v["offset"] and not v["bias_from"]]
+    if lifts and exact:  # the demos' keyframes as they are: raised by 0 mm
+        lifts = sorted([*lifts, (0.0, 100 * exact[0]["successes"] / exact[0]["episodes"])])
     if lifts:
         ax.plot([x for x, _ in lifts], [y for _, y in lifts], "o-")
         ax.set_xlabel("the broom's stroke targets (decisions 5, 6) raised by, mm")
