@@ -1,15 +1,16 @@
 """sweep_dustpan: the broom head's height at the stroke against success, and the keyframe oracle's tolerance.
 
-    python benchmarks/sweep_height.py TRACE.json [--oracle docs/results/keyframe_oracle] [--plot out.png] [--json]
+    python benchmarks/sweep_height.py TRACE.json [--oracle docs/results/keyframe_oracle] [--demos STORE]
+                                      [--plot out.png] [--json]
 
 ``TRACE.json`` is ``benchmarks/ik_fallback.py RUN sweep_dustpan --mode stay --trace --json`` (the closed
-loop as evaluated, with every object's pose after each decision). Per episode: how far above the table
-the broom head's bottom is at the start of the stroke (after decision ``--stroke``, the demos' 2 mm
-clearance is the reference), where the hand holds the broom (the tool tip's height above the head after
-the lift, decision ``--lift``), and success; ``--demos STORE`` measures the same in demonstrations
-(keyframes merged as the tables' policies merge them: 1 cm, the start's dropped). ``--oracle`` adds the
-keyframe oracle's results (``benchmarks/keyframe_oracle.py``: the demos' keyframes with noise or
-offsets) to the JSON and the plot.
+loop as evaluated, with every object's pose after each decision). Per episode, after the decision that
+starts the stroke (the one before the first whose broom target passes y = 0, the middle of the sweep;
+policies merge decisions differently, so it is found, not fixed): how far above the table the broom
+head's bottom is, where the hand holds the broom (the tool tip's height above the head), and success.
+``--demos STORE`` measures the same in demonstrations (keyframes merged as the tables' policies merge
+them: 1 cm, the start's dropped). ``--oracle`` adds the keyframe oracle's results
+(``benchmarks/keyframe_oracle.py``: the demos' keyframes with noise or offsets) to the JSON and the plot.
 """
 
 from __future__ import annotations
@@ -21,24 +22,31 @@ from pathlib import Path
 from kstar.sim.tasks.sweep_dustpan import HEAD, T
 
 
-def episodes(trace: dict, stroke: int, lift: int) -> list[dict]:
+def stroke_start(targets_y: list[float]) -> int | None:
+    """The decision before the first whose broom target passes y = 0 (the stroke's end), or None."""
+    k = next((i for i, y in enumerate(targets_y) if y > 0), None)
+    return k - 1 if k else None
+
+
+def episodes(trace: dict) -> list[dict]:
     rows = []
     for ep in trace["per_episode"]:
         steps = ep["trace"]
-        if len(steps) <= max(stroke, lift):
-            continue  # succeeded before the stroke: nothing to measure
-        broom = steps[stroke]["objects"]["broom"]
+        k = stroke_start([s["target"][0][1] for s in steps])
+        if k is None:
+            continue  # no stroke
+        broom = steps[k]["objects"]["broom"]
         rows.append({
-            "seed": ep["seed"], "success": ep["success"],
+            "seed": ep["seed"], "success": ep["success"], "stroke_decision": k,
             "head_clearance_mm": round((broom[2] - HEAD[2] - T) * 1000, 1),
-            "hand_above_head_cm": round((steps[lift]["reached"][0][2] - steps[lift]["objects"]["broom"][2]) * 100, 2),
+            "hand_above_head_cm": round((steps[k]["reached"][0][2] - broom[2]) * 100, 2),
             "furthest_phase": steps[-1]["furthest_phase"],
         })  # fmt: skip
     return rows
 
 
-def demo_reference(store: Path, stroke: int, lift: int) -> dict:
-    """The demos' head clearance (mm) at the stroke and hand height above the head (cm) after the lift."""
+def demo_reference(store: Path) -> dict:
+    """The demos' head clearance (mm) and hand height above the head (cm) at the stroke's start."""
     from keyframe_oracle import decision_keyframes  # benchmarks/, on the path when run as a script
     from kstar.data.store import EpisodeStore
 
@@ -48,8 +56,9 @@ def demo_reference(store: Path, stroke: int, lift: int) -> dict:
         ep = st.read(name, cameras=False)
         keys = decision_keyframes(ep, 0.01, True)
         obj, tool = ep.steps["object_state"], ep.steps["tool_poses"]  # the broom's pose comes first
-        clear.append((obj[keys[stroke], 2] - HEAD[2] - T) * 1000)
-        hand.append((tool[keys[lift], 0, 2] - obj[keys[lift], 2]) * 100)
+        k = keys[stroke_start([float(tool[i, 0, 1]) for i in keys])]
+        clear.append((obj[k, 2] - HEAD[2] - T) * 1000)
+        hand.append((tool[k, 0, 2] - obj[k, 2]) * 100)
     return {"store": str(store), "demos": len(clear), "head_clearance_mm": [round(min(clear), 1), round(max(clear), 1)],
             "hand_above_head_cm": [round(min(hand), 2), round(max(hand), 2)]}  # fmt: skip
 
@@ -136,8 +145,6 @@ def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | No
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trace", type=Path)
-    parser.add_argument("--stroke", type=int, default=5, help="the decision that starts the stroke (default 5)")
-    parser.add_argument("--lift", type=int, default=3, help="the decision that lifts the broom (default 3)")
     parser.add_argument("--oracle", type=Path, help="a folder of keyframe_oracle.py --json results")
     parser.add_argument("--demos", type=Path, help="a sweep_dustpan demo store: the demos' values beside")
     parser.add_argument("--plot", type=Path)
@@ -146,9 +153,9 @@ def main() -> None:
     trace = json.loads(args.trace.read_text())
     if not trace.get("per_episode") or "objects" not in trace["per_episode"][0].get("trace", [{}])[0]:
         raise SystemExit(f"{args.trace}: no object poses per decision; rerun ik_fallback.py with --trace")
-    rows = episodes(trace, args.stroke, args.lift)
+    rows = episodes(trace)
     oracle = oracle_results(args.oracle) if args.oracle else {}
-    demos = demo_reference(args.demos, args.stroke, args.lift) if args.demos else None
+    demos = demo_reference(args.demos) if args.demos else None
     if args.plot:
         plot(rows, oracle, args.plot, demos)
     if args.json:
@@ -157,10 +164,11 @@ def main() -> None:
     if demos:
         print(f"demos ({demos['demos']}): head {demos['head_clearance_mm']} mm above the table at the stroke, "
               f"hand {demos['hand_above_head_cm']} cm above the head")  # fmt: skip
-    print("| seed | success | head above the table at the stroke, mm | hand above the head, cm | furthest phase |")
-    print("|---|---|---|---|---|")
+    print("| seed | success | stroke starts at decision | head above the table, mm | hand above the head, cm | "
+          "furthest phase |\n|---|---|---|---|---|---|")  # fmt: skip
     for r in sorted(rows, key=lambda r: r["head_clearance_mm"]):
-        print(f"| {r['seed']} | {'yes' if r['success'] else 'no'} | {r['head_clearance_mm']} | "
+        ok = "yes" if r["success"] else "no"
+        print(f"| {r['seed']} | {ok} | {r['stroke_decision']} | {r['head_clearance_mm']} | "
               f"{r['hand_above_head_cm']} | {r['furthest_phase']} |")  # fmt: skip
     for k, v in oracle.items():
         print(f"oracle {k}: {v['successes']}/{v['episodes']}")
