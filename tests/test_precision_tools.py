@@ -85,3 +85,11 @@ def test_open_loop_counts_decisions_as_the_closed_loop_and_measures_bias_and_spr
     quarter = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]).expand(2, 3, 3)
     np.testing.assert_allclose(ol.rotation_angle_deg(eye, quarter), [90.0, 90.0], atol=1e-3)
     np.testing.assert_allclose(ol.rotation_angle_deg(eye, eye), [0.0, 0.0], atol=1e-3)
+
+
+def test_sweep_height_finds_the_stroke_however_a_policy_merges_its_decisions():
+    sh = _script("sweep_height")
+    assert sh.stroke_start([-0.4, -0.4, -0.4, -0.4, -0.21, -0.21, 0.23]) == 5  # KStar's seven decisions
+    assert sh.stroke_start([-0.4, -0.4, -0.38, -0.23, -0.17, 0.30]) == 4  # DP-EE merging lift and approach
+    assert sh.stroke_start([-0.4, -0.4, -0.4]) is None  # never swept
+    assert sh._offset_z_mm("5,6:0:0,0,0.2") == pytest.approx(2.0) and sh._offset_z_mm("5:1:0,0,0.2") is None
