@@ -251,7 +251,8 @@ def readme_block(rows: dict[str, list[dict]]) -> list[str]:
         "",
         f"Images (`--config cpu`), commit {', '.join(sorted(commits))}, 100 evaluation episodes per cell from "
         "seed 100000, the IK seeded by the current joints unless said; one seed: the rate [95% Wilson "
-        "interval], more: mean ± std over the seeds; `-`: not run yet. Built by `benchmarks/tables.py`.",
+        "interval], more: mean ± std over the seeds (population std); `-`: not run yet. "
+        "Built by `benchmarks/tables.py`.",
     ]
 
 
@@ -375,9 +376,9 @@ def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None
         f"at commit {', '.join(sorted(commits)) or '-'}. Images (`--config cpu`: three 96 px RGB-D views), "
         "100 evaluation episodes per cell from seed 100000 (no demonstration used them), the IK seeded by the "
         "current joints, each checkpoint's own 10 DDIM steps, checkpoints chosen by 10 validation episodes "
-        "from seed 50000. Success in %, mean ± std over the training seeds done; the paper's figures "
-        "(RLBench2, images) in brackets. Per-cell Wilson intervals, phases, kinematic feasibility and paired "
-        "sign tests are in each directory's `report.md`.",
+        "from seed 50000. Success in %, mean ± std (population std) over the training seeds done; the "
+        "paper's figures (RLBench2, images) in brackets. Per-cell Wilson intervals, phases, kinematic "
+        "feasibility and paired sign tests are in each directory's `report.md`.",
         "",
         "Cells done: " + ", ".join(f"{n} {done[n]} of {len(PLANS[n].cells())}" for n in done) + ".",
         "",
