@@ -19,7 +19,7 @@ k of the closed loop and of ``open_loop.py --by-decision``. Perturbed:
   ``benchmarks/open_loop.py --by-decision --json`` on held-out demos (``J``): does the policy's
   systematic error alone make the task fail?
 - ``--offset D:A:dx,dy,dz``: a fixed offset (cm) of arm ``A``'s targets at decisions ``D`` (``5,6:0:0,0,0.2``
-  raises the broom by 2 mm for the stroke), added to the bias.
+  raises the broom by 2 mm for the stroke), added to the bias; repeat it for several.
 
 ``--query`` (with ``--run``): before each decision, the run's policy is also asked what it would do at
 the state the oracle reached (rendered and observed as the closed loop does, its sampler generator
@@ -176,7 +176,9 @@ def main() -> None:
     parser.add_argument("--decisions", help="comma-separated decisions --noise moves (default all)")
     parser.add_argument("--bias-from", type=Path, help="open_loop.py --by-decision --json output: add its bias")
     parser.add_argument("--query", action="store_true", help="ask --run's policy at every decision too")
-    parser.add_argument("--offset", help="DECISIONS:ARM:dx,dy,dz (cm) added to those targets, e.g. 5,6:0:0,0,0.2")
+    parser.add_argument(
+        "--offset", action="append", default=[], help="DECISIONS:ARM:dx,dy,dz (cm) added there, e.g. 5,6:0:0,0,0.2"
+    )
     parser.add_argument("--episodes", type=int, default=None, help="only the store's first N episodes")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -202,8 +204,8 @@ def main() -> None:
     task = store.meta["task"]
     env = make_env(task, seed=demos[0].seed, image_size=int(store.meta.get("image_size", 96)))
     bias = load_bias(args.bias_from) if args.bias_from else None
-    if args.offset:
-        offset = parse_offset(args.offset)
+    for text in args.offset:
+        offset = parse_offset(text)
         bias = {k: (bias or {}).get(k, 0.0) + offset.get(k, 0.0) for k in set(bias or {}) | set(offset)}
     merge, merge_start = 0.0, False
     if args.run:
@@ -242,7 +244,7 @@ def main() -> None:
         "noise_arms": sorted(arms),
         "noise_decisions": sorted(noised) if noised is not None else "all",
         "bias_from": str(args.bias_from) if args.bias_from else None,
-        "offset": args.offset,
+        "offset": ";".join(args.offset) or None,
         "levels": rows,
     }
     if args.json:

@@ -83,13 +83,14 @@ def oracle_results(folder: Path) -> dict[str, dict]:
 
 
 def _offset_z_mm(offset: str | None) -> float | None:
-    """The z of a ``keyframe_oracle.py --offset`` on arm 0 (``"5,6:0:0,0,0.2"`` -> 2.0 mm), else None."""
+    """The stroke's height offset of a ``keyframe_oracle.py --offset`` (``"5,6:0:0,0,0.2"`` -> 2.0 mm): only
+    arm 0, z, the stroke's decisions 5 and 6, alone; else None."""
     try:
-        _, arm, xyz = offset.split(":")
+        decisions, arm, xyz = offset.split(":")
         dx, dy, dz = (float(v) for v in xyz.split(","))
     except (AttributeError, ValueError):
         return None
-    return dz * 10 if arm == "0" and dx == dy == 0 else None
+    return dz * 10 if decisions == "5,6" and arm == "0" and dx == dy == 0 else None
 
 
 def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | None = None) -> None:

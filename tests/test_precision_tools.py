@@ -92,4 +92,5 @@ def test_sweep_height_finds_the_stroke_however_a_policy_merges_its_decisions():
     assert sh.stroke_start([-0.4, -0.4, -0.4, -0.4, -0.21, -0.21, 0.23]) == 5  # KStar's seven decisions
     assert sh.stroke_start([-0.4, -0.4, -0.38, -0.23, -0.17, 0.30]) == 4  # DP-EE merging lift and approach
     assert sh.stroke_start([-0.4, -0.4, -0.4]) is None  # never swept
-    assert sh._offset_z_mm("5,6:0:0,0,0.2") == pytest.approx(2.0) and sh._offset_z_mm("5:1:0,0,0.2") is None
+    assert sh._offset_z_mm("5,6:0:0,0,0.2") == pytest.approx(2.0) and sh._offset_z_mm("5,6:1:0,0,0.2") is None
+    assert sh._offset_z_mm("1,2:0:0,0,-0.6") is None and sh._offset_z_mm("1,2:0:0,0,-0.6;5,6:0:0,0,-0.6") is None
