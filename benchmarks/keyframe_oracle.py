@@ -43,6 +43,8 @@ import torch
 from kstar.benchmark import wilson_interval
 from kstar.data.keyframes import drop_start_keyframes, merge_close_keyframes
 from kstar.data.store import Episode, EpisodeStore
+from kstar.exceptions import KStarError
+from kstar.policy.config import PolicyConfig
 from kstar.policy.rollout import observation
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.tasks import make_env
@@ -50,7 +52,10 @@ from kstar.sim.tasks import make_env
 
 def load_bias(path: Path) -> dict[int, np.ndarray]:
     """Decision -> ``[2, 3]`` mean signed error (m) from an ``open_loop.py --by-decision --json`` file."""
-    rows = json.loads(path.read_text()).get("by_decision")
+    try:
+        rows = json.loads(path.read_text()).get("by_decision")
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"--bias-from {path}: not a readable JSON file ({exc})") from None
     if not rows:
         raise SystemExit(f"{path}: no by_decision rows; run benchmarks/open_loop.py with --by-decision --json")
     return {r["decision"]: np.asarray([a["error_mean_cm"] for a in r["arms"]]) / 100 for r in rows}
@@ -71,9 +76,14 @@ def parse_offset(text: str) -> dict[int, np.ndarray]:
     """``"5,6:0:0,0,0.2"`` -> decision -> ``[2, 3]`` offset (m): arm 0 raised 2 mm at decisions 5 and 6."""
     try:
         decisions, arm, xyz = text.split(":")
+        if arm not in ("0", "1"):
+            raise ValueError(arm)
         d = np.zeros((2, 3))
         d[int(arm)] = [float(v) / 100 for v in xyz.split(",")]
-        return {int(k): d for k in decisions.split(",")}
+        keys = [int(k) for k in decisions.split(",")]
+        if min(keys) < 0:
+            raise ValueError(decisions)
+        return {k: d for k in keys}
     except (ValueError, IndexError):
         raise SystemExit(f"--offset takes DECISIONS:ARM:dx,dy,dz in cm (e.g. 5,6:0:0,0,0.2), got {text!r}") from None
 
@@ -198,8 +208,17 @@ def main() -> None:
     if arms - {0, 1}:
         raise SystemExit(f"--arms takes 0 and/or 1, got {args.arms!r}")
     mask = np.asarray([[float(a in arms and c in args.axes) for c in "xyz"] for a in range(2)])
-    store = EpisodeStore.open(args.store)
+    if args.episodes is not None and args.episodes < 1:
+        raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
+    if args.bias_from and not args.run:
+        raise SystemExit("--bias-from counts a policy's decisions: pass that policy's run with --run")
+    try:
+        store = EpisodeStore.open(args.store)
+    except KStarError as exc:
+        raise SystemExit(str(exc)) from None
     names = store.episode_names()[: args.episodes]
+    if not names:
+        raise SystemExit(f"{args.store}: no complete episode; collect demos first (kstar collect)")
     demos = [store.read(n, cameras=False) for n in names]
     task = store.meta["task"]
     env = make_env(task, seed=demos[0].seed, image_size=int(store.meta.get("image_size", 96)))
@@ -213,7 +232,9 @@ def main() -> None:
             cfg = json.loads((args.run / "config.json").read_text())
         except (OSError, ValueError) as exc:
             raise SystemExit(f"{args.run}: no readable config.json ({exc}); pass a trained run directory") from None
-        merge, merge_start = float(cfg.get("keyframe_merge", 0.0)), bool(cfg.get("keyframe_merge_start", False))
+        defaults = PolicyConfig()  # a config written before these keys existed: the defaults it ran with
+        merge = float(cfg.get("keyframe_merge", defaults.keyframe_merge))
+        merge_start = bool(cfg.get("keyframe_merge_start", defaults.keyframe_merge_start))
     keys = [decision_keyframes(d, merge, merge_start) for d in demos]
     policy = None
     if args.query:

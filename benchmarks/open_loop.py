@@ -106,7 +106,8 @@ def main() -> None:
         "trained_demos": len(held) if args.trained else 0,
         "denoising_steps": args.steps or policy.config.inference_steps,
         "samples_per_state": args.samples,
-        "samples": int(len(e)),
+        "states": int(len(e)) // args.samples,
+        "samples": int(len(e)),  # states x samples_per_state
         "next_keyframe_position_error_cm": {
             "mean": float(e.mean()),
             "median": float(np.median(e)),

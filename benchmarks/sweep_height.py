@@ -49,16 +49,25 @@ def demo_reference(store: Path) -> dict:
     """The demos' head clearance (mm) and hand height above the head (cm) at the stroke's start."""
     from keyframe_oracle import decision_keyframes  # benchmarks/, on the path when run as a script
     from kstar.data.store import EpisodeStore
+    from kstar.exceptions import KStarError
 
-    st = EpisodeStore.open(store)
+    try:
+        st = EpisodeStore.open(store)
+    except KStarError as exc:
+        raise SystemExit(str(exc)) from None
     clear, hand = [], []
     for name in st.episode_names():
         ep = st.read(name, cameras=False)
         keys = decision_keyframes(ep, 0.01, True)
         obj, tool = ep.steps["object_state"], ep.steps["tool_poses"]  # the broom's pose comes first
-        k = keys[stroke_start([float(tool[i, 0, 1]) for i in keys])]
+        start = stroke_start([float(tool[i, 0, 1]) for i in keys])
+        if start is None:
+            continue  # not a sweep demo's shape
+        k = keys[start]
         clear.append((obj[k, 2] - HEAD[2] - T) * 1000)
         hand.append((tool[k, 0, 2] - obj[k, 2]) * 100)
+    if not clear:
+        raise SystemExit(f"{store}: no demo with a stroke; pass a sweep_dustpan store")
     return {"store": str(store), "demos": len(clear), "head_clearance_mm": [round(min(clear), 1), round(max(clear), 1)],
             "hand_above_head_cm": [round(min(hand), 2), round(max(hand), 2)]}  # fmt: skip
 
@@ -93,7 +102,7 @@ def _offset_z_mm(offset: str | None) -> float | None:
     return dz * 10 if decisions == "5,6" and arm == "0" and dx == dy == 0 else None
 
 
-def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | None = None) -> None:
+def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | None = None, who: str = "") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -113,7 +122,8 @@ def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | No
             ax.plot(v["noise_cm"] + jitter, rate, "s", label=f"{v['noise_cm']:g} cm, {what}")
         ax.set_xlabel("Gaussian noise on every keyframe target, cm per axis")
         ax.set_ylabel("keyframe oracle success, %")
-        ax.set_title("the demos' keyframes, perturbed (20 episodes)")
+        n = max(v["episodes"] for v in oracle.values())
+        ax.set_title(f"the demos' keyframes, perturbed ({n} episodes)")
         ax.legend(fontsize=7)
     ax = axes[1]
     lifts = sorted((_offset_z_mm(v["offset"]), 100 * v["successes"] / v["episodes"]) for v in oracle.values()
@@ -136,7 +146,7 @@ def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | No
         ax.axhline(demos["hand_above_head_cm"][0], color="grey", ls="--", lw=1)
     ax.set_xlabel("broom head above the table at the stroke's start, mm")
     ax.set_ylabel("hand above the head, cm")
-    ax.set_title("KStar's closed loop (traced episodes)")
+    ax.set_title(f"{who or 'the policy'}'s closed loop ({len(rows)} traced episodes)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -151,14 +161,18 @@ def main() -> None:
     parser.add_argument("--plot", type=Path)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    trace = json.loads(args.trace.read_text())
-    if not trace.get("per_episode") or "objects" not in trace["per_episode"][0].get("trace", [{}])[0]:
+    try:
+        trace = json.loads(args.trace.read_text())
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"{args.trace}: not a readable trace ({exc}); make it: ik_fallback.py --trace") from None
+    first = (trace.get("per_episode") or [{}])[0].get("trace") or [{}]
+    if "objects" not in first[0]:
         raise SystemExit(f"{args.trace}: no object poses per decision; rerun ik_fallback.py with --trace")
     rows = episodes(trace)
     oracle = oracle_results(args.oracle) if args.oracle else {}
     demos = demo_reference(args.demos) if args.demos else None
     if args.plot:
-        plot(rows, oracle, args.plot, demos)
+        plot(rows, oracle, args.plot, demos, Path(trace.get("run", "")).parent.name)
     if args.json:
         print(json.dumps({"trace": str(args.trace), "demos": demos, "episodes": rows, "oracle": oracle}))
         return

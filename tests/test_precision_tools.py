@@ -59,7 +59,7 @@ def test_offsets_parse_and_bad_ones_are_refused():
     offset = oracle.parse_offset("5,6:0:0,0,0.2")
     assert set(offset) == {5, 6}
     np.testing.assert_allclose(offset[5], [[0, 0, 0.002], [0, 0, 0]])
-    for bad in ("5:0", "5,6:2:0,0,1", "a:0:0,0,1", "5:0:0,0"):
+    for bad in ("5:0", "5,6:2:0,0,1", "5:-1:0,0,1", "-1:0:0,0,1", "a:0:0,0,1", "5:0:0,0"):
         with pytest.raises(SystemExit, match="--offset takes"):
             oracle.parse_offset(bad)
 
