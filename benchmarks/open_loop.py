@@ -99,6 +99,7 @@ def main() -> None:
         for e_idx, step in zip(batch["episode"].tolist(), batch["step"].tolist(), strict=True):
             decisions.append(decision_index(ds.episodes[e_idx].keyframes, step))
     e = np.concatenate(errs)
+    ang = np.concatenate(angles)  # [N, S, 2] degrees
     out = {
         "run": str(run),
         "data": [str(d) for d in stores],
@@ -115,8 +116,8 @@ def main() -> None:
             "per_arm_mean": e.mean(axis=0).tolist(),
         },
         "orientation_error_deg": {
-            "mean": float(np.concatenate(angles).mean()),
-            "per_arm_mean": np.concatenate(angles).mean(axis=(0, 1)).tolist(),
+            "mean": float(ang.mean()),
+            "per_arm_mean": ang.mean(axis=(0, 1)).tolist(),
         },
         "gripper_accuracy": float(np.concatenate(grip_ok).mean()),
         "joint_error_rad": float(np.concatenate(joint_err).mean()) if joint_err else None,
@@ -126,7 +127,7 @@ def main() -> None:
     if args.samples > 1:
         out["spread_cm"] = spread_cm(p).mean(axis=0).tolist()  # per arm
     if args.by_decision:
-        out["by_decision"] = by_decision(p, t, d, np.concatenate(angles))
+        out["by_decision"] = by_decision(p, t, d, ang)
     if args.plot:
         import matplotlib
 

@@ -80,7 +80,7 @@ def oracle_results(folder: Path) -> dict[str, dict]:
             d = json.loads(f.read_text())
         except ValueError:  # not a finished result (one being written)
             continue
-        if "levels" not in d:
+        if "levels" not in d or d.get("task") != "sweep_dustpan":  # other tasks' oracle results share the folder
             continue
         for r in d["levels"]:
             key = f.stem if len(d["levels"]) == 1 else f"{f.stem}@{r['noise_cm']}"
@@ -126,8 +126,8 @@ def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | No
         ax.set_title(f"the demos' keyframes, perturbed ({n} episodes)")
         ax.legend(fontsize=7)
     ax = axes[1]
-    lifts = sorted((_offset_z_mm(v["offset"]), 100 * v["successes"] / v["episodes"]) for v in oracle.values()
-                   if v["offset"] and v["noise_cm"] == 0 and _offset_z_mm(v["offset"]) is not None)  # fmt: skip
+    lifts = sorted((z, 100 * v["successes"] / v["episodes"]) for v in oracle.values()
+                   if v["noise_cm"] == 0 and (z := _offset_z_mm(v["offset"])) is not None)  # fmt: skip
     exact = [v for v in oracle.values() if v["noise_cm"] == 0 and not v["offset"] and not v["bias_from"]]
     if lifts and exact:  # the demos' keyframes as they are: raised by 0 mm
         lifts = sorted([*lifts, (0.0, 100 * exact[0]["successes"] / exact[0]["episodes"])])
