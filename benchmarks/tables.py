@@ -32,11 +32,11 @@ from kstar.benchmark import (
     PAPER_TABLE1,
     PUBLISHED_ALOHA,
     BenchmarkPlan,
-    _eval_file,
     cell_dir,
     paired_comparison,
     write_report,
 )
+from kstar.protocol import eval_file
 
 PANDA = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
 ALOHA = ("aloha_transfer_cube", "aloha_insertion")
@@ -66,7 +66,9 @@ def _cells_needed(out: Path, plans: dict[str, BenchmarkPlan] | None) -> dict[Pat
         bench = out / DIRS.get(name, name)
         for task, demos, policy, seed in plan.cells():
             run = cell_dir(bench, task, demos, policy, seed)
-            need.setdefault(run, []).append(_eval_file(run, plan, task))
+            need.setdefault(run, []).append(
+                eval_file(run, task, plan.eval_seed, plan.episodes, plan.denoising_steps, plan.ik_seed)
+            )
     return need
 
 
