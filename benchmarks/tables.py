@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -32,11 +33,16 @@ from kstar.benchmark import (
     PAPER_TABLE1,
     PUBLISHED_ALOHA,
     BenchmarkPlan,
+    _collect_or_wait,
+    _store,
     cell_dir,
     paired_comparison,
     write_report,
 )
+from kstar.locks import DirectoryLock
+from kstar.policy import preset
 from kstar.protocol import eval_file
+from kstar.sim.tasks import task_robot
 
 PANDA = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
 ALOHA = ("aloha_transfer_cube", "aloha_insertion")
@@ -102,6 +108,47 @@ def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = Non
     return done
 
 
+def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[tuple[str, Path, int]]:
+    """The demonstration stores of every plan as ``(task, store, demos)``, in the order of ``benchmarks/tables.sh``'s
+    queue: the stores whose tasks have an unfinished cell earliest in it first (the 100- and 50-demo cells of
+    KStar, DP-EE and ST-only seed by seed, then the 20-demo column, then DP-J); a store that two plans share
+    (``panda20`` reads the first 20 demos of ``panda100``'s) once, with the most demos."""
+    done = finished_cells(out, plans)
+    need: dict[Path, tuple[int, str, int]] = {}
+    for name, plan in (PLANS if plans is None else plans).items():
+        bench = out / DIRS.get(name, name)
+        home = out / "panda100" if name == "panda20" else bench  # panda20/data links to panda100/data
+        for task in plan.tasks:
+            store = _store(home, task, preset(plan.config, "kstar", robot=task_robot(task)))
+            waiting = [
+                (2 if p == "dp-j" else int(name == "panda20"), s)
+                for t, d, p, s in plan.cells()
+                if t == task and cell_dir(bench, t, d, p, s) not in done
+            ]
+            first, _, demos = need.get(store, ((3, 0), task, 0))
+            need[store] = (min([first, *waiting]), task, max(demos, *plan.demos))
+    order = sorted(need.items(), key=lambda kv: kv[1][0])  # stable: the plans' own task order within a stage
+    return [(task, store, demos) for store, (_, task, demos) in order]
+
+
+def collect_stores(out: Path, first: int = 2, log=print) -> list[str]:
+    """Collect those of the ``first`` stores of :func:`stores_by_need` that are short of demos, skipping any another
+    process is collecting. ``benchmarks/tables.sh`` runs this in each lane before its queue, so that on a fresh
+    machine the two lanes collect the two stores the queue needs first at once, instead of one waiting for the
+    other's (the queue collects the later ones when it reaches them: a session may end before it needs them).
+    Each store is collected by ``kstar benchmark``'s own function, with the arguments its cells would give it."""
+    collected = []
+    for task, store, demos in stores_by_need(out)[:first]:
+        lock = DirectoryLock(store, "episode store")
+        if lock.holder() is not None:
+            log(f"collect {task}: skipped, {lock.holder_text()} is collecting {store}")
+            continue
+        cfg = preset(PLANS["panda100" if task in PANDA else "aloha"].config, "kstar", robot=task_robot(task))
+        _collect_or_wait(task, demos, store, cfg, 1, log)
+        collected.append(str(store))
+    return collected
+
+
 def _trained(run: Path) -> bool:
     """Whether the cell's training has run all its steps (its last training state is at the final step)."""
     state, config = run / "train_state" / "trainer.json", run / "config.json"
@@ -144,6 +191,33 @@ def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict:
         "to_evaluate": sum(run in trained and run not in done for run in need),
     }
     return {"finished": counts, "in_progress": busy, "left": left}
+
+
+def pending(args: list[str]) -> list[str]:
+    """The cells of one ``kstar benchmark`` command of ``benchmarks/tables.sh``'s queue (its arguments) that are not
+    finished: not trained to their last step or missing the command's evaluation. The lane skips a command with
+    none, so that a fresh machine does not collect the store of a task whose cells of that command are all
+    restored; the arguments the queue does not vary are those of ``COMMON``."""
+    ap = argparse.ArgumentParser(prog="tables.py pending")
+    for name in ("--tasks", "--demos", "--policies", "--out"):
+        ap.add_argument(name, required=True)
+    ap.add_argument("--seeds", type=int, required=True)
+    ap.add_argument("--ik-seed", default=COMMON["ik_seed"])
+    known, _ = ap.parse_known_args(args)
+    plan = BenchmarkPlan(
+        tasks=tuple(known.tasks.split(",")),
+        demos=tuple(int(d) for d in known.demos.split(",")),
+        policies=tuple(known.policies.split(",")),
+        **{**COMMON, "seeds": known.seeds, "ik_seed": known.ik_seed},
+    )
+    out = Path(known.out)
+    left = []
+    for task, demos, policy, seed in plan.cells():
+        run = cell_dir(out, task, demos, policy, seed)
+        evals = eval_file(run, task, plan.eval_seed, plan.episodes, plan.denoising_steps, plan.ik_seed)
+        if not (_trained(run) and evals.is_file()):
+            left.append(str(run))
+    return left
 
 
 def _mean_std(vals: list[float]) -> tuple[float, float]:
@@ -436,16 +510,23 @@ def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["pending"]:  # tables.py pending ARGS...: exit 1 when the command has nothing left to do
+        left = pending(sys.argv[2:])
+        print(json.dumps({"pending": left}))
+        sys.exit(0 if left else 1)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "action",
         nargs="?",
-        choices=("build", "archive", "restore", "status"),
+        choices=("build", "archive", "restore", "status", "collect"),
         default="build",
         help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT; "
-        "status: cells finished per plan and those in progress",
+        "status: cells finished per plan and those in progress; collect: the demonstration stores the cells "
+        "need, those of the earliest unfinished cells first, skipping any another process is collecting. "
+        "`tables.py pending ARGS` (a queue command's benchmark arguments) exits 1 when none of its cells is left",
     )
     ap.add_argument("--json", action="store_true", help="status as JSON")
+    ap.add_argument("--first", type=int, default=2, help="collect: how many of the stores needed first (one a lane)")
     ap.add_argument("--out", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--docs", type=Path, default=Path("docs/results/tables"))
     ap.add_argument("--readme", type=Path, default=Path("README.md"), help="the README whose results block to rewrite")
@@ -462,6 +543,8 @@ def main() -> None:
         for c in st["in_progress"]:
             rate = f", {c['steps_per_minute']} steps/min" if c["steps_per_minute"] else ""
             print(f"  {c['cell']}: step {c['step']} of {c['steps']}{rate}, last logged {c['idle_minutes']} min ago")
+    elif args.action == "collect":
+        print(json.dumps({"stores": collect_stores(args.out, args.first, log=lambda s: print(s, flush=True))}))
     elif args.action == "restore":
         print(json.dumps({"restored": restore(args.out, args.docs / "cells")}))
     else:

@@ -22,7 +22,9 @@
 # where missing (the experts are deterministic: the same stores as docs/results/benchmark_rgbd, which
 # link_stores hard-links when they are on this machine). After each command the lane archives the finished
 # cells' small files to docs/results/tables/cells/ (commit them), and a lane starting on a machine without
-# outputs/ restores them first (benchmarks/tables.py), so no finished cell is trained twice.
+# outputs/ restores them first (benchmarks/tables.py), so no finished cell is trained twice. A lane skips a
+# command whose cells are all finished (it would only collect their store), and before the queue each lane
+# collects one of the two stores the queue needs first, so that neither waits for the other's collection.
 set -e
 cd "$(dirname "$0")/.."
 REPO=$PWD
@@ -93,7 +95,10 @@ lane() {
   link_stores
   export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1 PYTHONPATH=$CODE/src
   .venv/bin/python benchmarks/tables.py restore  # the cells finished in earlier sessions (docs/results/tables/cells)
+  .venv/bin/python benchmarks/tables.py collect || echo "$(date +%T) collect failed (exit $?): the queue collects"
   queue | while read -r args; do
+    # shellcheck disable=SC2086
+    .venv/bin/python benchmarks/tables.py pending $COMMON $args >/dev/null || continue  # all its cells done
     echo "$(date +%T) kstar benchmark $COMMON $args"
     # shellcheck disable=SC2086
     .venv/bin/kstar benchmark $COMMON $args --quiet </dev/null || echo "$(date +%T) failed (exit $?)"

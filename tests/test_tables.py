@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
@@ -79,3 +81,33 @@ def test_claims_blocks_refuse_an_unclosed_marker(tmp_path):
         "a\n<!-- tables:claim1 -->\n| new |\n<!-- /tables:claim1 -->\nb\n"
         "<!-- tables:claim2 -->\n(no cells of the tables yet)\n<!-- /tables:claim2 -->\n"
     )
+
+
+def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_needs_first(tmp_path):
+    """On a machine with only the archived cells, ``tables.py pending`` finds every unfinished cell of the plans
+    in exactly the queue's commands (and no finished one), and ``stores_by_need`` orders the stores as the queue
+    first reaches an unfinished cell of their task."""
+    tables = _tables()
+    out = tmp_path / "outputs"
+    tables.restore(out, DOCS / "cells")
+    queue = subprocess.run(
+        ["bash", str(ROOT / "benchmarks" / "tables.sh"), "commands"],
+        env={**os.environ, "KSTAR_TABLES_OUT": str(out), "LANE": "1"},
+        capture_output=True, text=True, check=True,
+    ).stdout.splitlines()  # fmt: skip
+    assert queue and all(line.startswith("kstar benchmark ") for line in queue)
+    found, first_seen = set(), []
+    for line in queue:
+        left = tables.pending(line.split()[2:])
+        found.update(left)
+        args = line.split()
+        task = args[args.index("--tasks") + 1]
+        if left and task not in first_seen:
+            first_seen.append(task)
+    finished = tables.finished_cells(out)
+    unfinished = {str(run) for run in tables._cells_needed(out, None) if run not in finished}
+    assert found == unfinished
+    assert [task for task, _, _ in tables.stores_by_need(out)][: len(first_seen)] == first_seen
+    stores = tables.stores_by_need(out)
+    assert len({store for _, store, _ in stores}) == len(stores) == len(tables.PANDA) + len(tables.ALOHA)
+    assert {demos for task, _, demos in stores if task in tables.ALOHA} == {50}
