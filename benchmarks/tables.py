@@ -22,6 +22,7 @@ when every plan of ``PLANS`` that holds it has its evaluation (KStar's 100-demo 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shutil
 import sys
@@ -147,6 +148,14 @@ def collect_stores(out: Path, first: int = 2, log=print) -> list[str]:
         _collect_or_wait(task, demos, store, cfg, 1, log)
         collected.append(str(store))
     return collected
+
+
+def _failure_overlap():
+    """``benchmarks/failure_overlap.py``, beside this file (loaded by path: ``benchmarks/`` is no package)."""
+    spec = importlib.util.spec_from_file_location("failure_overlap", Path(__file__).with_name("failure_overlap.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _trained(run: Path) -> bool:
@@ -497,6 +506,19 @@ def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None
     both = cells100 + [{**r, "policy": "predicted"} for r in rows.get("panda100_ik_predicted", [])]
     ik = [c for t in PANDA if (c := paired_comparison(both, t, 100, "predicted", "kstar")) is not None]
     lines += _pairs("KStar's IK seeded by its predicted joints against the current joints", "predicted", "current", ik)
+    fo = _failure_overlap()
+    overlap = {name: fo.by_task(rows[name]) for name in ("panda100", "panda20", "aloha") if name in rows}
+    if any(overlap.values()):
+        lines += ["## Which episodes fail: the scene or the run", "",
+                  "Per task, every finished cell (policy and training seed) on the same 100 evaluation episodes: the "
+                  "failures two cells share, summed over every pair of cells, against what cells failing as often but "
+                  "independently of the scene would share (a permutation test, `benchmarks/failure_overlap.py`). A "
+                  "ratio well above 1: some scenes are hard for every policy and seed; near 1: which episodes fail is "
+                  "up to the run.", ""]  # fmt: skip
+        for found in overlap.values():
+            if found:
+                lines += fo.table(found, NAMES)[2 if lines[-1].startswith("|") else 0 :]
+        lines.append("")
     for name, found in (("panda100/ablation_paired.json", ablation), ("panda100_ik_predicted/paired.json", ik)):
         if found:
             (docs / name).write_text(json.dumps(found, indent=1))
