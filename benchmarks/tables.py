@@ -245,13 +245,38 @@ def _cell(rows: list[dict], task: str, policy: str) -> str:
     return f"{100 * mean:.1f} ± {100 * std:.1f} ({len(vals)} seeds)"
 
 
-def _table(rows: list[dict], tasks, policies, paper) -> list[str]:
-    lines = ["| policy | " + " | ".join(tasks) + " |", "|---" * (len(tasks) + 1) + "|"]
+def _overall(rows: list[dict], tasks, policy: str) -> tuple[list[float], int]:
+    """The policy's success averaged over ``tasks``, one value per training seed that every task has (a seed
+    still missing on some task is left out), and how many seeds any task has."""
+    by_seed: dict[int, dict[str, float]] = {}
+    for r in rows:
+        if r["policy"] == policy and r["task"] in tasks:
+            by_seed.setdefault(r["seed"], {})[r["task"]] = r["success_rate"]
+    full = [sum(v.values()) / len(tasks) for _, v in sorted(by_seed.items()) if len(v) == len(tasks)]
+    return full, len(by_seed)
+
+
+def _overall_cell(rows: list[dict], tasks, policy: str) -> str:
+    full, any_seed = _overall(rows, tasks, policy)
+    if not full:
+        return "-"
+    mean, std = _mean_std(full)
+    rate = f"{100 * mean:.1f}" if len(full) == 1 else f"{100 * mean:.1f} ± {100 * std:.1f}"
+    return rate + f" ({len(full)} seed{'s' * (len(full) > 1)}{' of every task' if any_seed > len(full) else ''})"
+
+
+def _table(rows: list[dict], tasks, policies, paper, overall: bool = False) -> list[str]:
+    """Success per policy and task; ``overall``: a last column averaged over the tasks (:func:`_overall`)."""
+    heads = [*tasks, "overall"] if overall else list(tasks)
+    lines = ["| policy | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
     for p in policies:
         cells = []
         for t in tasks:
             ref = paper(p, t)
             cells.append(_cell(rows, t, p) + (f" [{ref:.1f}]" if ref is not None else ""))
+        if overall:
+            ref = paper(p, "overall")  # the paper's own overall, over the same five tasks
+            cells.append(_overall_cell(rows, tasks, p) + (f" [{ref:.1f}]" if ref is not None else ""))
         lines.append(f"| {NAMES[p]} | " + " | ".join(cells) + " |")
     return lines
 
@@ -309,6 +334,23 @@ def _paper(key: str, demos: int, task: str) -> str:
 CLAIM_BLOCKS = ("claim1", "claim2", "claim3", "claim4", "readme")
 
 
+def _overall_row(cells: list[dict], predicted: list[dict], demos: int) -> str:
+    """The README's row of the five Panda tasks averaged, per policy over the seeds every task has."""
+    done = {p: _overall(cells, PANDA, p) for p in ("kstar", "st-only", "dp-ee", "dp-j")}
+    done["predicted"] = _overall(predicted, PANDA, "kstar")
+    counts = sorted({len(full) for full, _ in done.values() if full})
+    seeds = "-" if not counts else f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+    rates = []
+    for p in ("kstar", "predicted", "st-only", "dp-ee", "dp-j"):
+        mean, std = _mean_std(done[p][0]) if done[p][0] else (None, None)
+        rates.append(
+            "-" if mean is None else f"{100 * mean:.1f}" + (f" ± {100 * std:.1f}" if len(done[p][0]) > 1 else "")
+        )
+    ref = PAPER_TABLE1[demos]
+    paper = f"{ref['kstar']['overall']:.1f} / {ref['dp-ee']['overall']:.1f}"
+    return f"| **overall** (the five Panda tasks) | {demos} | {seeds} | " + " | ".join(rates) + f" | {paper} |"
+
+
 def readme_block(rows: dict[str, list[dict]]) -> list[str]:
     """The README's results table: every policy of every task the tables have, one row per task and
     column of demonstrations, the rate (one seed) or mean ± std (more), the paper's figures beside."""
@@ -330,13 +372,16 @@ def readme_block(rows: dict[str, list[dict]]) -> list[str]:
             rates = [_policy_rate(cells, task, "kstar"), _policy_rate(mine, task, "kstar") if mine else "-"]
             rates += [_policy_rate(cells, task, p) for p in ("st-only", "dp-ee", "dp-j")]
             lines.append(f"| {task} | {demos} | {seeds} | " + " | ".join(rates) + f" | {_paper(key, demos, task)} |")
+        if tasks == PANDA and found:
+            lines.append(_overall_row(found, predicted if key == "panda100" else [], demos))
     if len(lines) == 2:
         return []
     return lines + [
         "",
         f"Images (`--config cpu`), commit {', '.join(sorted(commits))}, 100 evaluation episodes per cell from "
         "seed 100000, the IK seeded by the current joints unless said; one seed: the rate [95% Wilson "
-        "interval], more: mean ± std over the seeds (population std); `-`: not run yet. "
+        "interval], more: mean ± std over the seeds (population std); overall: the mean of the five Panda tasks "
+        "over the seeds every task has; `-`: not run yet. "
         "Built by `benchmarks/tables.py`.",
     ]
 
@@ -471,20 +516,24 @@ def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None
     p100 = PAPER_TABLE1[100]
     if "panda100" in rows:
         lines += ["## Table 1, 100 demonstrations", ""]
-        lines += _table(rows["panda100"], PANDA, ("kstar", "dp-ee", "dp-j"), lambda p, t: p100.get(p, {}).get(t))
+        lines += _table(
+            rows["panda100"], PANDA, ("kstar", "dp-ee", "dp-j"), lambda p, t: p100.get(p, {}).get(t), overall=True
+        )
         if rows.get("panda100_ik_predicted"):
-            lines += _table(rows["panda100_ik_predicted"], PANDA, ("kstar",), lambda p, t: None)[2:]
+            lines += _table(rows["panda100_ik_predicted"], PANDA, ("kstar",), lambda p, t: None, overall=True)[2:]
             lines[-1] = lines[-1].replace("| KStar |", "| KStar, IK seeded by its predicted joints |")
         lines += ["", "## Table 3, the ablation on every task (the paper shows handover only)", ""]
         lines += _table(
             rows["panda100"], PANDA, ("kstar", "st-only", "dp-ee"),
-            lambda p, t: PAPER_ABLATION.get(p) if t == "handover_item_easy" else None,
+            lambda p, t: PAPER_ABLATION.get(p) if t == "handover_item_easy" else None, overall=True,
         )  # fmt: skip
         lines.append("")
     if "panda20" in rows:
         p20 = PAPER_TABLE1[20]
         lines += ["## Table 1, 20 demonstrations", ""]
-        lines += _table(rows["panda20"], PANDA, ("kstar", "dp-ee", "dp-j"), lambda p, t: p20.get(p, {}).get(t))
+        lines += _table(
+            rows["panda20"], PANDA, ("kstar", "dp-ee", "dp-j"), lambda p, t: p20.get(p, {}).get(t), overall=True
+        )
         lines.append("")
     if "aloha" in rows:
         lines += ["## ALOHA (gym-aloha's tasks, 50 scripted demonstrations)", ""]
