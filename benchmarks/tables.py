@@ -386,11 +386,8 @@ def readme_block(rows: dict[str, list[dict]]) -> list[str]:
     ]
 
 
-def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
-    """The tables of ``docs/results/claims.md`` that quote issue 17's cells (``rows``: each plan's cells).
-    One seed: the rate and its 95% Wilson interval; more: mean ± std over the seeds. The paired columns
-    count the episodes (of every seed) only one of the two policies solved, with the sign test."""
-    p100, predicted_ik = rows.get("panda100", []), rows.get("panda100_ik_predicted", [])
+def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
+    """claim1 (KStar against DP-EE at 100 demos and on ALOHA) and claim2 (at 20 demos)."""
     blocks: dict[str, list[str]] = {}
     head = ["| task | demos | seeds (KStar/DP-EE) | KStar | DP-EE | only KStar / only DP-EE | paper KStar / DP-EE |",
             "|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -405,6 +402,11 @@ def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
                 f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
                 f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |"
             )  # fmt: skip
+    return blocks
+
+
+def _ablation_block(p100: list[dict]) -> list[str]:
+    """claim3: full / ST-only / DP-EE per task, with what the graph and the regularizer each add, paired."""
     lines = ["| task | seeds (full/ST-only/DP-EE) | KStar (full) | ST-only (no regularizer) | DP-EE (neither) | "
              "the graph: only ST-only / only DP-EE | the regularizer: only KStar / only ST-only | "
              "paper full / ST-only / DP-EE |",
@@ -419,8 +421,12 @@ def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
             + f" | {_pair(p100, task, 100, 'st-only', 'dp-ee')} | {_pair(p100, task, 100, 'kstar', 'st-only')} | "
             + (paper if task == "handover_item_easy" else "-") + " |"
         )  # fmt: skip
-    if len(lines) > 2:
-        blocks["claim3"] = lines
+    return lines if len(lines) > 2 else []
+
+
+def _feasibility_block(rows: dict[str, list[dict]]) -> list[str]:
+    """claim4: IK failures and arm-arm contacts per policy, and KStar with its IK seeded by its predicted joints."""
+    p100, predicted_ik = rows.get("panda100", []), rows.get("panda100_ik_predicted", [])
     lines = ["| task | demos | IK failures / decision: KStar | ST-only | DP-EE | arm-arm contacts / decision: KStar | "
              "ST-only | DP-EE | KStar, IK seeded by its predicted joints: success | its IK failures / decision | "
              "only predicted / only current |",
@@ -451,10 +457,22 @@ def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
                 _pair(both, task, 100, "predicted", "kstar") if seeded else "-",
             ]
             lines.append(f"| {task} | {demos} | " + " | ".join(ik + contacts + predicted) + " |")
-    if len(lines) > 2:
-        blocks["claim4"] = lines
-    if readme := readme_block(rows):
-        blocks["readme"] = readme
+    return lines if len(lines) > 2 else []
+
+
+def claim_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
+    """The tables of ``docs/results/claims.md`` that quote issue 17's cells (``rows``: each plan's cells), and the
+    README's (:data:`CLAIM_BLOCKS`). One seed: the rate and its 95% Wilson interval; more: mean ± std over the
+    seeds. The paired columns count the episodes (of every seed) only one of the two policies solved, with the
+    sign test. A block with no cells yet is left out."""
+    blocks = _comparison_blocks(rows)
+    for name, lines in (
+        ("claim3", _ablation_block(rows.get("panda100", []))),
+        ("claim4", _feasibility_block(rows)),
+        ("readme", readme_block(rows)),
+    ):
+        if lines:
+            blocks[name] = lines
     return blocks
 
 
