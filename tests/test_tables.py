@@ -25,7 +25,7 @@ def _tables():
 def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
     tables = _tables()
     out, docs = tmp_path / "outputs", tmp_path / "docs"
-    restored = tables.restore(out, DOCS / "cells")
+    restored = tables.table_cells.restore(out, DOCS / "cells")
     assert restored, "no archived cells in docs/results/tables/cells"
     for name in tables.PLANS:
         (out / tables.DIRS.get(name, name)).mkdir(parents=True, exist_ok=True)
@@ -57,7 +57,7 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
         assert [(c["task"], c["policy"], c["seed"], c["success_rate"]) for c in built["cells"]] == [
             (c["task"], c["policy"], c["seed"], c["success_rate"]) for c in committed["cells"]
         ]
-    assert tables.status(out)["finished"]["panda100"][0] == summary["cells"]["panda100"]
+    assert tables.table_cells.status(out)["finished"]["panda100"][0] == summary["cells"]["panda100"]
 
 
 def test_claims_blocks_refuse_an_unclosed_marker(tmp_path):
@@ -89,7 +89,7 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
     first reaches an unfinished cell of their task."""
     tables = _tables()
     out = tmp_path / "outputs"
-    tables.restore(out, DOCS / "cells")
+    tables.table_cells.restore(out, DOCS / "cells")
     queue = subprocess.run(
         ["bash", str(ROOT / "benchmarks" / "tables.sh"), "commands"],
         env={**os.environ, "KSTAR_TABLES_OUT": str(out), "LANE": "1"},
@@ -98,16 +98,16 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
     assert queue and all(line.startswith("kstar benchmark ") for line in queue)
     found, first_seen = set(), []
     for line in queue:
-        left = tables.pending(line.split()[2:])
+        left = tables.table_cells.pending(line.split()[2:])
         found.update(left)
         args = line.split()
         task = args[args.index("--tasks") + 1]
         if left and task not in first_seen:
             first_seen.append(task)
-    finished = tables.finished_cells(out)
-    unfinished = {str(run) for run in tables._cells_needed(out, None) if run not in finished}
+    finished = tables.table_cells.finished_cells(out)
+    unfinished = {str(run) for run in tables.table_cells._cells_needed(out, None) if run not in finished}
     assert found == unfinished
-    assert [task for task, _, _ in tables.stores_by_need(out)][: len(first_seen)] == first_seen
-    stores = tables.stores_by_need(out)
+    assert [task for task, _, _ in tables.table_cells.stores_by_need(out)][: len(first_seen)] == first_seen
+    stores = tables.table_cells.stores_by_need(out)
     assert len({store for _, store, _ in stores}) == len(stores) == len(tables.PANDA) + len(tables.ALOHA)
     assert {demos for task, _, demos in stores if task in tables.ALOHA} == {50}
