@@ -94,7 +94,7 @@ def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> 
     KStar, DP-EE and ST-only seed by seed, then the 20-demo column, then DP-J); a store that two plans share
     (``panda20`` reads the first 20 demos of ``panda100``'s) once, with the most demos."""
     done = finished_cells(out, plans)
-    need: dict[Path, tuple[int, str, int]] = {}
+    need: dict[Path, tuple[tuple[int, int], str, int]] = {}  # store: (queue stage and seed, task, demos)
     for name, plan in (PLANS if plans is None else plans).items():
         bench = out / DIRS.get(name, name)
         home = out / "panda100" if name == "panda20" else bench  # panda20/data links to panda100/data
