@@ -515,27 +515,28 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     before = weights.stat().st_mtime_ns
     again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # everything done: nothing re-run
     assert weights.stat().st_mtime_ns == before and len(again["cells"]) == 2
-    # benchmarks/tables.py: the finished cells' small files outlive a machine whose outputs are gone
-    spec = importlib.util.spec_from_file_location("tables", Path(__file__).parents[1] / "benchmarks" / "tables.py")
-    tables = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tables)
+    # benchmarks/tables_cells.py: the finished cells' small files outlive a machine whose outputs are gone
+    bookkeeping = Path(__file__).parents[1] / "benchmarks" / "tables_cells.py"
+    spec = importlib.util.spec_from_file_location("tables_cells", bookkeeping)
+    table_cells = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table_cells)
     kept = tmp_path / "kept"
-    assert tables.status(tmp_path, {"bench": plan}) == {
+    assert table_cells.status(tmp_path, {"bench": plan}) == {
         "finished": {"bench": [2, 2]}, "in_progress": [], "left": {"to_train": 0, "to_evaluate": 0}
     }  # fmt: skip
-    assert len(tables.archive(tmp_path, kept, {"bench": plan})) == 2
+    assert len(table_cells.archive(tmp_path, kept, {"bench": plan})) == 2
     assert not list(kept.rglob("*.safetensors"))
     shutil.rmtree(out / "runs")
-    assert tables.status(tmp_path, {"bench": plan})["finished"] == {"bench": [0, 2]}
-    assert tables.status(tmp_path, {"bench": plan})["left"] == {"to_train": 2, "to_evaluate": 0}
-    assert len(tables.restore(tmp_path, kept, {"bench": plan})) == 2
-    assert tables.status(tmp_path, {"bench": plan})["finished"] == {"bench": [2, 2]}
+    assert table_cells.status(tmp_path, {"bench": plan})["finished"] == {"bench": [0, 2]}
+    assert table_cells.status(tmp_path, {"bench": plan})["left"] == {"to_train": 2, "to_evaluate": 0}
+    assert len(table_cells.restore(tmp_path, kept, {"bench": plan})) == 2
+    assert table_cells.status(tmp_path, {"bench": plan})["finished"] == {"bench": [2, 2]}
     evals = list((out / "runs" / "lift_ball" / "dp-ee" / "d2_s0").glob("eval_*.json"))
     kept_eval = [(f, f.read_bytes()) for f in evals]
     for f in evals:
         f.unlink()  # a cell whose evaluation has not run yet is reported in progress, with its step and rate
-    [busy] = tables.status(tmp_path, {"bench": plan})["in_progress"]
-    assert tables.status(tmp_path, {"bench": plan})["left"] == {"to_train": 0, "to_evaluate": 1}
+    [busy] = table_cells.status(tmp_path, {"bench": plan})["in_progress"]
+    assert table_cells.status(tmp_path, {"bench": plan})["left"] == {"to_train": 0, "to_evaluate": 1}
     assert busy["cell"] == "bench/runs/lift_ball/dp-ee/d2_s0" and busy["step"] == busy["steps"] == 300
     assert busy["steps_per_minute"] > 0
     for f, data in kept_eval:
