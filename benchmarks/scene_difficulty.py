@@ -79,8 +79,8 @@ def difficulty(report: dict, task: str, train_seeds: list[int], permutations: in
         raise KStarError(f"the report has no cell of {task!r}; tasks: {sorted({r['task'] for r in report['cells']})}")
     episodes = sorted(set.intersection(*(set(c["outcomes"]) for c in cells)), key=int)
     fails = np.array([sum(not c["outcomes"][ep] for c in cells) for ep in episodes])
-    names, evals = scene_features(task, [int(ep) for ep in episodes])
-    _, train = scene_features(task, train_seeds)
+    names, scenes = scene_features(task, [int(ep) for ep in episodes] + list(train_seeds))  # one environment
+    evals, train = scenes[: len(episodes)], scenes[len(episodes) :]
     varied = train.std(axis=0) > 1e-6
     names, evals, train = [n for n, v in zip(names, varied, strict=True) if v], evals[:, varied], train[:, varied]
     z = lambda x: (x - train.mean(axis=0)) / train.std(axis=0)  # noqa: E731

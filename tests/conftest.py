@@ -32,3 +32,19 @@ def other_process():
     yield proc, {"host": socket.gethostname(), "pid": proc.pid, "started": _start_time(proc.pid)}
     proc.kill()
     proc.wait()
+
+
+@pytest.fixture(scope="session")
+def benchmark_script():
+    """``benchmark_script(NAME)``: ``benchmarks/NAME.py`` as a module (``benchmarks/`` is no package)."""
+    import importlib.util
+    from pathlib import Path
+
+    def load(name: str):
+        path = Path(__file__).parents[1] / "benchmarks" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

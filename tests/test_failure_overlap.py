@@ -3,27 +3,15 @@ independently, and the expectation under independence is the exact one."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
-
-ROOT = Path(__file__).parents[1]
-
-
-def _fo():
-    spec = importlib.util.spec_from_file_location("failure_overlap", ROOT / "benchmarks" / "failure_overlap.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _cells(fail_sets: dict[str, set[int]], n: int = 100) -> dict[str, dict[str, bool]]:
     return {name: {str(100000 + e): e not in fails for e in range(n)} for name, fails in fail_sets.items()}
 
 
-def test_shared_hard_scenes_are_found_and_disjoint_failures_are_not():
-    fo = _fo()
+def test_shared_hard_scenes_are_found_and_disjoint_failures_are_not(benchmark_script):
+    fo = benchmark_script("failure_overlap")
     hard = set(range(20))
     same = fo.overlap(_cells({"a/s0": hard, "b/s0": hard | {50}, "a/s1": hard - {0}}), permutations=2000)
     assert same["shared"] == 20 + 19 + 19
@@ -35,16 +23,16 @@ def test_shared_hard_scenes_are_found_and_disjoint_failures_are_not():
     assert fo.overlap(_cells({"a/s0": {3}, "b/s0": set()})) is None  # one failing cell: nothing to compare
 
 
-def test_independent_failures_look_independent():
-    fo = _fo()
+def test_independent_failures_look_independent(benchmark_script):
+    fo = benchmark_script("failure_overlap")
     rng = np.random.default_rng(1)
     cells = {f"p{i}/s0": set(np.flatnonzero(rng.random(100) < 0.4).tolist()) for i in range(4)}
     found = fo.overlap(_cells(cells), permutations=2000)
     assert 0.7 < found["ratio"] < 1.3 and found["p_value"] > 0.05
 
 
-def test_by_task_keeps_tasks_and_demo_counts_apart_and_the_table_names_the_policies():
-    fo = _fo()
+def test_by_task_keeps_tasks_and_demo_counts_apart_and_the_table_names_the_policies(benchmark_script):
+    fo = benchmark_script("failure_overlap")
     outcomes = _cells({"x": set(range(10)), "y": set(range(10))})
     rows = [
         {"task": t, "demos": d, "policy": p, "seed": 0, "outcomes": outcomes[k]}

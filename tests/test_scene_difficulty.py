@@ -3,24 +3,12 @@ object coordinate of real scenes is found on that coordinate."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).parents[1]
 
-
-def _sd():
-    spec = importlib.util.spec_from_file_location("scene_difficulty", ROOT / "benchmarks" / "scene_difficulty.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_spearman_ranks_ties_and_is_two_sided():
-    sd = _sd()
+def test_spearman_ranks_ties_and_is_two_sided(benchmark_script):
+    sd = benchmark_script("scene_difficulty")
     x = np.arange(20.0)
     assert sd.spearman(x, x**3, 500)[0] == pytest.approx(1.0)
     rho, p = sd.spearman(x, -x, 500)
@@ -30,8 +18,8 @@ def test_spearman_ranks_ties_and_is_two_sided():
     assert np.isnan(sd.spearman(x, np.ones(20), 10)[0])  # a constant has no rank order
 
 
-def test_failures_planted_along_the_box_position_are_found_there():
-    sd = _sd()
+def test_failures_planted_along_the_box_position_are_found_there(benchmark_script):
+    sd = benchmark_script("scene_difficulty")
     seeds = list(range(100000, 100030))
     names, feats = sd.scene_features("push_box", seeds)
     x = feats[:, names.index("box.x")]
