@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -484,7 +482,7 @@ def test_benchmark_waits_while_another_process_collects_its_store(tmp_path, othe
 
 
 @pytest.mark.slow
-def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
+def test_benchmark_runs_resumes_and_reports(tmp_path, other_process, benchmark_script):
     from kstar.benchmark import BenchmarkPlan, run_benchmark
 
     tiny = {k: v for k, v in TINY.items() if k != "checkpoint_every"}
@@ -516,10 +514,7 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process):
     again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # everything done: nothing re-run
     assert weights.stat().st_mtime_ns == before and len(again["cells"]) == 2
     # benchmarks/tables_cells.py: the finished cells' small files outlive a machine whose outputs are gone
-    bookkeeping = Path(__file__).parents[1] / "benchmarks" / "tables_cells.py"
-    spec = importlib.util.spec_from_file_location("tables_cells", bookkeeping)
-    table_cells = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(table_cells)
+    table_cells = benchmark_script("tables_cells")
     kept = tmp_path / "kept"
     assert table_cells.status(tmp_path, {"bench": plan}) == {
         "finished": {"bench": [2, 2]}, "in_progress": [], "left": {"to_train": 0, "to_evaluate": 0}

@@ -5,7 +5,6 @@ figure in them was typed by hand or left behind by a cell that is no longer ther
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -15,15 +14,8 @@ ROOT = Path(__file__).parents[1]
 DOCS = ROOT / "docs" / "results" / "tables"
 
 
-def _tables():
-    spec = importlib.util.spec_from_file_location("tables", ROOT / "benchmarks" / "tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
-    tables = _tables()
+def test_committed_tables_rebuild_from_the_archived_cells(tmp_path, benchmark_script):
+    tables = benchmark_script("tables")
     out, docs = tmp_path / "outputs", tmp_path / "docs"
     restored = tables.table_cells.restore(out, DOCS / "cells")
     assert restored, "no archived cells in docs/results/tables/cells"
@@ -60,8 +52,8 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path):
     assert tables.table_cells.status(out)["finished"]["panda100"][0] == summary["cells"]["panda100"]
 
 
-def test_claims_blocks_refuse_an_unclosed_marker(tmp_path):
-    tables = _tables()
+def test_claims_blocks_refuse_an_unclosed_marker(tmp_path, benchmark_script):
+    tables = benchmark_script("tables")
     claims = tmp_path / "claims.md"
     claims.write_text("before\n<!-- tables:claim1 -->\nold\n<!-- /tables:claim1 -->\n<!-- tables:claim3 -->\nafter\n")
     try:
@@ -83,11 +75,11 @@ def test_claims_blocks_refuse_an_unclosed_marker(tmp_path):
     )
 
 
-def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_needs_first(tmp_path):
+def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_needs_first(tmp_path, benchmark_script):
     """On a machine with only the archived cells, ``tables.py pending`` finds every unfinished cell of the plans
     in exactly the queue's commands (and no finished one), and ``stores_by_need`` orders the stores as the queue
     first reaches an unfinished cell of their task."""
-    tables = _tables()
+    tables = benchmark_script("tables")
     out = tmp_path / "outputs"
     tables.table_cells.restore(out, DOCS / "cells")
     queue = subprocess.run(
