@@ -16,6 +16,7 @@ this file is their command line.
 
     python benchmarks/tables.py [build|archive|restore|status|collect] [--out outputs/tables] [--docs DOCS]
     python benchmarks/tables.py pending KSTAR_BENCHMARK_ARGS...
+    python benchmarks/tables.py pending - <QUEUE_ARGS   (one command a line: prints those with a cell left)
 """
 
 from __future__ import annotations
@@ -414,6 +415,11 @@ def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None
 
 
 def main() -> None:
+    if sys.argv[1:] == ["pending", "-"]:  # the queue's commands (their arguments) on stdin: those with a cell left
+        for line in sys.stdin.read().splitlines():
+            if line.strip() and table_cells.pending(line.split()):
+                print(line, flush=True)
+        return
     if sys.argv[1:2] == ["pending"]:  # tables.py pending ARGS...: exit 1 when the command has nothing left to do
         left = table_cells.pending(sys.argv[2:])
         print(json.dumps({"pending": left}))
@@ -427,7 +433,8 @@ def main() -> None:
         help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT; "
         "status: cells finished per plan and those in progress; collect: the demonstration stores the cells "
         "need, those of the earliest unfinished cells first, skipping any another process is collecting. "
-        "`tables.py pending ARGS` (a queue command's benchmark arguments) exits 1 when none of its cells is left",
+        "`tables.py pending ARGS` (a queue command's benchmark arguments) exits 1 when none of its cells is left; "
+        "`tables.py pending -` prints those of the commands on stdin (one a line) that have a cell left",
     )
     ap.add_argument("--json", action="store_true", help="status as JSON")
     ap.add_argument("--first", type=int, default=2, help="collect: how many of the stores needed first (one a lane)")

@@ -23,7 +23,8 @@
 # link_stores hard-links when they are on this machine). After each command the lane archives the finished
 # cells' small files to docs/results/tables/cells/ (commit them), and a lane starting on a machine without
 # outputs/ restores them first (benchmarks/tables.py), so no finished cell is trained twice. A lane skips a
-# command whose cells are all finished (it would only collect their store), and before the queue each lane
+# command whose cells are all finished (it would only collect their store; the queue is filtered once, in one
+# process, and each command checked again before it runs), and before the queue each lane
 # collects one of the two stores the queue needs first, so that neither waits for the other's collection.
 set -e
 cd "$(dirname "$0")/.."
@@ -96,7 +97,9 @@ lane() {
   export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1 PYTHONPATH=$CODE/src
   .venv/bin/python benchmarks/tables.py restore  # the cells finished in earlier sessions (docs/results/tables/cells)
   .venv/bin/python benchmarks/tables.py collect || echo "$(date +%T) collect failed (exit $?): the queue collects"
-  queue | while read -r args; do
+  # the commands with a cell left, found in one process (a finished cell stays finished); each is checked again
+  # before it runs, since the other lane may have finished it meanwhile
+  queue | .venv/bin/python benchmarks/tables.py pending - | while read -r args; do
     # shellcheck disable=SC2086
     .venv/bin/python benchmarks/tables.py pending $COMMON $args >/dev/null || continue  # all its cells done
     echo "$(date +%T) kstar benchmark $COMMON $args"

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
@@ -77,7 +78,8 @@ def test_claims_blocks_refuse_an_unclosed_marker(tmp_path, benchmark_script):
 
 def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_needs_first(tmp_path, benchmark_script):
     """On a machine with only the archived cells, ``tables.py pending`` finds every unfinished cell of the plans
-    in exactly the queue's commands (and no finished one), and ``stores_by_need`` orders the stores as the queue
+    in exactly the queue's commands (and no finished one), ``tables.py pending -`` keeps exactly those commands of the
+    queue, and ``stores_by_need`` orders the stores as the queue
     first reaches an unfinished cell of their task."""
     tables = benchmark_script("tables")
     out = tmp_path / "outputs"
@@ -88,10 +90,12 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
         capture_output=True, text=True, check=True,
     ).stdout.splitlines()  # fmt: skip
     assert queue and all(line.startswith("kstar benchmark ") for line in queue)
-    found, first_seen = set(), []
+    found, first_seen, with_cells_left = set(), [], []
     for line in queue:
         left = tables.table_cells.pending(line.split()[2:])
         found.update(left)
+        if left:
+            with_cells_left.append(line.removeprefix("kstar benchmark "))
         args = line.split()
         task = args[args.index("--tasks") + 1]
         if left and task not in first_seen:
@@ -99,6 +103,12 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
     finished = tables.table_cells.finished_cells(out)
     unfinished = {str(run) for run in tables.table_cells._cells_needed(out, None) if run not in finished}
     assert found == unfinished
+    filtered = subprocess.run(  # what a lane runs: the queue filtered in one process
+        [sys.executable, str(ROOT / "benchmarks" / "tables.py"), "pending", "-"],
+        input="\n".join(line.removeprefix("kstar benchmark ") for line in queue) + "\n",
+        capture_output=True, text=True, check=True,
+    ).stdout.splitlines()  # fmt: skip
+    assert filtered == with_cells_left
     assert [task for task, _, _ in tables.table_cells.stores_by_need(out)][: len(first_seen)] == first_seen
     stores = tables.table_cells.stores_by_need(out)
     assert len({store for _, store, _ in stores}) == len(stores) == len(tables.PANDA) + len(tables.ALOHA)
