@@ -98,8 +98,10 @@ lane() {
   .venv/bin/python benchmarks/tables.py restore  # the cells finished in earlier sessions (docs/results/tables/cells)
   .venv/bin/python benchmarks/tables.py collect || echo "$(date +%T) collect failed (exit $?): the queue collects"
   # the commands with a cell left, found in one process (a finished cell stays finished); each is checked again
-  # before it runs, since the other lane may have finished it meanwhile
-  queue | .venv/bin/python benchmarks/tables.py pending - | while read -r args; do
+  # before it runs, since the other lane may have finished it meanwhile; should the filter fail, the whole queue
+  queue | { .venv/bin/python benchmarks/tables.py pending - ||
+    { echo "$(date +%T) the queue's filter failed (exit $?): every command is checked" >&2; queue; }; } |
+  while read -r args; do
     # shellcheck disable=SC2086
     .venv/bin/python benchmarks/tables.py pending $COMMON $args >/dev/null || continue  # all its cells done
     echo "$(date +%T) kstar benchmark $COMMON $args"
