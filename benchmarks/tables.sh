@@ -33,7 +33,7 @@ TAG=${KSTAR_TABLES_TAG:-tables-v1}
 TAG_COMMIT=45b4385cceca2b46cbf9f795ecc654bd4db06570  # tables-v1, made here when a clone lacks the tag
 CODE=${KSTAR_TABLES_CODE:-$REPO/../kstar-tables}
 OUT=${KSTAR_TABLES_OUT:-$REPO/outputs/tables}
-PANDA=push_box,lift_ball,handover_item_easy,pick_laptop,sweep_dustpan
+PANDA=sweep_dustpan,pick_laptop,handover_item_easy,push_box,lift_ball  # tables_cells.QUEUE_ORDER: the undecided first
 ALOHA=aloha_transfer_cube,aloha_insertion
 COMMON="--config cpu --ik-seed current --workers 1 --validate 10 --episodes 100"
 

@@ -27,6 +27,10 @@ from kstar.sim.tasks import task_robot
 
 PANDA = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
 ALOHA = ("aloha_transfer_cube", "aloha_insertion")
+#: the order in which benchmarks/tables.sh's queue takes the tasks within a seed (its PANDA and ALOHA): the tasks
+#: whose two seeds disagreed most first (sweep 67/33 for KStar, pick, handover), push_box and lift_ball (100 for
+#: every policy over two seeds) last, so that a session ending mid-seed has filled the cells that decide something
+QUEUE_ORDER = ("sweep_dustpan", "pick_laptop", "handover_item_easy", "push_box", "lift_ball", *ALOHA)
 COMMON = dict(config="cpu", seeds=3, validate=10, episodes=100, workers=1, ik_seed="current")
 #: the final plan of each directory (benchmarks/tables.sh fills them in this order)
 PLANS = {
@@ -107,7 +111,7 @@ def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> 
             ]
             first, _, demos = need.get(store, ((3, 0), task, 0))
             need[store] = (min([first, *waiting]), task, max(demos, *plan.demos))
-    order = sorted(need.items(), key=lambda kv: kv[1][0])  # stable: the plans' own task order within a stage
+    order = sorted(need.items(), key=lambda kv: (kv[1][0], QUEUE_ORDER.index(kv[1][1])))  # within a stage: the queue's
     return [(task, store, demos) for store, (_, task, demos) in order]
 
 
