@@ -14,6 +14,9 @@ the two checkpoints are compared on the same episodes (only one solved, sign tes
 
     python benchmarks/checkpoint_selection.py outputs/tables docs/results/checkpoint_selection/cells [--json]
 
+``--pending`` prints instead the ``kstar eval`` command of every cell that chose an earlier checkpoint, still has
+its last checkpoint's weights under a root, and has no evaluation of it yet: run those before the weights go.
+
 A root is searched for ``runs/TASK/POLICY/dD_sS`` cells; the same cell under two roots (the machine's run and
 the committed copy of its extra evaluations) is merged.
 """
@@ -52,6 +55,8 @@ def cells(roots: list[Path]) -> dict[str, dict]:
                 lines = (run / "validation.jsonl").read_text().splitlines()
                 cell["validation"] = {r["step"]: r for r in map(json.loads, filter(None, lines))}
             for step_dir in sorted(run.glob("checkpoints/step_*")):
+                if (step_dir / "model.safetensors").exists():
+                    cell.setdefault("weights", {})[int(step_dir.name.removeprefix("step_"))] = step_dir
                 outcomes = _outcomes(step_dir / EVAL.format(task=task))
                 if outcomes is not None:
                     cell["evals"][int(step_dir.name.removeprefix("step_"))] = outcomes
@@ -83,6 +88,19 @@ def summarise(name: str, cell: dict) -> dict:
         row["last_vs_chosen"] = {"only_last": only_last, "only_chosen": only_chosen,
                                  "p_value": sign_test(only_last, only_chosen)}  # fmt: skip
     return row
+
+
+def pending(found: dict[str, dict]) -> list[str]:
+    """The ``kstar eval`` commands (the tables' protocol) for the last checkpoints still to evaluate: cells that
+    chose an earlier step, whose last step's weights are on disk and whose last step has no evaluation."""
+    commands = []
+    for cell in found.values():
+        last = max(cell["validation"])
+        step_dir = cell.get("weights", {}).get(last)
+        if cell["chosen"] != last and last not in cell["evals"] and step_dir is not None:
+            protocol = "--episodes 100 --seed 100000 --ik-seed current"
+            commands.append(f"kstar eval --checkpoint {step_dir} --task {cell['task']} {protocol}")
+    return commands
 
 
 def _rate(evaluated: dict, step: int) -> str:
@@ -117,11 +135,19 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("roots", nargs="+", type=Path, help="folders holding runs/TASK/POLICY/dD_sS cells")
     parser.add_argument("--json", action="store_true", help="one JSON object per cell, then a summary line")
+    parser.add_argument(
+        "--pending", action="store_true", help="print the kstar eval commands of last checkpoints still to evaluate"
+    )
     args = parser.parse_args(argv)
     missing = [str(r) for r in args.roots if not r.is_dir()]
     if missing:
         parser.error(f"no such folder: {', '.join(missing)}")
-    rows = [summarise(name, cell) for name, cell in sorted(cells(args.roots).items())]
+    found = cells(args.roots)
+    if args.pending:
+        none = "nothing to evaluate: no cell with an earlier choice has its last weights here"
+        print("\n".join(pending(found)) or none)
+        return
+    rows = [summarise(name, cell) for name, cell in sorted(found.items())]
     if not rows:
         parser.error("no validated cells (runs/TASK/POLICY/dD_sS with run.json and validation.jsonl) under the roots")
     if args.json:

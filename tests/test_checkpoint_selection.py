@@ -1,5 +1,6 @@
 """``benchmarks/checkpoint_selection.py``: the chosen and the last checkpoint of a cell are found, the cell is
-merged from two roots, the two checkpoints are compared on the same episodes, and a missing root is refused."""
+merged from two roots, the two checkpoints are compared on the same episodes, the last checkpoints still to
+evaluate are listed, and a missing root is refused."""
 
 from __future__ import annotations
 
@@ -52,3 +53,18 @@ def test_a_cell_that_chose_its_last_checkpoint_has_no_comparison_and_a_missing_r
     with pytest.raises(SystemExit):
         cs.main([str(tmp_path / "nowhere")])
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_pending_lists_only_last_checkpoints_with_weights_and_no_evaluation(tmp_path, benchmark_script, capsys):
+    cs = benchmark_script("checkpoint_selection")
+    run = _cell(tmp_path, 1500, [(500, 0.0, 25.0), (1500, 1.0, 9.0), (2000, 0.9, 8.8)])
+    _eval(run, {0, 1})
+    assert cs.pending(cs.cells([tmp_path])) == []  # no weights on disk: nothing can be evaluated
+    last = run / "checkpoints" / "step_0002000"
+    last.mkdir(parents=True)
+    (last / "model.safetensors").write_bytes(b"")
+    (command,) = cs.pending(cs.cells([tmp_path]))
+    assert command == f"kstar eval --checkpoint {last} --task lift_ball --episodes 100 --seed 100000 --ik-seed current"
+    _eval(last, {0, 1, 2})  # evaluated since: no longer pending
+    cs.main([str(tmp_path), "--pending"])
+    assert "nothing to evaluate" in capsys.readouterr().out
