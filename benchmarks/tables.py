@@ -430,7 +430,8 @@ def main() -> None:
         nargs="?",
         choices=("build", "archive", "restore", "status", "collect"),
         default="build",
-        help="build the tables (default); archive the finished cells to DOCS/cells; restore them to OUT; "
+        help="build the tables (default; it archives the finished cells first); archive the finished cells to "
+        "DOCS/cells; restore them to OUT; "
         "status: cells finished per plan and those in progress; collect: the demonstration stores the cells "
         "need, those of the earliest unfinished cells first, skipping any another process is collecting. "
         "`tables.py pending ARGS` (a queue command's benchmark arguments) exits 1 when none of its cells is left; "
@@ -461,7 +462,10 @@ def main() -> None:
     elif args.action == "restore":
         print(json.dumps({"restored": table_cells.restore(args.out, args.docs / "cells")}))
     else:
-        print(json.dumps(build(args.out, args.docs, readme=args.readme)))
+        # a lane archives a task's cells only once its whole command is done; archiving here first keeps the
+        # committed cells and the tables built from them in step (tests/test_tables.py rebuilds from the cells)
+        archived = table_cells.archive(args.out, args.docs / "cells") if args.out.is_dir() else []
+        print(json.dumps({**build(args.out, args.docs, readme=args.readme), "archived": len(archived)}))
 
 
 if __name__ == "__main__":
