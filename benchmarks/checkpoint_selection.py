@@ -29,7 +29,8 @@ from pathlib import Path
 
 from kstar.benchmark import sign_test, wilson_interval
 
-EVAL = "eval_{task}_seed100000_n100_ikcurrent.json"
+EVAL = "eval_{task}_seed100000_n100_ikcurrent.json"  # what `kstar eval` writes for PROTOCOL
+PROTOCOL = "--episodes 100 --seed 100000 --ik-seed current"  # the tables' evaluation
 
 
 def _outcomes(path: Path) -> dict[int, bool] | None:
@@ -55,11 +56,12 @@ def cells(roots: list[Path]) -> dict[str, dict]:
                 lines = (run / "validation.jsonl").read_text().splitlines()
                 cell["validation"] = {r["step"]: r for r in map(json.loads, filter(None, lines))}
             for step_dir in sorted(run.glob("checkpoints/step_*")):
+                step = int(step_dir.name.removeprefix("step_"))
                 if (step_dir / "model.safetensors").exists():
-                    cell.setdefault("weights", {})[int(step_dir.name.removeprefix("step_"))] = step_dir
+                    cell.setdefault("weights", {})[step] = step_dir
                 outcomes = _outcomes(step_dir / EVAL.format(task=task))
                 if outcomes is not None:
-                    cell["evals"][int(step_dir.name.removeprefix("step_"))] = outcomes
+                    cell["evals"][step] = outcomes
     return {name: c for name, c in found.items() if "validation" in c and c.get("chosen") is not None}
 
 
@@ -98,8 +100,7 @@ def pending(found: dict[str, dict]) -> list[str]:
         last = max(cell["validation"])
         step_dir = cell.get("weights", {}).get(last)
         if cell["chosen"] != last and last not in cell["evals"] and step_dir is not None:
-            protocol = "--episodes 100 --seed 100000 --ik-seed current"
-            commands.append(f"kstar eval --checkpoint {step_dir} --task {cell['task']} {protocol}")
+            commands.append(f"kstar eval --checkpoint {step_dir} --task {cell['task']} {PROTOCOL}")
     return commands
 
 
