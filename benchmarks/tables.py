@@ -1,5 +1,9 @@
 """Issue 17's tables, from whatever cells ``benchmarks/tables.sh`` has finished (``docs/results/tables/``).
 
+A cell counts once all its evaluations are done: the build archives those cells to
+``docs/results/tables/cells/`` and builds from that archive, so the committed tables always rebuild from the
+committed cells (``tests/test_tables.py``).
+
 For each of the three benchmark directories it rebuilds ``kstar benchmark``'s report for the *whole*
 plan of the issue (the lanes' own reports describe whichever queue command ran last), copies it to
 ``docs/results/tables/NAME/``, and writes ``docs/results/tables/README.md``: Table 1 (100 and 20 demos),
@@ -26,6 +30,7 @@ import importlib.util
 import json
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 from kstar.benchmark import PAPER_ABLATION, PAPER_TABLE1, PUBLISHED_ALOHA, paired_comparison, write_report
@@ -309,10 +314,13 @@ def write_claims(path: Path, blocks: dict[str, list[str]]) -> None:
     path.write_text("\n".join(lines))
 
 
-def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None = None) -> dict:
+def build(
+    out: Path, docs: Path, claims: Path | None = None, readme: Path | None = None, shown_as: Path | None = None
+) -> dict:
     """Rebuild the reports and ``docs / README.md`` from the cells under ``out``, and the marked blocks of
     ``claims`` (``docs/results/claims.md`` beside ``docs`` by default) when it exists, and of ``readme``
-    (the project's README) when given."""
+    (the project's README) when given. ``shown_as``: the folder the reports name as the cells' home instead
+    of ``out`` (a scratch copy of the archive stands for ``outputs/tables``)."""
     docs.mkdir(parents=True, exist_ok=True)
     reports, commits = {}, set()
     for name, plan in PLANS.items():
@@ -325,6 +333,8 @@ def build(out: Path, docs: Path, claims: Path | None = None, readme: Path | None
         (docs / name).mkdir(exist_ok=True)
         shutil.copy(bench / "report.md", docs / name / "report.md")
         slim = {k: v for k, v in summary.items() if k != "report"}
+        if shown_as is not None:
+            slim["cells"] = [{**r, "run": str(shown_as / Path(r["run"]).relative_to(out))} for r in slim["cells"]]
         (docs / name / "report.json").write_text(json.dumps(slim, indent=1))
         if (bench / "plots").exists():
             shutil.copytree(bench / "plots", docs / name / "plots", dirs_exist_ok=True)
@@ -430,8 +440,8 @@ def main() -> None:
         nargs="?",
         choices=("build", "archive", "restore", "status", "collect"),
         default="build",
-        help="build the tables (default; it archives the finished cells first); archive the finished cells to "
-        "DOCS/cells; restore them to OUT; "
+        help="build the tables from the archived cells (default; it archives the finished cells first); "
+        "archive the finished cells to DOCS/cells; restore them to OUT; "
         "status: cells finished per plan and those in progress; collect: the demonstration stores the cells "
         "need, those of the earliest unfinished cells first, skipping any another process is collecting. "
         "`tables.py pending ARGS` (a queue command's benchmark arguments) exits 1 when none of its cells is left; "
@@ -462,10 +472,18 @@ def main() -> None:
     elif args.action == "restore":
         print(json.dumps({"restored": table_cells.restore(args.out, args.docs / "cells")}))
     else:
-        # a lane archives a task's cells only once its whole command is done; archiving here first keeps the
-        # committed cells and the tables built from them in step (tests/test_tables.py rebuilds from the cells)
+        # a lane archives a task's cells only once its whole command is done, and a cell only once all its
+        # evaluations are there (the `predicted` IK row comes after the `current` one): archive here first, then
+        # build from the archive restored in a scratch folder, as tests/test_tables.py does, so that the tables
+        # committed always rebuild from the cells committed
         archived = table_cells.archive(args.out, args.docs / "cells") if args.out.is_dir() else []
-        print(json.dumps({**build(args.out, args.docs, readme=args.readme), "archived": len(archived)}))
+        with tempfile.TemporaryDirectory() as tmp:
+            view = Path(tmp)
+            table_cells.restore(view, args.docs / "cells")
+            for name in PLANS:
+                (view / DIRS.get(name, name)).mkdir(parents=True, exist_ok=True)
+            summary = build(view, args.docs, readme=args.readme, shown_as=args.out)
+        print(json.dumps({**summary, "archived": len(archived)}))
 
 
 if __name__ == "__main__":
