@@ -314,6 +314,15 @@ def write_claims(path: Path, blocks: dict[str, list[str]]) -> None:
     path.write_text("\n".join(lines))
 
 
+def restore_view(view: Path, cells: Path) -> list[str]:
+    """Restore the archived ``cells`` under ``view``, with every plan's folder made (an empty plan too): the
+    tables as the archive alone gives them, for the build and for ``tests/test_tables.py``."""
+    restored = table_cells.restore(view, cells)
+    for name in PLANS:
+        (view / DIRS.get(name, name)).mkdir(parents=True, exist_ok=True)
+    return restored
+
+
 def build(
     out: Path, docs: Path, claims: Path | None = None, readme: Path | None = None, shown_as: Path | None = None
 ) -> dict:
@@ -479,9 +488,7 @@ def main() -> None:
         archived = table_cells.archive(args.out, args.docs / "cells") if args.out.is_dir() else []
         with tempfile.TemporaryDirectory() as tmp:
             view = Path(tmp)
-            table_cells.restore(view, args.docs / "cells")
-            for name in PLANS:
-                (view / DIRS.get(name, name)).mkdir(parents=True, exist_ok=True)
+            restore_view(view, args.docs / "cells")
             summary = build(view, args.docs, readme=args.readme, shown_as=args.out)
         print(json.dumps({**summary, "archived": len(archived)}))
 

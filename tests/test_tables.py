@@ -18,10 +18,8 @@ DOCS = ROOT / "docs" / "results" / "tables"
 def test_committed_tables_rebuild_from_the_archived_cells(tmp_path, benchmark_script):
     tables = benchmark_script("tables")
     out, docs = tmp_path / "outputs", tmp_path / "docs"
-    restored = tables.table_cells.restore(out, DOCS / "cells")
+    restored = tables.restore_view(out, DOCS / "cells")
     assert restored, "no archived cells in docs/results/tables/cells"
-    for name in tables.PLANS:
-        (out / tables.DIRS.get(name, name)).mkdir(parents=True, exist_ok=True)
     claims = tmp_path / "claims.md"
     committed_claims = (ROOT / "docs" / "results" / "claims.md").read_text()
     claims.write_text(committed_claims)
