@@ -111,3 +111,30 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
     stores = tables.table_cells.stores_by_need(out)
     assert len({store for _, store, _ in stores}) == len(stores) == len(tables.PANDA) + len(tables.ALOHA)
     assert {demos for task, _, demos in stores if task in tables.ALOHA} == {50}
+
+
+def test_a_partly_evaluated_cell_stays_out_of_the_archive_and_the_tables(tmp_path, benchmark_script):
+    """A KStar cell whose `current` IK evaluation is there but not its `predicted` one (a lane stopped between the
+    two) is not finished: ``archive`` leaves it out, and the tables built from that archive count it in neither
+    Table 1 nor the IK-predicted row, while every finished cell is still there."""
+    tables = benchmark_script("tables")
+    out, cells = tmp_path / "outputs", tmp_path / "cells"
+    tables.table_cells.restore(out, DOCS / "cells")
+    needed = tables.table_cells._cells_needed(out, None)
+    before = tables.table_cells.finished_cells(out)
+    run, evals = next((r, e) for r, e in needed.items() if r in before and len(e) == 2)
+    evals[1].unlink()  # the `predicted` row's evaluation, which the lanes run after the `current` one
+    archived = tables.table_cells.archive(out, cells)
+    assert str(run.relative_to(out)) not in archived
+    assert not (cells / run.relative_to(out)).exists()
+    assert len(archived) == len(before) - 1
+    view, docs = tmp_path / "view", tmp_path / "docs"
+    tables.restore_view(view, cells)
+    summary = tables.build(view, docs)
+    committed = json.loads((DOCS / "panda100" / "report.json").read_text())["cells"]
+    built = json.loads((docs / "panda100" / "report.json").read_text())["cells"]
+    key = (run.name, run.parent.name, run.parent.parent.name)  # dD_sS, policy, task
+    shown = {(f"d{c['demos']}_s{c['seed']}", c["policy"], c["task"]) for c in built}
+    assert key not in shown and len(built) == len(committed) - 1
+    predicted = json.loads((DOCS / "panda100_ik_predicted" / "report.json").read_text())["cells"]
+    assert summary["cells"]["panda100_ik_predicted"] == len(predicted) - 1
