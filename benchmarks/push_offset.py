@@ -9,8 +9,9 @@ the arms' axis, y the push direction), the box centre minus the target centre in
 within 5 cm (``kstar.sim.tasks.push_box``). About 20-40 s an episode on one core.
 
 ``--scenes``: no policy; for every episode of a ``kstar eval`` results file, its outcome and its scene's
-variation (the task frame's shift, cm, and yaw, rad: box and target move together), with the Spearman
-correlation of failure against each, and how many of the training store's scenes share the failures' range.
+variation (the task frame's shift on the table's axes, cm, and yaw, rad: box and target move together; the
+push runs along the table's y within the +/-10 deg yaw), with the Spearman correlation of failure against
+each (scipy's p) and how many of the training store's scenes share the failures' range of the y shift.
 """
 
 from __future__ import annotations
@@ -47,7 +48,11 @@ def variation(env) -> dict:
 
 def scenes(eval_file: Path, train_store: Path | None) -> dict:
     """Failure against the scene's variation over the episodes of ``eval_file``."""
-    episodes = json.loads(eval_file.read_text())["per_episode"]
+    found = json.loads(eval_file.read_text())
+    if found.get("task") != "push_box" or "per_episode" not in found:
+        raise SystemExit(f"error: {eval_file} is no push_box results file of `kstar eval` (task "
+                         f"{found.get('task')!r}); give an eval_push_box_*.json")  # fmt: skip
+    episodes = found["per_episode"]
     env = make_env("push_box", image_size=32)
     rows = []
     for ep in episodes:
@@ -91,7 +96,10 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if args.scenes is not None:
-        found = scenes(args.scenes, args.train_store)
+        try:
+            found = scenes(args.scenes, args.train_store)
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SystemExit(f"error: cannot read {args.scenes} or the store: {exc}") from None
         print(json.dumps(found) if args.json else json.dumps(found, indent=1))
         return
     if args.run is None or args.seeds is None:
