@@ -33,7 +33,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from kstar.benchmark import PAPER_ABLATION, PAPER_TABLE1, PUBLISHED_ALOHA, paired_comparison, write_report
+from kstar.benchmark import (
+    PAPER_ABLATION,
+    PAPER_TABLE1,
+    PUBLISHED_ALOHA,
+    paired_comparison,
+    sign_test,
+    write_report,
+)
 
 
 def _sibling(name: str):
@@ -102,10 +109,39 @@ def _table(rows: list[dict], tasks, policies, paper, overall: bool = False) -> l
     return lines
 
 
+def pooled(found: list[dict]) -> dict | None:
+    """Paired comparisons of two or more tasks (:func:`kstar.benchmark.paired_comparison`, the same two
+    policies) pooled into one sign test over every discordant episode of every task and seed. Exact under the
+    null that on each task either policy is as likely to be the one that solves a discordant episode (each is
+    then a fair coin whatever its task); it weighs a task by how many of its episodes split, not equally."""
+    if len(found) < 2:
+        return None
+    if len({(c["a"], c["b"]) for c in found}) != 1:
+        raise ValueError("pooled: the comparisons are of different pairs of policies")
+    only_a, only_b = sum(c["only_a"] for c in found), sum(c["only_b"] for c in found)
+    pairs = sum(c["pairs"] for c in found)
+    return {
+        "task": f"pooled ({len(found)} tasks)", "demos": found[0]["demos"], "a": found[0]["a"], "b": found[0]["b"],
+        "pairs": pairs, "only_a": only_a, "only_b": only_b, "difference": (only_a - only_b) / pairs,
+        "p_value": sign_test(only_a, only_b), "tasks": [c["task"] for c in found],
+    }  # fmt: skip
+
+
+def _with_pooled(found: list[dict]) -> list[dict]:
+    """``found`` (one plan's comparisons), then per opponent the pooled comparison of its tasks (:func:`pooled`)."""
+    rows = list(found)
+    for b in dict.fromkeys(c["b"] for c in found):
+        if (c := pooled([c for c in found if c["b"] == b])) is not None:
+            rows.append(c)
+    return rows
+
+
 def _pairs(title: str, a: str, b: str, found: list[dict]) -> list[str]:
-    """A section of paired comparisons (:func:`kstar.benchmark.paired_comparison`), one row per task."""
+    """A section of paired comparisons (:func:`kstar.benchmark.paired_comparison`), one row per task and the
+    tasks pooled (:func:`pooled`)."""
     if not found:
         return []
+    found = _with_pooled(found)
     lines = [f"## {title} (the same episodes)", "", f"| task | pairs | only {a} | only {b} | p (sign test) |",
              "|---|---|---|---|---|"]  # fmt: skip
     lines += [f"| {c['task']} | {c['pairs']} | {c['only_a']} | {c['only_b']} | {c['p_value']:.2g} |" for c in found]
@@ -134,8 +170,17 @@ def _policy_rate(rows: list[dict], task: str, policy: str) -> str:
 
 
 def _pair(rows: list[dict], task: str, demos: int, a: str, b: str) -> str:
-    c = paired_comparison(rows, task, demos, a, b)
+    return _pair_text(paired_comparison(rows, task, demos, a, b))
+
+
+def _pair_text(c: dict | None) -> str:
     return "-" if c is None else f"{c['only_a']} / {c['only_b']}, p = {c['p_value']:.2g}"
+
+
+def _pooled_pair(rows: list[dict], tasks, demos: int, a: str, b: str) -> str:
+    """:func:`_pair` of ``tasks`` pooled (:func:`pooled`)."""
+    found = [c for t in tasks if (c := paired_comparison(rows, t, demos, a, b)) is not None]
+    return _pair_text(pooled(found))
 
 
 def _seeds(rows: list[dict], task: str, policies) -> str:
@@ -223,6 +268,16 @@ def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
                 f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
                 f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |"
             )  # fmt: skip
+        tasks = PANDA if key != "aloha" else ALOHA
+        pooled_pair = _pooled_pair(found, tasks, demos, "kstar", "dp-ee")
+        if pooled_pair != "-":
+            ref = PAPER_TABLE1.get(demos) if key != "aloha" else None
+            paper = "-" if ref is None else f"{ref['kstar']['overall']:.1f} / {ref['dp-ee']['overall']:.1f}"
+            blocks[name].append(
+                f"| all {len(tasks)}: average; episodes pooled | {demos} | - | "
+                f"{_overall_cell(found, tasks, 'kstar')} | {_overall_cell(found, tasks, 'dp-ee')} | {pooled_pair} | "
+                f"{paper} |"
+            )  # fmt: skip
     return blocks
 
 
@@ -241,6 +296,13 @@ def _ablation_block(p100: list[dict]) -> list[str]:
             + " | ".join(_policy_rate(p100, task, p) for p in ("kstar", "st-only", "dp-ee"))
             + f" | {_pair(p100, task, 100, 'st-only', 'dp-ee')} | {_pair(p100, task, 100, 'kstar', 'st-only')} | "
             + (paper if task == "handover_item_easy" else "-") + " |"
+        )  # fmt: skip
+    graph, regularizer = (_pooled_pair(p100, PANDA, 100, a, b) for a, b in (("st-only", "dp-ee"), ("kstar", "st-only")))
+    if len(lines) > 3 and graph != "-":
+        lines.append(
+            f"| all {len(PANDA)}: average; episodes pooled | - | "
+            + " | ".join(_overall_cell(p100, PANDA, p) for p in ("kstar", "st-only", "dp-ee"))
+            + f" | {graph} | {regularizer} | - |"
         )  # fmt: skip
     return lines if len(lines) > 2 else []
 
@@ -393,7 +455,7 @@ def build(
         lines += _table(rows["aloha"], ALOHA, ("kstar", "dp-ee"), lambda p, t: None)
         lines.append("| ACT, published | " + " | ".join(f"[{PUBLISHED_ALOHA[t]:.0f}]" for t in ALOHA) + " |")
         lines.append("")
-    paired = [c for name in ("panda100", "aloha", "panda20") for c in reports.get(name, {}).get("paired", [])]
+    paired = [c for n in ("panda100", "aloha", "panda20") for c in _with_pooled(reports.get(n, {}).get("paired", []))]
     if paired:
         lines += ["## Paired comparisons (KStar against each, the same episodes of every seed)", "",
                   "| task | demos | against | pairs | only KStar | only the other | p (sign test) |",

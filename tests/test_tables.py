@@ -6,6 +6,7 @@ figure in them was typed by hand or left behind by a cell that is no longer ther
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -138,3 +139,21 @@ def test_a_partly_evaluated_cell_stays_out_of_the_archive_and_the_tables(tmp_pat
     assert key not in shown and len(built) == len(committed) - 1
     predicted = json.loads((DOCS / "panda100_ik_predicted" / "report.json").read_text())["cells"]
     assert summary["cells"]["panda100_ik_predicted"] == len(predicted) - 1
+
+
+def test_pooled_comparisons_sum_the_tasks_and_refuse_mixed_pairs(benchmark_script):
+    """The pooled row is one sign test over every discordant episode of the tasks; one task pools to nothing."""
+    tables = benchmark_script("tables")
+    a = {"task": "push_box", "demos": 100, "a": "kstar", "b": "dp-ee", "pairs": 300, "only_a": 6, "only_b": 1}
+    b = {**a, "task": "pick_laptop", "only_a": 5, "only_b": 1}
+    c = tables.pooled([{**a, "p_value": 0.12}, {**b, "p_value": 0.22}])
+    assert (c["pairs"], c["only_a"], c["only_b"], c["tasks"]) == (600, 11, 2, ["push_box", "pick_laptop"])
+    assert abs(c["p_value"] - 2 * sum(math.comb(13, k) for k in range(3)) / 2**13) < 1e-12
+    assert c["p_value"] < 0.05 < min(tables.sign_test(6, 1), tables.sign_test(5, 1))  # pooling adds power
+    assert tables.pooled([a]) is None
+    try:
+        tables.pooled([a, {**b, "b": "st-only"}])
+    except ValueError as e:
+        assert "different pairs" in str(e)
+    else:
+        raise AssertionError("comparisons of different policies were pooled")
