@@ -274,7 +274,7 @@ def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
             ref = PAPER_TABLE1.get(demos) if key != "aloha" else None
             paper = "-" if ref is None else f"{ref['kstar']['overall']:.1f} / {ref['dp-ee']['overall']:.1f}"
             blocks[name].append(
-                f"| all {len(tasks)}: average; episodes pooled | {demos} | - | "
+                f"| {'both' if len(tasks) == 2 else f'all {len(tasks)}'}: average; episodes pooled | {demos} | - | "
                 f"{_overall_cell(found, tasks, 'kstar')} | {_overall_cell(found, tasks, 'dp-ee')} | {pooled_pair} | "
                 f"{paper} |"
             )  # fmt: skip
