@@ -95,7 +95,8 @@ def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = Non
 def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[tuple[str, Path, int]]:
     """The demonstration stores of every plan as ``(task, store, demos)``, in the order of ``benchmarks/tables.sh``'s
     queue: the stores whose tasks have an unfinished cell earliest in it first (the 100- and 50-demo cells of
-    KStar, DP-EE and ST-only seed by seed, then the 20-demo column, then DP-J); a store that two plans share
+    KStar, DP-EE and ST-only seed by seed, then the 20-demo column task by task, then DP-J with 100 demos and with
+    20, task by task); a store that two plans share
     (``panda20`` reads the first 20 demos of ``panda100``'s) once, with the most demos."""
     done = finished_cells(out, plans)
     need: dict[Path, tuple[tuple[int, int], str, int]] = {}  # store: (queue stage and seed, task, demos)
@@ -104,8 +105,8 @@ def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> 
         home = out / "panda100" if name == "panda20" else bench  # panda20/data links to panda100/data
         for task in plan.tasks:
             store = _store(home, task, preset(plan.config, "kstar", robot=task_robot(task)))
-            waiting = [
-                (2 if p == "dp-j" else int(name == "panda20"), s)
+            waiting = [  # (stage, place in it): seed by seed in stage 0, task by task (all seeds) after
+                (2, int(name == "panda20")) if p == "dp-j" else (1, 0) if name == "panda20" else (0, s)
                 for t, d, p, s in plan.cells()
                 if t == task and cell_dir(bench, t, d, p, s) not in done
             ]
