@@ -252,31 +252,67 @@ def readme_block(rows: dict[str, list[dict]]) -> list[str]:
     ]
 
 
+def demos_comparison(rows: dict[str, list[dict]], task: str, policy: str) -> dict | None:
+    """``policy`` trained on 100 demonstrations against the same policy trained on 20 (the first 20 of the same
+    store), on the same evaluation episodes, each 20-demo seed matched with its 100-demo seed
+    (:func:`kstar.benchmark.paired_comparison` with the two columns as its two policies)."""
+    both = [
+        {**r, "policy": f"d{demos}", "demos": 20}
+        for demos, key in ((100, "panda100"), (20, "panda20"))
+        for r in rows.get(key, [])
+        if (r["task"], r["policy"]) == (task, policy)
+    ]
+    found = paired_comparison(both, task, 20, "d100", "d20")
+    return None if found is None else {**found, "policy": policy}
+
+
+def _demos_pairs(rows: dict[str, list[dict]]) -> list[str]:
+    """The tables' section of :func:`demos_comparison`: per policy and task, and each policy's tasks pooled."""
+    found = [c for p in ("kstar", "dp-ee", "dp-j") for t in PANDA if (c := demos_comparison(rows, t, p)) is not None]
+    if not found:
+        return []
+    lines = ["## 20 demonstrations against 100 (the same policy and training seed, the same episodes)", "",
+             "| policy | task | pairs | only 100 demos | only 20 demos | p (sign test) |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for p in dict.fromkeys(c["policy"] for c in found):
+        mine = [c for c in found if c["policy"] == p]
+        mine += [pool] if (pool := pooled(mine)) is not None else []
+        lines += [f"| {NAMES[p]} | {c['task']} | {c['pairs']} | {c['only_a']} | {c['only_b']} | {c['p_value']:.2g} |"
+                  for c in mine]  # fmt: skip
+    return lines + [""]
+
+
 def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
     """claim1 (KStar against DP-EE at 100 demos and on ALOHA) and claim2 (at 20 demos)."""
     blocks: dict[str, list[str]] = {}
     head = ["| task | demos | seeds (KStar/DP-EE) | KStar | DP-EE | only KStar / only DP-EE | paper KStar / DP-EE |",
             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    few = [" KStar: only 100 / only 20 demos | DP-EE: only 100 / only 20 demos |", "---|---|"]
     for name, demos, key in (("claim1", 100, "panda100"), ("claim1", 50, "aloha"), ("claim2", 20, "panda20")):
         found = rows.get(key, [])
         for task in PANDA if key != "aloha" else ALOHA:
             if not any(r["task"] == task for r in found):
                 continue
             paper = _paper(key, demos, task) + (" (published, sim)" if key == "aloha" else "")
-            blocks.setdefault(name, list(head)).append(
+            lost = "".join(f" {_pair_text(demos_comparison(rows, task, p))} |" for p in ("kstar", "dp-ee"))
+            blocks.setdefault(name, [h + (few[i] if key == "panda20" else "") for i, h in enumerate(head)]).append(
                 f"| {task} | {demos} | {_seeds(found, task, ('kstar', 'dp-ee'))} | "
                 f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
-                f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |"
+                f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |" + (lost if key == "panda20" else "")
             )  # fmt: skip
         tasks = PANDA if key != "aloha" else ALOHA
         pooled_pair = _pooled_pair(found, tasks, demos, "kstar", "dp-ee")
         if pooled_pair != "-":
             ref = PAPER_TABLE1.get(demos) if key != "aloha" else None
             paper = "-" if ref is None else f"{ref['kstar']['overall']:.1f} / {ref['dp-ee']['overall']:.1f}"
+            lost = "".join(
+                f" {_pair_text(pooled([c for t in tasks if (c := demos_comparison(rows, t, p)) is not None]))} |"
+                for p in ("kstar", "dp-ee")
+            )
             blocks[name].append(
                 f"| {'both' if len(tasks) == 2 else f'all {len(tasks)}'}: average; episodes pooled | {demos} | - | "
                 f"{_overall_cell(found, tasks, 'kstar')} | {_overall_cell(found, tasks, 'dp-ee')} | {pooled_pair} | "
-                f"{paper} |"
+                f"{paper} |" + (lost if key == "panda20" else "")
             )  # fmt: skip
     return blocks
 
@@ -470,6 +506,7 @@ def build(
     both = cells100 + [{**r, "policy": "predicted"} for r in rows.get("panda100_ik_predicted", [])]
     ik = [c for t in PANDA if (c := paired_comparison(both, t, 100, "predicted", "kstar")) is not None]
     lines += _pairs("KStar's IK seeded by its predicted joints against the current joints", "predicted", "current", ik)
+    lines += _demos_pairs(rows)
     fo = _sibling("failure_overlap")
     overlap = {name: fo.by_task(rows[name]) for name in ("panda100", "panda20", "aloha") if name in rows}
     if any(overlap.values()):

@@ -157,3 +157,27 @@ def test_pooled_comparisons_sum_the_tasks_and_refuse_mixed_pairs(benchmark_scrip
         assert "different pairs" in str(e)
     else:
         raise AssertionError("comparisons of different policies were pooled")
+
+
+def test_twenty_demos_pair_with_the_same_policy_and_seed_at_one_hundred(benchmark_script):
+    """20 against 100 demonstrations: a 20-demo seed pairs with its own 100-demo seed on the shared episodes, never
+    with another seed or policy; a seed with no 100-demo cell pairs with nothing."""
+    tables = benchmark_script("tables")
+
+    def cell(policy, seed, demos, solved):
+        return {"task": "pick_laptop", "policy": policy, "seed": seed, "demos": demos,
+                "outcomes": {ep: ep in solved for ep in range(100000, 100010)}}  # fmt: skip
+
+    rows = {
+        "panda100": [
+            cell("kstar", 0, 100, {100000, 100001, 100002}),
+            cell("kstar", 1, 100, set(range(100000, 100010))),
+            cell("dp-ee", 0, 100, set()),
+        ],  # fmt: skip
+        "panda20": [cell("kstar", 0, 20, {100002, 100003}), cell("kstar", 2, 20, set()), cell("dp-ee", 1, 20, set())],
+    }
+    c = tables.demos_comparison(rows, "pick_laptop", "kstar")
+    assert (c["pairs"], c["only_a"], c["only_b"]) == (10, 2, 1)  # seed 0 only: seed 1 has no 20, seed 2 no 100
+    assert c["p_value"] == tables.sign_test(2, 1)
+    assert tables.demos_comparison(rows, "pick_laptop", "dp-ee") is None  # DP-EE's seeds 0 and 1 do not meet
+    assert tables.demos_comparison(rows, "sweep_dustpan", "kstar") is None
