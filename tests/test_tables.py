@@ -181,3 +181,27 @@ def test_twenty_demos_pair_with_the_same_policy_and_seed_at_one_hundred(benchmar
     assert c["p_value"] == tables.sign_test(2, 1)
     assert tables.demos_comparison(rows, "pick_laptop", "dp-ee") is None  # DP-EE's seeds 0 and 1 do not meet
     assert tables.demos_comparison(rows, "sweep_dustpan", "kstar") is None
+
+
+def test_two_cells_compare_on_their_shared_episodes_and_bad_cells_are_refused(tmp_path, benchmark_script, capsys):
+    """compare_cells pairs two archived evaluations episode by episode (its net count is the difference of their
+    successes); a folder with no evaluation, or two evaluations of different episodes, get one line, exit 2."""
+    cc = benchmark_script("compare_cells")
+    runs = DOCS / "cells" / "panda20" / "runs" / "pick_laptop"
+    a, b = (cc.summary(cc.eval_file(runs / p / "d20_s0")) for p in ("kstar", "dp-ee"))
+    c = cc.compare(a, b)
+    assert c["pairs"] == a["episodes"] == b["episodes"] == 100
+    assert c["only_a"] - c["only_b"] == round(100 * (a["success_rate"] - b["success_rate"]))
+    assert c["p_value"] == cc.sign_test(c["only_a"], c["only_b"]) and cc.compare(a, a)["p_value"] == 1.0
+    assert a["failed_with_ik_failures"] <= a["failed"] == 100 - round(100 * a["success_rate"])
+    assert cc.main([str(runs / "kstar" / "d20_s0"), str(runs / "dp-ee" / "d20_s0"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["paired"] == c
+    (tmp_path / "empty").mkdir()
+    ev = json.loads(cc.eval_file(runs / "kstar" / "d20_s0").read_text())
+    ev["per_episode"] = [{**e, "seed": e["seed"] + 1000} for e in ev["per_episode"]]
+    (tmp_path / "shifted.json").write_text(json.dumps(ev))
+    for args, says in (([tmp_path / "empty", runs / "kstar" / "d20_s0"], "has no eval_"),
+                       ([runs / "kstar" / "d20_s0", tmp_path / "shifted.json"], "share no episode")):  # fmt: skip
+        assert cc.main([str(x) for x in args]) == 2
+        err = capsys.readouterr().err
+        assert says in err and err.count("\n") == 1 and "Traceback" not in err
