@@ -21,7 +21,7 @@ import json
 import sys
 from pathlib import Path
 
-from kstar.benchmark import sign_test, wilson_interval
+from kstar.benchmark import paired_comparison, sign_test, wilson_interval  # noqa: F401 (sign_test: for callers)
 
 
 class CellError(ValueError):
@@ -65,13 +65,16 @@ def summary(path: Path) -> dict:
 
 def compare(a: dict, b: dict) -> dict:
     """``a`` against ``b`` (two :func:`summary`) on the episodes both ran: only ``a`` solved, only ``b``, the sign
-    test. Refuses two evaluations that share no episode (different seeds: nothing to pair)."""
-    shared = a["outcomes"].keys() & b["outcomes"].keys()
-    if not shared:
+    test (:func:`kstar.benchmark.paired_comparison`). Refuses two evaluations that share no episode (different
+    seeds: nothing to pair)."""
+    rows = [
+        {"task": "", "demos": 0, "policy": name, "seed": 0, "outcomes": s["outcomes"]}
+        for name, s in (("a", a), ("b", b))
+    ]
+    found = paired_comparison(rows, "", 0, "a", "b")
+    if found is None:
         raise CellError(f"{a['file']} and {b['file']} share no episode seed: evaluate both from the same --seed")
-    only_a = sum(a["outcomes"][s] and not b["outcomes"][s] for s in shared)
-    only_b = sum(b["outcomes"][s] and not a["outcomes"][s] for s in shared)
-    return {"pairs": len(shared), "only_a": only_a, "only_b": only_b, "p_value": sign_test(only_a, only_b)}
+    return {k: found[k] for k in ("pairs", "only_a", "only_b", "p_value")}
 
 
 def _lines(name: str, s: dict) -> list[str]:
