@@ -21,7 +21,7 @@ import json
 import sys
 from pathlib import Path
 
-from kstar.benchmark import paired_comparison, sign_test, wilson_interval  # noqa: F401 (sign_test: for callers)
+from kstar.benchmark import paired_comparison, wilson_interval
 
 
 class CellError(ValueError):

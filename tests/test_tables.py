@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from kstar.benchmark import sign_test
+
 ROOT = Path(__file__).parents[1]
 DOCS = ROOT / "docs" / "results" / "tables"
 
@@ -192,7 +194,7 @@ def test_two_cells_compare_on_their_shared_episodes_and_bad_cells_are_refused(tm
     c = cc.compare(a, b)
     assert c["pairs"] == a["episodes"] == b["episodes"] == 100
     assert c["only_a"] - c["only_b"] == round(100 * (a["success_rate"] - b["success_rate"]))
-    assert c["p_value"] == cc.sign_test(c["only_a"], c["only_b"]) and cc.compare(a, a)["p_value"] == 1.0
+    assert c["p_value"] == sign_test(c["only_a"], c["only_b"]) and cc.compare(a, a)["p_value"] == 1.0
     assert a["failed_with_ik_failures"] <= a["failed"] == 100 - round(100 * a["success_rate"])
     assert cc.main([str(runs / "kstar" / "d20_s0"), str(runs / "dp-ee" / "d20_s0"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["paired"] == c
