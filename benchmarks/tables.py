@@ -266,9 +266,23 @@ def demos_comparison(rows: dict[str, list[dict]], task: str, policy: str) -> dic
     return None if found is None else {**found, "policy": policy}
 
 
+def _demos_found(rows: dict[str, list[dict]], tasks, policy: str) -> list[dict]:
+    """:func:`demos_comparison` of ``policy`` on each of ``tasks`` that has one."""
+    return [c for t in tasks if (c := demos_comparison(rows, t, policy)) is not None]
+
+
+def _demos_columns(rows: dict[str, list[dict]], tasks) -> str:
+    """Claim 2's last columns: KStar's and DP-EE's 100 demos against 20, of one task or ``tasks`` pooled."""
+    cols = []
+    for p in ("kstar", "dp-ee"):
+        found = _demos_found(rows, tasks, p)
+        cols.append(_pair_text(found[0] if len(tasks) == 1 and found else pooled(found)))
+    return "".join(f" {c} |" for c in cols)
+
+
 def _demos_pairs(rows: dict[str, list[dict]]) -> list[str]:
     """The tables' section of :func:`demos_comparison`: per policy and task, and each policy's tasks pooled."""
-    found = [c for p in ("kstar", "dp-ee", "dp-j") for t in PANDA if (c := demos_comparison(rows, t, p)) is not None]
+    found = [c for p in ("kstar", "dp-ee", "dp-j") for c in _demos_found(rows, PANDA, p)]
     if not found:
         return []
     lines = ["## 20 demonstrations against 100 (the same policy and training seed, the same episodes)", "",
@@ -294,7 +308,7 @@ def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
             if not any(r["task"] == task for r in found):
                 continue
             paper = _paper(key, demos, task) + (" (published, sim)" if key == "aloha" else "")
-            lost = "".join(f" {_pair_text(demos_comparison(rows, task, p))} |" for p in ("kstar", "dp-ee"))
+            lost = _demos_columns(rows, [task])
             blocks.setdefault(name, [h + (few[i] if key == "panda20" else "") for i, h in enumerate(head)]).append(
                 f"| {task} | {demos} | {_seeds(found, task, ('kstar', 'dp-ee'))} | "
                 f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
@@ -305,10 +319,7 @@ def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
         if pooled_pair != "-":
             ref = PAPER_TABLE1.get(demos) if key != "aloha" else None
             paper = "-" if ref is None else f"{ref['kstar']['overall']:.1f} / {ref['dp-ee']['overall']:.1f}"
-            lost = "".join(
-                f" {_pair_text(pooled([c for t in tasks if (c := demos_comparison(rows, t, p)) is not None]))} |"
-                for p in ("kstar", "dp-ee")
-            )
+            lost = _demos_columns(rows, tasks)
             blocks[name].append(
                 f"| {'both' if len(tasks) == 2 else f'all {len(tasks)}'}: average; episodes pooled | {demos} | - | "
                 f"{_overall_cell(found, tasks, 'kstar')} | {_overall_cell(found, tasks, 'dp-ee')} | {pooled_pair} | "
