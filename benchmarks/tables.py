@@ -308,22 +308,22 @@ def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
             if not any(r["task"] == task for r in found):
                 continue
             paper = _paper(key, demos, task) + (" (published, sim)" if key == "aloha" else "")
-            lost = _demos_columns(rows, [task])
+            lost = _demos_columns(rows, [task]) if key == "panda20" else ""
             blocks.setdefault(name, [h + (few[i] if key == "panda20" else "") for i, h in enumerate(head)]).append(
                 f"| {task} | {demos} | {_seeds(found, task, ('kstar', 'dp-ee'))} | "
                 f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
-                f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |" + (lost if key == "panda20" else "")
+                f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |" + lost
             )  # fmt: skip
         tasks = PANDA if key != "aloha" else ALOHA
         pooled_pair = _pooled_pair(found, tasks, demos, "kstar", "dp-ee")
         if pooled_pair != "-":
             ref = PAPER_TABLE1.get(demos) if key != "aloha" else None
             paper = "-" if ref is None else f"{ref['kstar']['overall']:.1f} / {ref['dp-ee']['overall']:.1f}"
-            lost = _demos_columns(rows, tasks)
+            lost = _demos_columns(rows, tasks) if key == "panda20" else ""
             blocks[name].append(
                 f"| {'both' if len(tasks) == 2 else f'all {len(tasks)}'}: average; episodes pooled | {demos} | - | "
                 f"{_overall_cell(found, tasks, 'kstar')} | {_overall_cell(found, tasks, 'dp-ee')} | {pooled_pair} | "
-                f"{paper} |" + (lost if key == "panda20" else "")
+                f"{paper} |" + lost
             )  # fmt: skip
     return blocks
 
