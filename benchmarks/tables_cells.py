@@ -97,7 +97,9 @@ def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> 
     queue: the stores whose tasks have an unfinished cell earliest in it first (the 100- and 50-demo cells of
     KStar, DP-EE and ST-only seed by seed, then the 20-demo column task by task, then DP-J with 100 demos and with
     20, task by task); a store that two plans share
-    (``panda20`` reads the first 20 demos of ``panda100``'s) once, with the most demos."""
+    (``panda20`` reads the first 20 demos of ``panda100``'s) once, with the demos its first unfinished cells need
+    (20 while the 20-demo column is what the queue reaches first: the other 80 are collected when the 100-demo DP-J
+    cells come), or the most demos of its plans once all its cells are finished."""
     done = finished_cells(out, plans)
     need: dict[Path, tuple[tuple[int, int], str, int]] = {}  # store: (queue stage and seed, task, demos)
     for name, plan in (PLANS if plans is None else plans).items():
@@ -105,13 +107,14 @@ def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> 
         home = out / "panda100" if name == "panda20" else bench  # panda20/data links to panda100/data
         for task in plan.tasks:
             store = _store(home, task, preset(plan.config, "kstar", robot=task_robot(task)))
-            waiting = [  # (stage, place in it): seed by seed in stage 0, task by task (all seeds) after
-                (2, int(name == "panda20")) if p == "dp-j" else (1, 0) if name == "panda20" else (0, s)
+            waiting = [  # (stage, place in it), demos: seed by seed in stage 0, task by task (all seeds) after
+                ((2, int(name == "panda20")) if p == "dp-j" else (1, 0) if name == "panda20" else (0, s), d)
                 for t, d, p, s in plan.cells()
                 if t == task and cell_dir(bench, t, d, p, s) not in done
             ]
-            first, _, demos = need.get(store, ((3, 0), task, 0))
-            need[store] = (min([first, *waiting]), task, max(demos, *plan.demos))
+            earlier = [need[store][::2]] if store in need else []  # another plan's sharing this store
+            first = min([*earlier, ((3, 0), max(plan.demos)), *waiting], key=lambda w: (w[0], -w[1]))
+            need[store] = (first[0], task, first[1])
     order = sorted(need.items(), key=lambda kv: (kv[1][0], QUEUE_ORDER.index(kv[1][1])))  # within a stage: the queue's
     return [(task, store, demos) for store, (_, task, demos) in order]
 

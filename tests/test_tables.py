@@ -81,7 +81,7 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
     """On a machine with only the archived cells, ``tables.py pending`` finds every unfinished cell of the plans
     in exactly the queue's commands (and no finished one), ``tables.py pending -`` keeps exactly those commands of the
     queue, and ``stores_by_need`` orders the stores as the queue
-    first reaches an unfinished cell of their task."""
+    first reaches an unfinished cell of their task, each with the demos that first command needs."""
     tables = benchmark_script("tables")
     out = tmp_path / "outputs"
     tables.table_cells.restore(out, DOCS / "cells")
@@ -91,7 +91,7 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
         capture_output=True, text=True, check=True,
     ).stdout.splitlines()  # fmt: skip
     assert queue and all(line.startswith("kstar benchmark ") for line in queue)
-    found, first_seen, with_cells_left = set(), [], []
+    found, first_seen, first_demos, with_cells_left = set(), [], {}, []
     for line in queue:
         left = tables.table_cells.pending(line.split()[2:])
         found.update(left)
@@ -101,6 +101,7 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
         task = args[args.index("--tasks") + 1]
         if left and task not in first_seen:
             first_seen.append(task)
+            first_demos[task] = int(args[args.index("--demos") + 1])
     finished = tables.table_cells.finished_cells(out)
     unfinished = {str(run) for run in tables.table_cells._cells_needed(out, None) if run not in finished}
     assert found == unfinished
@@ -114,6 +115,9 @@ def test_the_queue_skips_finished_commands_and_collects_first_the_stores_it_need
     stores = tables.table_cells.stores_by_need(out)
     assert len({store for _, store, _ in stores}) == len(stores) == len(tables.PANDA) + len(tables.ALOHA)
     assert {demos for task, _, demos in stores if task in tables.ALOHA} == {50}
+    # a store is collected up to what the queue's first command with a cell left on its task needs (20 demos
+    # while the 20-demo column comes first), not to the most any plan reads from it
+    assert {task: demos for task, _, demos in stores if task in first_demos} == first_demos
 
 
 def test_a_partly_evaluated_cell_stays_out_of_the_archive_and_the_tables(tmp_path, benchmark_script):
