@@ -101,22 +101,23 @@ def stores_by_need(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> 
     (20 while the 20-demo column is what the queue reaches first: the other 80 are collected when the 100-demo DP-J
     cells come), or the most demos of its plans once all its cells are finished."""
     done = finished_cells(out, plans)
-    need: dict[Path, tuple[tuple[int, int], str, int]] = {}  # store: (queue stage and seed, task, demos)
+    need: dict[Path, list[tuple[tuple[int, int], int]]] = {}  # store: ((queue stage, place in it), demos) per cell
+    task_of: dict[Path, str] = {}
     for name, plan in (PLANS if plans is None else plans).items():
         bench = out / DIRS.get(name, name)
         home = out / "panda100" if name == "panda20" else bench  # panda20/data links to panda100/data
         for task in plan.tasks:
             store = _store(home, task, preset(plan.config, "kstar", robot=task_robot(task)))
-            waiting = [  # (stage, place in it), demos: seed by seed in stage 0, task by task (all seeds) after
+            task_of[store] = task
+            need.setdefault(store, []).append(((3, 0), max(plan.demos)))  # after the queue: all its cells finished
+            need[store] += [  # seed by seed in stage 0, task by task (all seeds) after
                 ((2, int(name == "panda20")) if p == "dp-j" else (1, 0) if name == "panda20" else (0, s), d)
                 for t, d, p, s in plan.cells()
                 if t == task and cell_dir(bench, t, d, p, s) not in done
             ]
-            earlier = [need[store][::2]] if store in need else []  # another plan's sharing this store
-            first = min([*earlier, ((3, 0), max(plan.demos)), *waiting], key=lambda w: (w[0], -w[1]))
-            need[store] = (first[0], task, first[1])
-    order = sorted(need.items(), key=lambda kv: (kv[1][0], QUEUE_ORDER.index(kv[1][1])))  # within a stage: the queue's
-    return [(task, store, demos) for store, (_, task, demos) in order]
+    first = {store: min(cells, key=lambda c: (c[0], -c[1])) for store, cells in need.items()}  # most demos on a tie
+    order = sorted(first, key=lambda st: (first[st][0], QUEUE_ORDER.index(task_of[st])))  # within a stage: the queue's
+    return [(task_of[store], store, first[store][1]) for store in order]
 
 
 def collect_stores(out: Path, first: int = 2, log=print) -> list[str]:
