@@ -1,8 +1,8 @@
 #!/bin/bash
-# What a DP-J cell with images costs (docs/results/evaluation_speed.md, "DP-J"): a short `cpu` training on a
-# store, then an evaluation of a few episodes. A 30-step policy fails every episode, so each runs DP-J's whole
-# dense budget (1.5x the longest demo, in chunks of 8 control steps): the cost of a failing episode, which
-# bounds a DP-J cell's evaluation.
+# What a DP-J cell with images costs (docs/results/evaluation_speed.md, "what a DP-J cell with images
+# costs"): a short `cpu` training on a store, then an evaluation of a few episodes. A 30-step policy fails
+# every episode, so each runs DP-J's whole dense budget (1.5x the longest demo, in chunks of 8 control
+# steps): the cost of a failing episode, which bounds a DP-J cell's evaluation.
 #
 #   benchmarks/dpj_cost.sh STORE TASK [STEPS] [EPISODES]     (run folder and results under $OUT, default /tmp/dpj_cost)
 set -e
@@ -11,6 +11,7 @@ STORE=${1:?give the episode store}; TASK=${2:?give the task}; STEPS=${3:-30}; EP
 OUT=${OUT:-/tmp/dpj_cost}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MUJOCO_GL=${MUJOCO_GL:-egl}
 KSTAR=${KSTAR:-.venv/bin/kstar}
+rm -rf "$OUT/run"  # this script's own run folder: a rerun measures a fresh training, not a refused one
 TIME="/usr/bin/time -f %es_wall_%Us_user_%Ss_sys"  # CPU seconds: the figure that does not depend on what else runs
 $TIME $KSTAR train --task "$TASK" --data "$STORE" --config cpu --policy dp-j --steps "$STEPS" \
   --set checkpoint_every="$STEPS" --out "$OUT/run" --quiet --json | tail -1
