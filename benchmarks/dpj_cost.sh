@@ -11,10 +11,16 @@ STORE=${1:?give the episode store}; TASK=${2:?give the task}; STEPS=${3:-30}; EP
 OUT=${OUT:-/tmp/dpj_cost}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MUJOCO_GL=${MUJOCO_GL:-egl}
 KSTAR=${KSTAR:-.venv/bin/kstar}
-rm -rf "$OUT/run"  # this script's own run folder: a rerun measures a fresh training, not a refused one
+# a rerun measures a fresh training (kstar train would refuse the old folder); only a folder this script
+# made (its .dpj_cost mark) is removed, never one of yours
+if [ -e "$OUT/run" ] && [ ! -e "$OUT/run/.dpj_cost" ]; then
+  echo "dpj_cost: $OUT/run exists and is not this script's; set OUT to an empty folder" >&2; exit 2
+fi
+rm -rf "$OUT/run"
 TIME="/usr/bin/time -f %es_wall_%Us_user_%Ss_sys"  # CPU seconds: the figure that does not depend on what else runs
 $TIME $KSTAR train --task "$TASK" --data "$STORE" --config cpu --policy dp-j --steps "$STEPS" \
   --set checkpoint_every="$STEPS" --out "$OUT/run" --quiet --json | tail -1
+touch "$OUT/run/.dpj_cost"
 $TIME $KSTAR eval --checkpoint "$OUT/run" --task "$TASK" --episodes "$EPISODES" --seed 100000 --ik-seed current --json \
   | tail -1 > "$OUT/eval.json"
 cat "$OUT/eval.json"
