@@ -1,5 +1,6 @@
 """The precision tools of benchmarks/: the keyframe oracle (a demonstration's keyframes through the
-evaluation's executor) and open_loop.py's per-decision error and spread."""
+evaluation's executor), the dense oracle (its joint trajectory as DP-J executes one) and open_loop.py's
+per-decision error and spread."""
 
 from __future__ import annotations
 
@@ -51,6 +52,24 @@ def test_the_demo_keyframes_succeed_through_the_executor_and_an_offset_breaks_th
     only_x_of_nothing = np.zeros((2, 3))
     assert oracle.episode(env, demo, keys, noise_cm=20.0, mask=only_x_of_nothing)["success"]
     assert not oracle.episode(env, demo, keys, noise_cm=20.0)["success"]
+    env.close()
+
+
+def test_the_demo_joint_trajectory_succeeds_as_dp_j_executes_it_and_joint_noise_breaks_it(demo):
+    dense = _script("dense_oracle")
+    env = make_env("lift_ball", seed=demo.seed, image_size=32)
+    everything = np.ones(env.joint_lower.size)
+    exact = dense.episode(env, demo, 0.0, 8, everything)
+    assert exact["success"] and exact["steps"] <= demo.length and exact["tool_error_cm"] == 0.0
+    # 0.3 rad on every joint, a new draw every 8 steps: the tool tips are centimetres off and miss the ball
+    noisy = dense.episode(env, demo, 0.3, 8, everything)
+    assert not noisy["success"] and noisy["steps"] == int(np.ceil(1.5 * demo.length))
+    assert noisy["tool_error_cm"] > 5.0
+    # noise on no joint changes nothing; offsets are one draw per chunk, repeatable from the seed
+    assert dense.episode(env, demo, 0.3, 8, np.zeros_like(everything))["success"]
+    a = dense.noise_offsets(7, 0.1, 20, 8, everything)
+    np.testing.assert_array_equal(a, dense.noise_offsets(7, 0.1, 20, 8, everything))
+    assert a.shape == (20, everything.size) and len({tuple(r) for r in a}) == 3  # steps 0-7, 8-15, 16-19
     env.close()
 
 
