@@ -31,10 +31,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from keyframe_oracle import load_demos  # benchmarks/, beside this script
 from kstar.benchmark import wilson_interval
-from kstar.data.store import Episode, EpisodeStore
-from kstar.exceptions import KStarError
-from kstar.sim.tasks import make_env
+from kstar.data.store import Episode
 
 
 def noise_offsets(seed: int, noise_rad: float, steps: int, chunk: int, mask: np.ndarray) -> np.ndarray:
@@ -126,18 +125,7 @@ def main() -> None:
         raise SystemExit(f"--arms takes 0 and/or 1, got {args.arms!r}")
     if args.chunk < 1:
         raise SystemExit(f"--chunk must be at least 1 control step, got {args.chunk}")
-    if args.episodes is not None and args.episodes < 1:
-        raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
-    try:
-        store = EpisodeStore.open(args.store)
-    except KStarError as exc:
-        raise SystemExit(str(exc)) from None
-    names = store.episode_names()[: args.episodes]
-    if not names:
-        raise SystemExit(f"{args.store}: no complete episode; collect demos first (kstar collect)")
-    demos = [store.read(n, cameras=False) for n in names]
-    task = store.meta["task"]
-    env = make_env(task, seed=demos[0].seed, image_size=int(store.meta.get("image_size", 96)))
+    demos, task, env = load_demos(args.store, args.episodes)
     per_arm = env.joint_lower.size // 2
     mask = np.asarray([float(a in arms) for a in range(2) for _ in range(per_arm)])
     rows = []

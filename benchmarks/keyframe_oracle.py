@@ -47,7 +47,25 @@ from kstar.exceptions import KStarError
 from kstar.policy.config import PolicyConfig
 from kstar.policy.rollout import observation
 from kstar.sim.executor import ArmCommand, PoseExecutor
+from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env
+
+
+def load_demos(path: Path, episodes: int | None = None) -> tuple[list[Episode], str, MujocoTask]:
+    """The first ``episodes`` complete demonstrations of the store at ``path`` (no camera frames), its task,
+    and that task's environment to replay them in; a bad store or count exits with a one-line message."""
+    if episodes is not None and episodes < 1:
+        raise SystemExit(f"--episodes must be at least 1, got {episodes}")
+    try:
+        store = EpisodeStore.open(path)
+    except KStarError as exc:
+        raise SystemExit(str(exc)) from None
+    names = store.episode_names()[:episodes]
+    if not names:
+        raise SystemExit(f"{path}: no complete episode; collect demos first (kstar collect)")
+    demos = [store.read(n, cameras=False) for n in names]
+    task = store.meta["task"]
+    return demos, task, make_env(task, seed=demos[0].seed, image_size=int(store.meta.get("image_size", 96)))
 
 
 def load_bias(path: Path) -> dict[int, np.ndarray]:
@@ -208,20 +226,9 @@ def main() -> None:
     if arms - {0, 1}:
         raise SystemExit(f"--arms takes 0 and/or 1, got {args.arms!r}")
     mask = np.asarray([[float(a in arms and c in args.axes) for c in "xyz"] for a in range(2)])
-    if args.episodes is not None and args.episodes < 1:
-        raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
     if args.bias_from and not args.run:
         raise SystemExit("--bias-from counts a policy's decisions: pass that policy's run with --run")
-    try:
-        store = EpisodeStore.open(args.store)
-    except KStarError as exc:
-        raise SystemExit(str(exc)) from None
-    names = store.episode_names()[: args.episodes]
-    if not names:
-        raise SystemExit(f"{args.store}: no complete episode; collect demos first (kstar collect)")
-    demos = [store.read(n, cameras=False) for n in names]
-    task = store.meta["task"]
-    env = make_env(task, seed=demos[0].seed, image_size=int(store.meta.get("image_size", 96)))
+    demos, task, env = load_demos(args.store, args.episodes)
     bias = load_bias(args.bias_from) if args.bias_from else None
     for text in args.offset:
         offset = parse_offset(text)
