@@ -8,10 +8,12 @@ tables are carried by a few scenes; if the failures fall independently, what fai
 
 For one task the statistic is the number of failures shared by two cells, summed over every pair of cells.
 Under independence (each cell's failures spread over the episodes at random, its failure count kept) its
-expectation is ``sum_{i<j} f_i f_j / N``; the p-value is that of a permutation test: each cell's outcomes are
-shuffled on their own, ``permutations`` times, with a fixed seed. A ratio of observed to expected well above
-1 says that scenes matter, and the episodes most cells fail are then the scenes to look at first
-(``kstar eval --seed S --episodes 1 --video``).
+expectation is ``sum_{i<j} f_i f_j / N``. A cell that never fails, or fails every episode, says nothing about
+which scenes are hard (with every episode failed it shares exactly the expected number with every other cell,
+and would only pull the ratio towards 1), so it is left out and named. The p-value is that of a permutation
+test: each cell's outcomes are shuffled on their own, ``permutations`` times, with a fixed seed. A ratio of
+observed to expected well above 1 says that scenes matter, and the episodes most cells fail are then the
+scenes to look at first (``kstar eval --seed S --episodes 1 --video``).
 
     python benchmarks/failure_overlap.py outputs/tables/panda100/report.json [--json]
 """
@@ -34,8 +36,12 @@ def _shared(fails: np.ndarray) -> np.ndarray:
 def overlap(outcomes: dict[str, dict[str, bool]], permutations: int = 10000, seed: int = 0) -> dict | None:
     """``outcomes``: cell name -> {episode seed: success}. The shared failures of every pair of cells on their
     common episodes, the expectation under independence, the permutation p-value, and the five episodes most
-    cells failed (by at least two) with how many; None with fewer than two cells that fail at all."""
-    cells = {name: out for name, out in outcomes.items() if not all(out.values())}
+    cells failed (by at least two) with how many; None with fewer than two cells that fail some episodes and
+    solve others (the cells left out, solving or failing every episode, are listed under ``left_out``)."""
+    cells = {name: out for name, out in outcomes.items() if any(out.values()) and not all(out.values())}
+    left_out = {
+        name: sum(not v for v in out.values()) for name, out in outcomes.items() if out and not any(out.values())
+    }
     if len(cells) < 2:
         return None
     episodes = sorted(set.intersection(*(set(out) for out in cells.values())), key=int)
@@ -52,6 +58,7 @@ def overlap(outcomes: dict[str, dict[str, bool]], permutations: int = 10000, see
         "cells": list(cells),
         "episodes": n,
         "failures": dict(zip(cells, counts.tolist(), strict=True)),
+        "left_out": left_out,  # failing every episode (cells that never fail are not listed)
         "shared": observed,
         "expected": round(expected, 1),
         "ratio": round(observed / expected, 2) if expected else None,
@@ -86,6 +93,10 @@ def table(found: dict[str, dict], names: dict[str, str] | None = None) -> list[s
         cells = ", ".join(
             f"{names.get(c.split('/')[0], c.split('/')[0])} {c.split('/')[1]} ({f})" for c, f in r["failures"].items()
         )
+        if left := r.get("left_out"):
+            cells += "; left out, failing every episode: " + ", ".join(
+                f"{names.get(c.split('/')[0], c.split('/')[0])} {c.split('/')[1]} ({f})" for c, f in left.items()
+            )
         k = len(r["failures"])
         listed = ", ".join(f"{ep} ({c} of {k})" for ep, c in r["most_failed"].items()) or "-"
         ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}"

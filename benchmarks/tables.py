@@ -526,7 +526,8 @@ def build(
                   "failures two cells share, summed over every pair of cells, against what cells failing as often but "
                   "independently of the scene would share (a permutation test, `benchmarks/failure_overlap.py`). A "
                   "ratio well above 1: some scenes are hard for every policy and seed; near 1: which episodes fail is "
-                  "up to the run.", ""]  # fmt: skip
+                  "up to the run. A cell that solves or fails every episode says nothing about which scenes are hard "
+                  "and is left out.", ""]  # fmt: skip
         for found in overlap.values():
             if found:
                 lines += fo.table(found, NAMES)[2 if lines[-1].startswith("|") else 0 :]

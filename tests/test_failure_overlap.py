@@ -42,3 +42,16 @@ def test_by_task_keeps_tasks_and_demo_counts_apart_and_the_table_names_the_polic
     assert list(found) == ["lift, 20 demos", "lift, 100 demos"]
     lines = fo.table(found, {"kstar": "KStar", "dp-ee": "DP-EE"})
     assert lines[2].startswith("| lift, 20 demos | KStar s0 (10), DP-EE s0 (10) | 10 | 1.0 | 10.00 |")
+
+
+def test_a_cell_failing_every_episode_is_left_out_not_counted(benchmark_script):
+    fo = benchmark_script("failure_overlap")
+    hard = set(range(20))
+    cells = {"a/s0": hard, "b/s0": hard | {50}}
+    alone = fo.overlap(_cells(cells), permutations=500)
+    with_all = fo.overlap(_cells({**cells, "c/s0": set(range(100)), "d/s0": set()}), permutations=500)
+    assert with_all["left_out"] == {"c/s0": 100} and list(with_all["failures"]) == ["a/s0", "b/s0"]
+    assert [with_all[k] for k in ("shared", "expected", "ratio")] == [alone[k] for k in ("shared", "expected", "ratio")]
+    # counted, it would have added 20 + 21 shared failures to both sides and pulled the ratio towards 1
+    assert fo.table({"t": with_all})[2].split(" | ")[1].endswith("; left out, failing every episode: c s0 (100)")
+    assert fo.overlap(_cells({"a/s0": hard, "c/s0": set(range(100))})) is None
