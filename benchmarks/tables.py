@@ -474,6 +474,11 @@ def build(
         "",
         "Cells done: " + ", ".join(f"{n} {done[n]} of {len(PLANS[n].cells())}" for n in done) + ".",
         "",
+        "![Success per task and policy: bars the mean over training seeds, dots the seeds, lines the paper's "
+        "figures](success.png)",
+        "",
+        "(the figure: `benchmarks/tables_figure.py`, built with these tables from the same cells)",
+        "",
     ]
     p100 = PAPER_TABLE1[100]
     if "panda100" in rows:
@@ -536,6 +541,8 @@ def build(
         if found:
             (docs / name).write_text(json.dumps(found, indent=1))
     (docs / "README.md").write_text("\n".join(lines))
+    note = f"commit {sorted(commits)[0][:10]}" if len(commits) == 1 else ""
+    _sibling("tables_figure").success_figure(rows, docs / "success.png", PANDA, ALOHA, note)
     claims = docs.parent / "claims.md" if claims is None else claims
     blocks = claim_blocks(rows)
     for path in (claims, readme):

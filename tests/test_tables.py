@@ -52,6 +52,23 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path, benchmark_sc
             (c["task"], c["policy"], c["seed"], c["success_rate"]) for c in committed["cells"]
         ]
     assert tables.table_cells.status(out)["finished"]["panda100"][0] == summary["cells"]["panda100"]
+    assert (docs / "success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the tables as a figure
+
+
+def test_the_figure_averages_overall_only_the_seeds_every_task_has(tmp_path, benchmark_script):
+    figure = benchmark_script("tables_figure")
+    cells = [
+        {"task": "push_box", "policy": "kstar", "seed": 0, "success_rate": 0.5},
+        {"task": "lift_ball", "policy": "kstar", "seed": 0, "success_rate": 1.0},
+        {"task": "push_box", "policy": "kstar", "seed": 1, "success_rate": 0.2},  # seed 1 lacks lift_ball
+        {"task": "push_box", "policy": "dp-ee", "seed": 0, "success_rate": 0.1},
+    ]
+    tasks = ("push_box", "lift_ball")
+    assert figure.seed_rates(cells, "push_box", "kstar", tasks) == [50.0, 20.0]
+    assert figure.seed_rates(cells, "overall", "kstar", tasks) == [75.0]
+    assert figure.seed_rates(cells, "overall", "dp-ee", tasks) == []
+    path = figure.success_figure({"panda100": cells}, tmp_path / "f" / "success.png", tasks, ("aloha_insertion",))
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_claims_blocks_refuse_an_unclosed_marker(tmp_path, benchmark_script):

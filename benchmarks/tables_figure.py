@@ -1,0 +1,111 @@
+"""Issue 17's tables as one figure (``docs/results/tables/success.png``), for those who would rather look.
+
+One panel per table: Table 1 and Table 3 at 100 demonstrations (KStar, ST-only, DP-EE, DP-J on the five Panda
+tasks), Table 1 at 20 demonstrations, and ALOHA. Per task and policy a bar is the mean success over the
+training seeds done, its dots the seeds themselves (100 evaluation episodes each); a short black line across a
+bar is the paper's figure for that policy and task (Table 1, and Table 4's handover ablation for ST-only), and
+on ALOHA ACT's published figure (dashed). A policy not run yet on a task has no bar and no line. The "overall"
+group averages the five Panda tasks per training seed, over the seeds every task has (as the tables do). Built
+by ``benchmarks/tables.py`` with the tables, from the same cells.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from kstar.benchmark import PAPER_ABLATION, PAPER_TABLE1, PUBLISHED_ALOHA
+
+COLOURS = {"kstar": "#1f77b4", "st-only": "#9ecae1", "dp-ee": "#ff7f0e", "dp-j": "#7f7f7f"}
+NAMES = {"kstar": "KStar", "st-only": "ST-only", "dp-ee": "DP-EE", "dp-j": "DP-J"}
+
+
+def seed_rates(cells: list[dict], task: str, policy: str, tasks: tuple[str, ...]) -> list[float]:
+    """Success in % per training seed; ``task == "overall"``: the mean over ``tasks`` of each seed that has all."""
+    if task != "overall":
+        return [100 * c["success_rate"] for c in cells if (c["task"], c["policy"]) == (task, policy)]
+    by_seed: dict[int, dict[str, float]] = {}
+    for c in cells:
+        if c["policy"] == policy and c["task"] in tasks:
+            by_seed.setdefault(c["seed"], {})[c["task"]] = c["success_rate"]
+    return [100 * sum(v.values()) / len(tasks) for _, v in sorted(by_seed.items()) if len(v) == len(tasks)]
+
+
+def _paper(panel: str, policy: str, task: str) -> float | None:
+    if panel == "aloha":
+        return PUBLISHED_ALOHA.get(task) if policy == "act" else None
+    demos = 20 if panel == "panda20" else 100
+    if policy == "st-only":
+        return PAPER_ABLATION["st-only"] if (demos, task) == (100, "handover_item_easy") else None
+    return PAPER_TABLE1.get(demos, {}).get(policy, {}).get(task)
+
+
+def _panel(ax, panel: str, cells: list[dict], tasks: tuple[str, ...], policies: tuple[str, ...]) -> None:
+    groups = [*tasks, "overall"] if panel != "aloha" else list(tasks)
+    width = 0.8 / len(policies)
+    for i, policy in enumerate(policies):
+        for g, task in enumerate(groups):
+            vals = seed_rates(cells, task, policy, tasks)
+            if not vals:  # not run yet: no bar, and no paper figure floating alone
+                continue
+            x = g - 0.4 + width * (i + 0.5)
+            ax.bar(x, np.mean(vals), width * 0.92, color=COLOURS[policy])
+            ax.plot([x] * len(vals), vals, "o", ms=2.5, color="black", zorder=3, clip_on=False)
+            ref = _paper(panel, policy, task)
+            if ref is not None:
+                ax.plot([x - width / 2, x + width / 2], [ref, ref], color="black", lw=1.6, zorder=4)
+    if panel == "aloha":  # ACT's published figures, a line across each task's group
+        for g, task in enumerate(groups):
+            ax.plot([g - 0.4, g + 0.4], [PUBLISHED_ALOHA[task]] * 2, "--", color="black", lw=1.0)
+    ax.set_xticks(range(len(groups)))
+    ax.set_xticklabels([t.replace("aloha_", "").replace("_", " ") for t in groups], fontsize=7)
+    ax.set_xlim(-0.5, len(groups) - 0.5)
+    ax.set_ylim(0, 103)
+    ax.set_ylabel("success %", fontsize=8)
+    ax.tick_params(axis="y", labelsize=7)
+    ax.grid(axis="y", alpha=0.3)
+
+
+def success_figure(
+    rows: dict[str, list[dict]], path: Path, panda: tuple[str, ...], aloha: tuple[str, ...], note: str = ""
+) -> Path:
+    """Write the figure of the finished cells (``rows``: a table's name -> its cells, as ``tables.py`` builds);
+    ``note``: appended to the title (the commit the cells came from)."""
+    import matplotlib  # plots only: matplotlib is slow to import
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # plots only: matplotlib is slow to import
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    fig = plt.figure(figsize=(11, 6.2))
+    grid = fig.add_gridspec(2, 2, width_ratios=(6, 2.3))
+    panels = (
+        ("panda100", "Tables 1 and 3: the five Panda tasks, 100 demonstrations", panda,
+         ("kstar", "st-only", "dp-ee", "dp-j"), grid[0, :]),
+        ("panda20", "Table 1: 20 demonstrations", panda, ("kstar", "dp-ee", "dp-j"), grid[1, 0]),
+        ("aloha", "ALOHA, 50 demonstrations", aloha, ("kstar", "dp-ee"), grid[1, 1]),
+    )  # fmt: skip
+    for name, title, tasks, policies, where in panels:
+        ax = fig.add_subplot(where)
+        _panel(ax, name, rows.get(name, []), tasks, policies)
+        ax.set_title(title if rows.get(name) else f"{title} (no cell finished)", fontsize=8)
+    handles = [Patch(color=COLOURS[p], label=NAMES[p]) for p in COLOURS]
+    handles += [
+        Line2D([], [], marker="o", ls="", ms=3, color="black", label="a training seed"),
+        Line2D([], [], color="black", lw=1.6, label="the paper"),
+        Line2D([], [], color="black", lw=1.0, ls="--", label="ACT, published"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7, frameon=False)
+    fig.suptitle(
+        "Success over 100 evaluation episodes per cell, mean over training seeds (images, cpu preset"
+        + (f", {note}" if note else "")
+        + ")",
+        fontsize=9,
+    )
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return path
