@@ -33,8 +33,9 @@ def seed_rates(cells: list[dict], task: str, policy: str, tasks: tuple[str, ...]
 
 
 def _paper(panel: str, policy: str, task: str) -> float | None:
+    """The paper's figure for a bar (ALOHA has none: ACT's published figures are drawn across each task)."""
     if panel == "aloha":
-        return PUBLISHED_ALOHA.get(task) if policy == "act" else None
+        return None
     demos = 20 if panel == "panda20" else 100
     if policy == "st-only":
         return PAPER_ABLATION["st-only"] if (demos, task) == (100, "handover_item_easy") else None
