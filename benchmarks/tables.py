@@ -84,6 +84,22 @@ def _overall(rows: list[dict], tasks, policy: str) -> tuple[list[float], int]:
     return full, len(by_seed)
 
 
+def figure_rates(rows: dict[str, list[dict]]) -> dict[str, dict[tuple[str, str], list[float]]]:
+    """Success in % per training seed for ``benchmarks/tables_figure.py``: ``[table][(policy, task)]``, the
+    Panda tables also with ``"overall"`` (:func:`_overall`: the seeds every task has)."""
+    rates: dict[str, dict[tuple[str, str], list[float]]] = {}
+    for name, cells in rows.items():
+        tasks = ALOHA if name == "aloha" else PANDA
+        found = rates.setdefault(name, {})
+        for c in cells:
+            found.setdefault((c["policy"], c["task"]), []).append(100 * c["success_rate"])
+        if name != "aloha":
+            for policy in {c["policy"] for c in cells}:
+                if full := _overall(cells, tasks, policy)[0]:
+                    found[(policy, "overall")] = [100 * v for v in full]
+    return rates
+
+
 def _overall_cell(rows: list[dict], tasks, policy: str) -> str:
     full, any_seed = _overall(rows, tasks, policy)
     if not full:
@@ -542,7 +558,7 @@ def build(
             (docs / name).write_text(json.dumps(found, indent=1))
     (docs / "README.md").write_text("\n".join(lines))
     note = f"commit {sorted(commits)[0][:10]}" if len(commits) == 1 else ""
-    _sibling("tables_figure").success_figure(rows, docs / "success.png", PANDA, ALOHA, note)
+    _sibling("tables_figure").success_figure(figure_rates(rows), docs / "success.png", PANDA, ALOHA, note)
     claims = docs.parent / "claims.md" if claims is None else claims
     blocks = claim_blocks(rows)
     for path in (claims, readme):

@@ -5,8 +5,8 @@ tasks), Table 1 at 20 demonstrations, and ALOHA. Per task and policy a bar is th
 training seeds done, its dots the seeds themselves (100 evaluation episodes each); a short black line across a
 bar is the paper's figure for that policy and task (Table 1, and Table 4's handover ablation for ST-only), and
 on ALOHA ACT's published figure (dashed). A policy not run yet on a task has no bar and no line. The "overall"
-group averages the five Panda tasks per training seed, over the seeds every task has (as the tables do). Built
-by ``benchmarks/tables.py`` with the tables, from the same cells.
+group averages the five Panda tasks per training seed, over the seeds every task has. ``benchmarks/tables.py``
+computes the numbers (the tables' own) and calls this file to draw them as it builds the tables.
 """
 
 from __future__ import annotations
@@ -21,17 +21,6 @@ COLOURS = {"kstar": "#1f77b4", "st-only": "#9ecae1", "dp-ee": "#ff7f0e", "dp-j":
 NAMES = {"kstar": "KStar", "st-only": "ST-only", "dp-ee": "DP-EE", "dp-j": "DP-J"}
 
 
-def seed_rates(cells: list[dict], task: str, policy: str, tasks: tuple[str, ...]) -> list[float]:
-    """Success in % per training seed; ``task == "overall"``: the mean over ``tasks`` of each seed that has all."""
-    if task != "overall":
-        return [100 * c["success_rate"] for c in cells if (c["task"], c["policy"]) == (task, policy)]
-    by_seed: dict[int, dict[str, float]] = {}
-    for c in cells:
-        if c["policy"] == policy and c["task"] in tasks:
-            by_seed.setdefault(c["seed"], {})[c["task"]] = c["success_rate"]
-    return [100 * sum(v.values()) / len(tasks) for _, v in sorted(by_seed.items()) if len(v) == len(tasks)]
-
-
 def _paper(panel: str, policy: str, task: str) -> float | None:
     """The paper's figure for a bar (ALOHA has none: ACT's published figures are drawn across each task)."""
     if panel == "aloha":
@@ -42,12 +31,11 @@ def _paper(panel: str, policy: str, task: str) -> float | None:
     return PAPER_TABLE1.get(demos, {}).get(policy, {}).get(task)
 
 
-def _panel(ax, panel: str, cells: list[dict], tasks: tuple[str, ...], policies: tuple[str, ...]) -> None:
-    groups = [*tasks, "overall"] if panel != "aloha" else list(tasks)
+def _panel(ax, panel: str, rates: dict[tuple[str, str], list[float]], groups: list[str], policies: tuple[str, ...]):
     width = 0.8 / len(policies)
     for i, policy in enumerate(policies):
         for g, task in enumerate(groups):
-            vals = seed_rates(cells, task, policy, tasks)
+            vals = rates.get((policy, task), [])
             if not vals:  # not run yet: no bar, and no paper figure floating alone
                 continue
             x = g - 0.4 + width * (i + 0.5)
@@ -69,9 +57,14 @@ def _panel(ax, panel: str, cells: list[dict], tasks: tuple[str, ...], policies: 
 
 
 def success_figure(
-    rows: dict[str, list[dict]], path: Path, panda: tuple[str, ...], aloha: tuple[str, ...], note: str = ""
+    rates: dict[str, dict[tuple[str, str], list[float]]],
+    path: Path,
+    panda: tuple[str, ...],
+    aloha: tuple[str, ...],
+    note: str = "",
 ) -> Path:
-    """Write the figure of the finished cells (``rows``: a table's name -> its cells, as ``tables.py`` builds);
+    """Write the figure: ``rates[table][(policy, task)]`` the success in % per training seed, ``task`` one of
+    ``panda`` or ``aloha`` or ``"overall"`` (``tables.figure_rates`` gives them, from the tables' own numbers);
     ``note``: appended to the title (the commit the cells came from)."""
     import matplotlib  # plots only: matplotlib is slow to import
 
@@ -90,8 +83,8 @@ def success_figure(
     )  # fmt: skip
     for name, title, tasks, policies, where in panels:
         ax = fig.add_subplot(where)
-        _panel(ax, name, rows.get(name, []), tasks, policies)
-        ax.set_title(title if rows.get(name) else f"{title} (no cell finished)", fontsize=8)
+        _panel(ax, name, rates.get(name, {}), [*tasks, "overall"] if name != "aloha" else list(tasks), policies)
+        ax.set_title(title if rates.get(name) else f"{title} (no cell finished)", fontsize=8)
     handles = [Patch(color=COLOURS[p], label=NAMES[p]) for p in COLOURS]
     handles += [
         Line2D([], [], marker="o", ls="", ms=3, color="black", label="a training seed"),

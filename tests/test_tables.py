@@ -56,18 +56,21 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path, benchmark_sc
 
 
 def test_the_figure_averages_overall_only_the_seeds_every_task_has(tmp_path, benchmark_script):
-    figure = benchmark_script("tables_figure")
-    cells = [
-        {"task": "push_box", "policy": "kstar", "seed": 0, "success_rate": 0.5},
-        {"task": "lift_ball", "policy": "kstar", "seed": 0, "success_rate": 1.0},
-        {"task": "push_box", "policy": "kstar", "seed": 1, "success_rate": 0.2},  # seed 1 lacks lift_ball
-        {"task": "push_box", "policy": "dp-ee", "seed": 0, "success_rate": 0.1},
+    tables = benchmark_script("tables")
+    push, lift, *rest = tables.PANDA
+    cells = [{"task": t, "policy": "kstar", "seed": 0, "success_rate": 1.0} for t in rest]
+    cells += [
+        {"task": push, "policy": "kstar", "seed": 0, "success_rate": 0.5},
+        {"task": lift, "policy": "kstar", "seed": 0, "success_rate": 0.0},
+        {"task": push, "policy": "kstar", "seed": 1, "success_rate": 0.2},  # seed 1 has no other task
+        {"task": push, "policy": "dp-ee", "seed": 0, "success_rate": 0.1},
     ]
-    tasks = ("push_box", "lift_ball")
-    assert figure.seed_rates(cells, "push_box", "kstar", tasks) == [50.0, 20.0]
-    assert figure.seed_rates(cells, "overall", "kstar", tasks) == [75.0]
-    assert figure.seed_rates(cells, "overall", "dp-ee", tasks) == []
-    path = figure.success_figure({"panda100": cells}, tmp_path / "f" / "success.png", tasks, ("aloha_insertion",))
+    rates = tables.figure_rates({"panda100": cells})["panda100"]
+    assert rates[("kstar", push)] == [50.0, 20.0]
+    assert rates[("kstar", "overall")] == [100 * (0.5 + len(rest)) / len(tables.PANDA)]
+    assert ("dp-ee", "overall") not in rates  # DP-EE has one task: no overall
+    figure = benchmark_script("tables_figure")
+    path = figure.success_figure({"panda100": rates}, tmp_path / "f" / "success.png", tables.PANDA, tables.ALOHA)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
