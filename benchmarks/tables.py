@@ -558,7 +558,7 @@ def build(
             (docs / name).write_text(json.dumps(found, indent=1))
     (docs / "README.md").write_text("\n".join(lines))
     note = f"commit {sorted(commits)[0][:10]}" if len(commits) == 1 else ""
-    _sibling("tables_figure").success_figure(figure_rates(rows), docs / "success.png", PANDA, ALOHA, note)
+    _sibling("tables_figure").success_figure(figure_rates(rows), docs / "success.png", PANDA, ALOHA, NAMES, note)
     claims = docs.parent / "claims.md" if claims is None else claims
     blocks = claim_blocks(rows)
     for path in (claims, readme):

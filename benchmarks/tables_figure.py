@@ -18,7 +18,6 @@ import numpy as np
 from kstar.benchmark import PAPER_ABLATION, PAPER_TABLE1, PUBLISHED_ALOHA
 
 COLOURS = {"kstar": "#1f77b4", "st-only": "#9ecae1", "dp-ee": "#ff7f0e", "dp-j": "#7f7f7f"}
-NAMES = {"kstar": "KStar", "st-only": "ST-only", "dp-ee": "DP-EE", "dp-j": "DP-J"}
 
 
 def _paper(panel: str, policy: str, task: str) -> float | None:
@@ -61,11 +60,13 @@ def success_figure(
     path: Path,
     panda: tuple[str, ...],
     aloha: tuple[str, ...],
+    names: dict[str, str],
     note: str = "",
 ) -> Path:
     """Write the figure: ``rates[table][(policy, task)]`` the success in % per training seed, ``task`` one of
     ``panda`` or ``aloha`` or ``"overall"`` (``tables.figure_rates`` gives them, from the tables' own numbers);
-    ``note``: appended to the title (the commit the cells came from)."""
+    ``names``: each policy's name in the legend (``tables.NAMES``); ``note``: appended to the title (the commit
+    the cells came from)."""
     import matplotlib  # plots only: matplotlib is slow to import
 
     matplotlib.use("Agg")
@@ -85,7 +86,7 @@ def success_figure(
         ax = fig.add_subplot(where)
         _panel(ax, name, rates.get(name, {}), [*tasks, "overall"] if name != "aloha" else list(tasks), policies)
         ax.set_title(title if rates.get(name) else f"{title} (no cell finished)", fontsize=8)
-    handles = [Patch(color=COLOURS[p], label=NAMES[p]) for p in COLOURS]
+    handles = [Patch(color=COLOURS[p], label=names[p]) for p in COLOURS]
     handles += [
         Line2D([], [], marker="o", ls="", ms=3, color="black", label="a training seed"),
         Line2D([], [], color="black", lw=1.6, label="the paper"),

@@ -70,7 +70,8 @@ def test_the_figure_averages_overall_only_the_seeds_every_task_has(tmp_path, ben
     assert rates[("kstar", "overall")] == [100 * (0.5 + len(rest)) / len(tables.PANDA)]
     assert ("dp-ee", "overall") not in rates  # DP-EE has one task: no overall
     figure = benchmark_script("tables_figure")
-    path = figure.success_figure({"panda100": rates}, tmp_path / "f" / "success.png", tables.PANDA, tables.ALOHA)
+    path = tmp_path / "f" / "success.png"
+    figure.success_figure({"panda100": rates}, path, tables.PANDA, tables.ALOHA, tables.NAMES)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
