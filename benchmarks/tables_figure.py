@@ -12,6 +12,7 @@ computes the numbers (the tables' own) and calls this file to draw them as it bu
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -20,19 +21,28 @@ from kstar.benchmark import PAPER_ABLATION, PAPER_TABLE1, PUBLISHED_ALOHA
 COLOURS = {"kstar": "#1f77b4", "st-only": "#9ecae1", "dp-ee": "#ff7f0e", "dp-j": "#7f7f7f"}
 
 
-def _paper(panel: str, policy: str, task: str) -> float | None:
-    """The paper's figure for a bar (ALOHA has none: ACT's published figures are drawn across each task)."""
-    if panel == "aloha":
-        return None
-    demos = 20 if panel == "panda20" else 100
-    if policy == "st-only":
-        return PAPER_ABLATION["st-only"] if (demos, task) == (100, "handover_item_easy") else None
-    return PAPER_TABLE1.get(demos, {}).get(policy, {}).get(task)
+class Panel(NamedTuple):
+    """One panel: a table's cells (``rates`` key ``name``), its groups of bars and what is drawn beside them."""
+
+    name: str  # the table: panda100, panda20, aloha
+    title: str
+    groups: tuple[str, ...]  # the tasks, and "overall" where the table averages them
+    policies: tuple[str, ...]
+    demos: int
+    published: dict[str, float] | None = None  # another method's published figure per task (a dashed line)
+
+    def paper(self, policy: str, task: str) -> float | None:
+        """The paper's figure for a bar (none where the panel shows another method's published figures)."""
+        if self.published is not None:
+            return None
+        if policy == "st-only":
+            return PAPER_ABLATION["st-only"] if (self.demos, task) == (100, "handover_item_easy") else None
+        return PAPER_TABLE1.get(self.demos, {}).get(policy, {}).get(task)
 
 
-def _panel(ax, panel: str, rates: dict[tuple[str, str], list[float]], groups: list[str], policies: tuple[str, ...]):
-    width = 0.8 / len(policies)
-    for i, policy in enumerate(policies):
+def _draw(ax, panel: Panel, rates: dict[tuple[str, str], list[float]]):
+    groups, width = panel.groups, 0.8 / len(panel.policies)
+    for i, policy in enumerate(panel.policies):
         for g, task in enumerate(groups):
             vals = rates.get((policy, task), [])
             if not vals:  # not run yet: no bar, and no paper figure floating alone
@@ -40,12 +50,12 @@ def _panel(ax, panel: str, rates: dict[tuple[str, str], list[float]], groups: li
             x = g - 0.4 + width * (i + 0.5)
             ax.bar(x, np.mean(vals), width * 0.92, color=COLOURS[policy])
             ax.plot([x] * len(vals), vals, "o", ms=2.5, color="black", zorder=3, clip_on=False)
-            ref = _paper(panel, policy, task)
+            ref = panel.paper(policy, task)
             if ref is not None:
                 ax.plot([x - width / 2, x + width / 2], [ref, ref], color="black", lw=1.6, zorder=4)
-    if panel == "aloha":  # ACT's published figures, a line across each task's group
-        for g, task in enumerate(groups):
-            ax.plot([g - 0.4, g + 0.4], [PUBLISHED_ALOHA[task]] * 2, "--", color="black", lw=1.0)
+    for g, task in enumerate(groups):  # the other method's published figure, a line across the task's group
+        if (ref := (panel.published or {}).get(task)) is not None:
+            ax.plot([g - 0.4, g + 0.4], [ref, ref], "--", color="black", lw=1.0)
     ax.set_xticks(range(len(groups)))
     ax.set_xticklabels([t.replace("aloha_", "").replace("_", " ") for t in groups], fontsize=7)
     ax.set_xlim(-0.5, len(groups) - 0.5)
@@ -77,15 +87,17 @@ def success_figure(
     fig = plt.figure(figsize=(11, 6.2))
     grid = fig.add_gridspec(2, 2, width_ratios=(6, 2.3))
     panels = (
-        ("panda100", "Tables 1 and 3: the five Panda tasks, 100 demonstrations", panda,
-         ("kstar", "st-only", "dp-ee", "dp-j"), grid[0, :]),
-        ("panda20", "Table 1: 20 demonstrations", panda, ("kstar", "dp-ee", "dp-j"), grid[1, 0]),
-        ("aloha", "ALOHA, 50 demonstrations", aloha, ("kstar", "dp-ee"), grid[1, 1]),
+        (Panel("panda100", "Tables 1 and 3: the five Panda tasks, 100 demonstrations", (*panda, "overall"),
+               ("kstar", "st-only", "dp-ee", "dp-j"), 100), grid[0, :]),
+        (Panel("panda20", "Table 1: 20 demonstrations", (*panda, "overall"), ("kstar", "dp-ee", "dp-j"), 20),
+         grid[1, 0]),
+        (Panel("aloha", "ALOHA, 50 demonstrations", aloha, ("kstar", "dp-ee"), 50, PUBLISHED_ALOHA), grid[1, 1]),
     )  # fmt: skip
-    for name, title, tasks, policies, where in panels:
+    for panel, where in panels:
         ax = fig.add_subplot(where)
-        _panel(ax, name, rates.get(name, {}), [*tasks, "overall"] if name != "aloha" else list(tasks), policies)
-        ax.set_title(title if rates.get(name) else f"{title} (no cell finished)", fontsize=8)
+        _draw(ax, panel, rates.get(panel.name, {}))
+        title = panel.title if rates.get(panel.name) else f"{panel.title} (no cell finished)"
+        ax.set_title(title, fontsize=8)
     handles = [Patch(color=COLOURS[p], label=names[p]) for p in COLOURS]
     handles += [
         Line2D([], [], marker="o", ls="", ms=3, color="black", label="a training seed"),
