@@ -492,8 +492,7 @@ def build(
         "",
         "![Success per task and policy: bars the mean over training seeds, dots the seeds, lines the paper's "
         "figures](success.png)",
-        "",
-        "(the figure: `benchmarks/tables_figure.py`, built with these tables from the same cells)",
+        "(drawn by `benchmarks/tables_figure.py` from the same cells as these tables)",
         "",
     ]
     p100 = PAPER_TABLE1[100]
