@@ -85,18 +85,17 @@ def _overall(rows: list[dict], tasks, policy: str) -> tuple[list[float], int]:
 
 
 def figure_rates(rows: dict[str, list[dict]]) -> dict[str, dict[tuple[str, str], list[float]]]:
-    """Success in % per training seed for ``benchmarks/tables_figure.py``: ``[table][(policy, task)]``, the
-    Panda tables also with ``"overall"`` (:func:`_overall`: the seeds every task has)."""
+    """Success in % per training seed for ``benchmarks/tables_figure.py``: ``[table][(policy, task)]``, and
+    ``[table][(policy, "overall")]`` (:func:`_overall`: the seeds every task has; the figure draws the Panda
+    tables' only)."""
     rates: dict[str, dict[tuple[str, str], list[float]]] = {}
     for name, cells in rows.items():
-        tasks = ALOHA if name == "aloha" else PANDA
         found = rates.setdefault(name, {})
         for c in cells:
             found.setdefault((c["policy"], c["task"]), []).append(100 * c["success_rate"])
-        if name != "aloha":
-            for policy in {c["policy"] for c in cells}:
-                if full := _overall(cells, tasks, policy)[0]:
-                    found[(policy, "overall")] = [100 * v for v in full]
+        for policy in {c["policy"] for c in cells}:
+            if full := _overall(cells, PLANS[name].tasks, policy)[0]:
+                found[(policy, "overall")] = [100 * v for v in full]
     return rates
 
 
@@ -204,9 +203,14 @@ def _seeds(rows: list[dict], task: str, policies) -> str:
     return "/".join(str(len(s)) for s in seeds)
 
 
-def _paper(key: str, demos: int, task: str) -> str:
-    """The published figures beside a row: ACT's for ALOHA, else the paper's KStar / DP-EE."""
-    if key == "aloha":
+def _plan(name: str) -> tuple[int, tuple[str, ...]]:
+    """The demonstrations and tasks of the table ``name`` (its plan in :data:`PLANS`)."""
+    return PLANS[name].demos[0], PLANS[name].tasks
+
+
+def _paper(demos: int, task: str) -> str:
+    """The published figures beside a row: ACT's for an ALOHA task, else the paper's KStar / DP-EE."""
+    if task in PUBLISHED_ALOHA:
         return f"ACT {PUBLISHED_ALOHA[task]:.0f}"
     ref = PAPER_TABLE1[demos]
     return f"{ref['kstar'][task]:.1f} / {ref['dp-ee'][task]:.1f}"
@@ -241,8 +245,8 @@ def readme_block(rows: dict[str, list[dict]]) -> list[str]:
              "| DP-J | paper KStar / DP-EE |",
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     commits = set()
-    for key, demos, tasks in (("panda100", 100, PANDA), ("panda20", 20, PANDA), ("aloha", 50, ALOHA)):
-        found = rows.get(key, [])
+    for key in ("panda100", "panda20", "aloha"):
+        (demos, tasks), found = _plan(key), rows.get(key, [])
         for task in tasks:
             cells = [r for r in found if r["task"] == task]
             if not cells:
@@ -253,7 +257,7 @@ def readme_block(rows: dict[str, list[dict]]) -> list[str]:
             mine = [r for r in predicted if r["task"] == task] if key == "panda100" else []
             rates = [_policy_rate(cells, task, "kstar"), _policy_rate(mine, task, "kstar") if mine else "-"]
             rates += [_policy_rate(cells, task, p) for p in ("st-only", "dp-ee", "dp-j")]
-            lines.append(f"| {task} | {demos} | {seeds} | " + " | ".join(rates) + f" | {_paper(key, demos, task)} |")
+            lines.append(f"| {task} | {demos} | {seeds} | " + " | ".join(rates) + f" | {_paper(demos, task)} |")
         if tasks == PANDA and found:
             lines.append(_overall_row(found, predicted if key == "panda100" else [], demos))
     if len(lines) == 2:
@@ -318,22 +322,21 @@ def _comparison_blocks(rows: dict[str, list[dict]]) -> dict[str, list[str]]:
     head = ["| task | demos | seeds (KStar/DP-EE) | KStar | DP-EE | only KStar / only DP-EE | paper KStar / DP-EE |",
             "|---|---|---|---|---|---|---|"]  # fmt: skip
     few = [" KStar: only 100 / only 20 demos | DP-EE: only 100 / only 20 demos |", "---|---|"]
-    for name, demos, key in (("claim1", 100, "panda100"), ("claim1", 50, "aloha"), ("claim2", 20, "panda20")):
-        found = rows.get(key, [])
-        for task in PANDA if key != "aloha" else ALOHA:
+    for name, key in (("claim1", "panda100"), ("claim1", "aloha"), ("claim2", "panda20")):
+        (demos, tasks), found = _plan(key), rows.get(key, [])
+        for task in tasks:
             if not any(r["task"] == task for r in found):
                 continue
-            paper = _paper(key, demos, task) + (" (published, sim)" if key == "aloha" else "")
+            paper = _paper(demos, task) + (" (published, sim)" if task in PUBLISHED_ALOHA else "")
             lost = _demos_columns(rows, [task]) if key == "panda20" else ""
             blocks.setdefault(name, [h + (few[i] if key == "panda20" else "") for i, h in enumerate(head)]).append(
                 f"| {task} | {demos} | {_seeds(found, task, ('kstar', 'dp-ee'))} | "
                 f"{_policy_rate(found, task, 'kstar')} | {_policy_rate(found, task, 'dp-ee')} | "
                 f"{_pair(found, task, demos, 'kstar', 'dp-ee')} | {paper} |" + lost
             )  # fmt: skip
-        tasks = PANDA if key != "aloha" else ALOHA
         pooled_pair = _pooled_pair(found, tasks, demos, "kstar", "dp-ee")
         if pooled_pair != "-":
-            ref = PAPER_TABLE1.get(demos) if key != "aloha" else None
+            ref = PAPER_TABLE1.get(demos) if tasks == PANDA else None  # the paper's overall: its five tasks
             paper = "-" if ref is None else f"{ref['kstar']['overall']:.1f} / {ref['dp-ee']['overall']:.1f}"
             lost = _demos_columns(rows, tasks) if key == "panda20" else ""
             blocks[name].append(
@@ -379,8 +382,8 @@ def _feasibility_block(rows: dict[str, list[dict]]) -> list[str]:
              "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     both = p100 + [{**r, "policy": "predicted"} for r in predicted_ik]
     policies = ("kstar", "st-only", "dp-ee")
-    for key, demos, tasks in (("panda100", 100, PANDA), ("aloha", 50, ALOHA)):
-        found = rows.get(key, [])
+    for key in ("panda100", "aloha"):
+        (demos, tasks), found = _plan(key), rows.get(key, [])
         for task in tasks:
             cells = [r for r in found if r["task"] == task]
             if not cells:
