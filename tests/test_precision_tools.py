@@ -5,6 +5,7 @@ per-decision error and spread."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import torch
 
 from kstar.data.collect import collect
 from kstar.data.store import EpisodeStore
+from kstar.robots import load_robot
 from kstar.sim.tasks import make_env
 
 
@@ -32,10 +34,15 @@ def _oracle():
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
+def demo_store(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("oracle") / "lift"
     collect("lift_ball", 1, out, seed=3, cameras=())
-    store = EpisodeStore.open(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def demo(demo_store):
+    store = EpisodeStore.open(demo_store)
     return store.read(store.episode_names()[0], cameras=False)
 
 
@@ -116,3 +123,21 @@ def test_sweep_height_finds_the_stroke_however_a_policy_merges_its_decisions():
     assert sh.stroke_start([-0.4, -0.4, -0.4]) is None  # never swept
     assert sh._offset_z_mm("5,6:0:0,0,0.2") == pytest.approx(2.0) and sh._offset_z_mm("5,6:1:0,0,0.2") is None
     assert sh._offset_z_mm("1,2:0:0,0,-0.6") is None and sh._offset_z_mm("1,2:0:0,0,-0.6;5,6:0:0,0,-0.6") is None
+
+
+def test_joint_margins_reads_the_cells_and_finds_the_demos_nearest_joint(demo_store, demo, tmp_path):
+    jm = _script("joint_margins")
+    robot = load_robot(demo.robot)
+    q = demo.steps["joint_positions"]
+    margin = np.minimum(q - np.asarray(robot.lower), np.asarray(robot.upper) - q)  # [T, joints]
+    found = jm.demo_margins(demo_store)
+    assert found["demos"] == 1 and found["worst"] == pytest.approx(found["mean"]) == pytest.approx(margin.min())
+    assert 0 < found["worst"] < 1  # the expert keeps inside its limits, and nears one somewhere
+    assert found["joint"] == robot.joint_names[int(margin.min(0).argmin())]
+    for seed, (worst, mean) in enumerate(((-0.005, 0.1), (0.02, 0.3))):
+        run = tmp_path / "panda100" / "runs" / "lift_ball" / "dp-j" / f"d100_s{seed}"
+        run.mkdir(parents=True)
+        ev = {"min_joint_margin": worst, "mean_min_joint_margin": mean}
+        (run / "eval_lift_ball_seed100000_n100_ikcurrent.json").write_text(json.dumps(ev))
+        (run / "eval_lift_ball_seed100000_n100_ikpredicted.json").write_text(json.dumps({}))  # not the tables'
+    assert jm.cell_margins(tmp_path) == {("panda100", "lift_ball", "dp-j"): [(-0.005, 0.1), (0.02, 0.3)]}

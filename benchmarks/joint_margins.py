@@ -1,0 +1,91 @@
+"""Joint-limit margins: how near each policy's arms come to their joint limits, and how near the expert's do.
+
+Every evaluation records, per episode, the smallest distance of any joint from its limit over the whole
+episode (``min_joint_margin``, in rad; negative when a joint is past its limit, which MuJoCo's soft joint
+limits allow a little under a target at or beyond one). This script gathers the figures of the archived
+cells of issue 17's tables per table, task and policy (the worst episode of every seed, and each seed's mean
+over episodes), and measures the same margin on the demonstrations the cells were trained on, with the joint
+that comes nearest its limit: a policy that copies an expert which drives a wrist to its stop sits there too.
+
+    python benchmarks/joint_margins.py [--cells docs/results/tables/cells] [--data outputs/tables] [--json]
+
+The demonstration stores are read from ``DATA/*/data/TASK_*`` (one a task) where the machine still has them
+(``outputs/`` does not always outlive a session); a task without one is reported from its cells only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from kstar.data.store import EpisodeStore
+from kstar.robots import load_robot
+
+
+def cell_margins(cells: Path) -> dict[tuple[str, str, str], list[tuple[float, float]]]:
+    """``(table, task, policy)`` -> ``(worst episode's margin, mean of the episodes' margins)`` per seed,
+    from the evaluations with the IK seeded by the current joints (``TABLE/runs/TASK/POLICY/dD_sS``)."""
+    found: dict[tuple[str, str, str], list[tuple[float, float]]] = defaultdict(list)
+    for path in sorted(cells.glob("*/runs/*/*/d*_s*/eval_*_ikcurrent.json")):
+        table, _, task, policy = path.relative_to(cells).parts[:4]
+        ev = json.loads(path.read_text())
+        found[(table, task, policy)].append((ev["min_joint_margin"], ev["mean_min_joint_margin"]))
+    return dict(found)
+
+
+def demo_margins(store: Path) -> dict | None:
+    """Each demonstration's smallest joint-limit margin over its steps: the worst, the mean, and the joint
+    that comes nearest its limit in most demonstrations (None for a store with no complete episode)."""
+    s = EpisodeStore.open(store)
+    episodes = [s.read(name, cameras=False) for name in s.episode_names()]
+    if not episodes:
+        return None
+    robot = load_robot(episodes[0].robot)
+    lo, hi = np.asarray(robot.lower), np.asarray(robot.upper)
+    per_joint = np.array(
+        [np.minimum(e.steps["joint_positions"] - lo, hi - e.steps["joint_positions"]).min(0) for e in episodes]
+    )
+    nearest = np.bincount(per_joint.argmin(1), minlength=len(lo))
+    return {
+        "demos": len(episodes),
+        "worst": float(per_joint.min()),
+        "mean": float(per_joint.min(1).mean()),
+        "joint": robot.joint_names[int(nearest.argmax())],
+        "demos_nearest_there": int(nearest.max()),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cells", type=Path, default=Path("docs/results/tables/cells"))
+    ap.add_argument("--data", type=Path, default=Path("outputs/tables"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    cells = cell_margins(args.cells)
+    demos = {}
+    for task in sorted({k for _, k, _ in cells}):  # one store a task: panda20's cells train on its first 20
+        stores = sorted(args.data.glob(f"*/data/{task}_*"))
+        if stores and (found := demo_margins(stores[0])) is not None:
+            demos[task] = found
+    if args.json:
+        out = {"/".join(k): [{"worst": w, "mean": m} for w, m in v] for k, v in cells.items()}
+        print(json.dumps({"cells": out, "demos": demos}))
+        return
+    print("| table | task | policy | seeds | worst episode (rad) | mean over episodes, seed by seed (rad) |")
+    print("|---|---|---|---|---|---|")
+    for (table, task, policy), v in sorted(cells.items()):
+        means = ", ".join(f"{m:.4f}" for _, m in v)
+        print(f"| {table} | {task} | {policy} | {len(v)} | {min(w for w, _ in v):.4f} | {means} |")
+    print("\n| task | demonstrations | worst (rad) | mean (rad) | nearest joint (in how many demos) |")
+    print("|---|---|---|---|---|")
+    for name, d in demos.items():
+        print(f"| {name} | {d['demos']} | {d['worst']:.4f} | {d['mean']:.4f} | {d['joint']} "
+              f"({d['demos_nearest_there']}) |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
