@@ -4,8 +4,10 @@ Every evaluation records, per episode, the smallest distance of any joint from i
 episode (``min_joint_margin``, in rad; negative when a joint is past its limit, which MuJoCo's soft joint
 limits allow a little under a target at or beyond one). This script gathers the figures of the archived
 cells of issue 17's tables per table, task and policy (the worst episode of every seed, and each seed's mean
-over episodes), and measures the same margin on the demonstrations the cells were trained on, with the joint
-that comes nearest its limit: a policy that copies an expert which drives a wrist to its stop sits there too.
+over episodes); splits each policy's episodes into those that pressed a joint past its limit (:data:`PAST`)
+and the others, with their success and arm-arm contacts; and measures the same margin on the demonstrations
+the cells were trained on, with the joint that comes nearest its limit: a policy that copies an expert which
+drives a wrist to its stop sits there too.
 
     python benchmarks/joint_margins.py [--cells docs/results/tables/cells] [--data outputs/tables] [--json]
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections import defaultdict
+from math import comb
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +38,47 @@ def cell_margins(cells: Path) -> dict[tuple[str, str, str], list[tuple[float, fl
         ev = json.loads(path.read_text())
         found[(table, task, policy)].append((ev["min_joint_margin"], ev["mean_min_joint_margin"]))
     return dict(found)
+
+
+#: an episode whose smallest margin is below this (rad) pressed a joint past its limit: beyond the fraction of a
+#: milliradian by which the expert's own demonstrations sit on a stop (handover, push, pick; the table below)
+PAST = -0.001
+
+
+def fisher_exact(a: int, b: int, c: int, d: int) -> float:
+    """Two-sided Fisher exact test of the 2x2 table ``[[a, b], [c, d]]`` (the tables with the margins kept that
+    are at most as probable as the one observed)."""
+    row, col, n = a + b, a + c, a + b + c + d
+
+    def prob(x: int) -> float:
+        return comb(col, x) * comb(n - col, row - x) / comb(n, row)
+
+    observed = prob(a)
+    return min(
+        1.0, sum(p for x in range(max(0, row + col - n), min(row, col) + 1) if (p := prob(x)) <= observed * (1 + 1e-9))
+    )
+
+
+def past_limit(cells: Path) -> dict[tuple[str, str, str], dict[str, int | float]]:
+    """``(table, task, policy)`` -> the episodes (of every seed) that pressed a joint past its limit
+    (:data:`PAST`), how many of them succeeded and how many had an arm-arm contact, the same for the other
+    episodes, and the Fisher test of the difference in success; only the policies with such an episode."""
+    counts: dict[tuple[str, str, str], list[int]] = defaultdict(lambda: [0] * 6)
+    for path in sorted(cells.glob("*/runs/*/*/d*_s*/eval_*_ikcurrent.json")):
+        table, _, task, policy = path.relative_to(cells).parts[:4]
+        for ep in json.loads(path.read_text())["per_episode"]:
+            i, found = (0 if ep["min_joint_margin"] < PAST else 3), counts[(table, task, policy)]
+            found[i] += 1
+            found[i + 1] += int(ep["success"])
+            found[i + 2] += int(ep["arm_contact_steps"] > 0)
+    return {
+        key: {
+            "past": n, "past_success": k, "past_contact": c, "rest": m, "rest_success": j, "rest_contact": d,
+            "p_value": fisher_exact(k, n - k, j, m - j),
+        }
+        for key, (n, k, c, m, j, d) in sorted(counts.items())
+        if n
+    }  # fmt: skip
 
 
 def demo_margins(store: Path) -> dict | None:
@@ -65,7 +109,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    cells = cell_margins(args.cells)
+    cells, past = cell_margins(args.cells), past_limit(args.cells)
     demos = {}
     for task in sorted({k for _, k, _ in cells}):  # one store a task: panda20's cells train on its first 20
         stores = sorted(args.data.glob(f"*/data/{task}_*"))
@@ -73,13 +117,20 @@ def main() -> None:
             demos[task] = found
     if args.json:
         out = {"/".join(k): [{"worst": w, "mean": m} for w, m in v] for k, v in cells.items()}
-        print(json.dumps({"cells": out, "demos": demos}))
+        print(json.dumps({"cells": out, "past_limit": {"/".join(k): v for k, v in past.items()}, "demos": demos}))
         return
     print("| table | task | policy | seeds | worst episode (rad) | mean over episodes, seed by seed (rad) |")
     print("|---|---|---|---|---|---|")
     for (table, task, policy), v in sorted(cells.items()):
         means = ", ".join(f"{m:.4f}" for _, m in v)
         print(f"| {table} | {task} | {policy} | {len(v)} | {min(w for w, _ in v):.4f} | {means} |")
+    print(f"\n| table | task | policy | episodes past a limit (margin < {PAST} rad) | they succeed | with arm-arm "
+          "contact | the others | they succeed | with contact | p (Fisher, success) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for (table, task, policy), c in past.items():
+        cols = [c["past"], *(f"{100 * c[f'past_{k}'] / c['past']:.0f}%" for k in ("success", "contact")), c["rest"]]
+        cols += [f"{100 * c[f'rest_{k}'] / c['rest']:.0f}%" if c["rest"] else "-" for k in ("success", "contact")]
+        print(f"| {table} | {task} | {policy} | " + " | ".join(map(str, cols)) + f" | {c['p_value']:.2g} |")
     print("\n| task | demonstrations | worst (rad) | mean (rad) | nearest joint (in how many demos) |")
     print("|---|---|---|---|---|")
     for name, d in demos.items():

@@ -7,6 +7,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import sys
+from math import comb
 from pathlib import Path
 
 import numpy as np
@@ -137,7 +138,17 @@ def test_joint_margins_reads_the_cells_and_finds_the_demos_nearest_joint(demo_st
     for seed, (worst, mean) in enumerate(((-0.005, 0.1), (0.02, 0.3))):
         run = tmp_path / "panda100" / "runs" / "lift_ball" / "dp-j" / f"d100_s{seed}"
         run.mkdir(parents=True)
-        ev = {"min_joint_margin": worst, "mean_min_joint_margin": mean}
+        episodes = [
+            {"min_joint_margin": worst, "success": False, "arm_contact_steps": 4},
+            {"min_joint_margin": 0.5, "success": True, "arm_contact_steps": 0},
+        ]
+        ev = {"min_joint_margin": worst, "mean_min_joint_margin": mean, "per_episode": episodes}
         (run / "eval_lift_ball_seed100000_n100_ikcurrent.json").write_text(json.dumps(ev))
         (run / "eval_lift_ball_seed100000_n100_ikpredicted.json").write_text(json.dumps({}))  # not the tables'
     assert jm.cell_margins(tmp_path) == {("panda100", "lift_ball", "dp-j"): [(-0.005, 0.1), (0.02, 0.3)]}
+    past = jm.past_limit(tmp_path)[("panda100", "lift_ball", "dp-j")]  # seed 0's first episode past it
+    assert [past[k] for k in ("past", "past_success", "past_contact", "rest", "rest_success")] == [1, 0, 1, 3, 2]
+    assert past["rest_contact"] == 1  # seed 1's first episode touched, within the limits
+    assert jm.fisher_exact(3, 1, 1, 3) == pytest.approx(0.4857, abs=1e-4)  # Fisher's tea tasting, two-sided
+    assert jm.fisher_exact(0, 10, 10, 0) == pytest.approx(2 / comb(20, 10))
+    assert jm.fisher_exact(2, 2, 2, 2) == pytest.approx(1)
