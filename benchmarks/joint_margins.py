@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections import defaultdict
+from collections.abc import Iterator
 from math import comb
 from pathlib import Path
 
@@ -29,14 +30,19 @@ from kstar.data.store import EpisodeStore
 from kstar.robots import load_robot
 
 
-def cell_margins(cells: Path) -> dict[tuple[str, str, str], list[tuple[float, float]]]:
-    """``(table, task, policy)`` -> ``(worst episode's margin, mean of the episodes' margins)`` per seed,
-    from the evaluations with the IK seeded by the current joints (``TABLE/runs/TASK/POLICY/dD_sS``)."""
-    found: dict[tuple[str, str, str], list[tuple[float, float]]] = defaultdict(list)
+def evaluations(cells: Path) -> Iterator[tuple[tuple[str, str, str], dict]]:
+    """``((table, task, policy), evaluation)`` for every cell's evaluation with the IK seeded by the current
+    joints (``TABLE/runs/TASK/POLICY/dD_sS``), seed by seed."""
     for path in sorted(cells.glob("*/runs/*/*/d*_s*/eval_*_ikcurrent.json")):
         table, _, task, policy = path.relative_to(cells).parts[:4]
-        ev = json.loads(path.read_text())
-        found[(table, task, policy)].append((ev["min_joint_margin"], ev["mean_min_joint_margin"]))
+        yield (table, task, policy), json.loads(path.read_text())
+
+
+def cell_margins(cells: Path) -> dict[tuple[str, str, str], list[tuple[float, float]]]:
+    """``(table, task, policy)`` -> ``(worst episode's margin, mean of the episodes' margins)`` per seed."""
+    found: dict[tuple[str, str, str], list[tuple[float, float]]] = defaultdict(list)
+    for key, ev in evaluations(cells):
+        found[key].append((ev["min_joint_margin"], ev["mean_min_joint_margin"]))
     return dict(found)
 
 
@@ -64,10 +70,9 @@ def past_limit(cells: Path) -> dict[tuple[str, str, str], dict[str, int | float]
     (:data:`PAST`), how many of them succeeded and how many had an arm-arm contact, the same for the other
     episodes, and the Fisher test of the difference in success; only the policies with such an episode."""
     counts: dict[tuple[str, str, str], list[int]] = defaultdict(lambda: [0] * 6)
-    for path in sorted(cells.glob("*/runs/*/*/d*_s*/eval_*_ikcurrent.json")):
-        table, _, task, policy = path.relative_to(cells).parts[:4]
-        for ep in json.loads(path.read_text())["per_episode"]:
-            i, found = (0 if ep["min_joint_margin"] < PAST else 3), counts[(table, task, policy)]
+    for key, ev in evaluations(cells):
+        for ep in ev["per_episode"]:
+            i, found = (0 if ep["min_joint_margin"] < PAST else 3), counts[key]
             found[i] += 1
             found[i + 1] += int(ep["success"])
             found[i + 2] += int(ep["arm_contact_steps"] > 0)
