@@ -38,10 +38,14 @@ def evaluations(cells: Path) -> Iterator[tuple[tuple[str, str, str], dict]]:
         yield (table, task, policy), json.loads(path.read_text())
 
 
-def cell_margins(cells: Path) -> dict[tuple[str, str, str], list[tuple[float, float]]]:
-    """``(table, task, policy)`` -> ``(worst episode's margin, mean of the episodes' margins)`` per seed."""
+Evaluations = list[tuple[tuple[str, str, str], dict]]
+
+
+def cell_margins(evs: Evaluations) -> dict[tuple[str, str, str], list[tuple[float, float]]]:
+    """``(table, task, policy)`` -> ``(worst episode's margin, mean of the episodes' margins)`` per seed, from
+    :func:`evaluations`."""
     found: dict[tuple[str, str, str], list[tuple[float, float]]] = defaultdict(list)
-    for key, ev in evaluations(cells):
+    for key, ev in evs:
         found[key].append((ev["min_joint_margin"], ev["mean_min_joint_margin"]))
     return dict(found)
 
@@ -65,12 +69,12 @@ def fisher_exact(a: int, b: int, c: int, d: int) -> float:
     )
 
 
-def past_limit(cells: Path) -> dict[tuple[str, str, str], dict[str, int | float]]:
-    """``(table, task, policy)`` -> the episodes (of every seed) that pressed a joint past its limit
-    (:data:`PAST`), how many of them succeeded and how many had an arm-arm contact, the same for the other
-    episodes, and the Fisher test of the difference in success; only the policies with such an episode."""
+def past_limit(evs: Evaluations) -> dict[tuple[str, str, str], dict[str, int | float]]:
+    """``(table, task, policy)`` -> (from :func:`evaluations`) the episodes (of every seed) that pressed a joint
+    past its limit (:data:`PAST`), how many of them succeeded and how many had an arm-arm contact, the same for
+    the other episodes, and the Fisher test of the difference in success; only the policies with such an episode."""
     counts: dict[tuple[str, str, str], list[int]] = defaultdict(lambda: [0] * 6)
-    for key, ev in evaluations(cells):
+    for key, ev in evs:
         for ep in ev["per_episode"]:
             i, found = (0 if ep["min_joint_margin"] < PAST else 3), counts[key]
             found[i] += 1
@@ -114,7 +118,8 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    cells, past = cell_margins(args.cells), past_limit(args.cells)
+    evs = list(evaluations(args.cells))  # each evaluation file read once, for both tables
+    cells, past = cell_margins(evs), past_limit(evs)
     demos = {}
     for task in sorted({k for _, k, _ in cells}):  # one store a task: panda20's cells train on its first 20
         stores = sorted(args.data.glob(f"*/data/{task}_*"))
