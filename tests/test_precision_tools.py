@@ -145,12 +145,9 @@ def test_joint_margins_reads_the_cells_and_finds_the_demos_nearest_joint(demo_st
         ev = {"min_joint_margin": worst, "mean_min_joint_margin": mean, "per_episode": episodes}
         (run / "eval_lift_ball_seed100000_n100_ikcurrent.json").write_text(json.dumps(ev))
         (run / "eval_lift_ball_seed100000_n100_ikpredicted.json").write_text(json.dumps({}))  # not the tables'
-    assert jm.cell_margins(list(jm.evaluations(tmp_path))) == {
-        ("panda100", "lift_ball", "dp-j"): [(-0.005, 0.1), (0.02, 0.3)]
-    }
-    past = jm.past_limit(list(jm.evaluations(tmp_path)))[
-        ("panda100", "lift_ball", "dp-j")
-    ]  # seed 0's first episode past it
+    evs = list(jm.evaluations(tmp_path))
+    assert jm.cell_margins(evs) == {("panda100", "lift_ball", "dp-j"): [(-0.005, 0.1), (0.02, 0.3)]}
+    past = jm.past_limit(evs)[("panda100", "lift_ball", "dp-j")]  # seed 0's first episode past it
     assert [past[k] for k in ("past", "past_success", "past_contact", "rest", "rest_success")] == [1, 0, 1, 3, 2]
     assert past["rest_contact"] == 1  # seed 1's first episode touched, within the limits
     assert jm.fisher_exact(3, 1, 1, 3) == pytest.approx(0.4857, abs=1e-4)  # Fisher's tea tasting, two-sided
