@@ -232,3 +232,43 @@ def test_two_cells_compare_on_their_shared_episodes_and_bad_cells_are_refused(tm
         assert cc.main([str(x) for x in args]) == 2
         err = capsys.readouterr().err
         assert says in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_the_claims_summary_quotes_the_committed_tables(benchmark_script):
+    """The hand-written "In short" table of ``docs/results/claims.md`` carries, for each claim it counts, the
+    figures of the committed reports: mean ± std over the seeds, and the pooled paired counts with their sign
+    test. A rebuilt table that moves a figure fails here until the summary is mended."""
+    tables = benchmark_script("tables")
+    claims = (ROOT / "docs" / "results" / "claims.md").read_text()
+    start = claims.index("| claim | the paper | ours | verdict |")
+    summary = claims[start : claims.index("\n\n", start)]
+    reports = {name: json.loads((DOCS / name / "report.json").read_text()) for name in ("panda100", "panda20", "aloha")}
+    ablation = json.loads((DOCS / "panda100" / "ablation_paired.json").read_text())
+
+    def rate(name: str, policy: str, task: str = "overall") -> str:
+        (column,) = reports[name]["tables"].values()
+        mean, std = column[f"{policy}/{task}"]
+        return f"{100 * mean:.1f} ± {100 * std:.1f}"
+
+    def pooled(found: list[dict], a: str, b: str, task: str | None = None, sign: bool = True) -> str:
+        found = [c for c in found if (c["a"], c["b"]) == (a, b) and task in (None, c["task"])]
+        c = tables.pooled(found) if task is None else found[0]
+        return f"{c['only_a']} to {c['only_b']}" + (f", p = {c['p_value']:.2g}" if sign else "")
+
+    p100, p20, aloha = (reports[n]["paired"] for n in ("panda100", "panda20", "aloha"))
+    hand, cube, insertion = "handover_item_easy", "aloha_transfer_cube", "aloha_insertion"
+    expected = [
+        f"{rate('panda100', 'kstar')} vs {rate('panda100', 'dp-ee')} ({pooled(p100, 'kstar', 'dp-ee')})",
+        f"{rate('panda100', 'dp-j')} ({pooled(p100, 'kstar', 'dp-j')})",
+        f"{rate('panda20', 'kstar')} vs {rate('panda20', 'dp-ee')} ({pooled(p20, 'kstar', 'dp-ee')})",
+        f"{rate('panda100', 'kstar', hand)}, {rate('panda100', 'st-only', hand)}, {rate('panda100', 'dp-ee', hand)}",
+        f"(graph {pooled(ablation, 'st-only', 'dp-ee', hand, False)}, "
+        f"regularizer {pooled(p100, 'kstar', 'st-only', hand, False)})",
+        f"the graph {pooled(ablation, 'st-only', 'dp-ee', sign=False)}, "
+        f"the regularizer {pooled(p100, 'kstar', 'st-only', sign=False)}",
+        f"transfer cube {rate('aloha', 'kstar', cube)} vs DP-EE {rate('aloha', 'dp-ee', cube)} "
+        f"({pooled(aloha, 'kstar', 'dp-ee', cube)})",
+        f"insertion {rate('aloha', 'kstar', insertion)} vs {rate('aloha', 'dp-ee', insertion)}",
+    ]
+    for figure in expected:
+        assert figure in summary, f"claims.md's 'In short' table no longer quotes the tables: {figure!r} is missing"
