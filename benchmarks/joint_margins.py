@@ -28,6 +28,7 @@ import numpy as np
 
 from kstar.data.store import EpisodeStore
 from kstar.robots import load_robot
+from kstar.robots.limits import joint_limit_margins
 
 
 def evaluations(cells: Path) -> Iterator[tuple[tuple[str, str, str], dict]]:
@@ -99,9 +100,7 @@ def demo_margins(store: Path) -> dict | None:
         return None
     robot = load_robot(episodes[0].robot)
     lo, hi = np.asarray(robot.lower), np.asarray(robot.upper)
-    per_joint = np.array(
-        [np.minimum(e.steps["joint_positions"] - lo, hi - e.steps["joint_positions"]).min(0) for e in episodes]
-    )
+    per_joint = np.array([joint_limit_margins(e.steps["joint_positions"], lo, hi).min(0) for e in episodes])
     nearest = np.bincount(per_joint.argmin(1), minlength=len(lo))
     return {
         "demos": len(episodes),

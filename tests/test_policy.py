@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+import kstar.train
 from kstar.data.collect import collect
 from kstar.data.dataset import KeyframeDataset
 from kstar.data.store import EpisodeStore
@@ -180,6 +181,31 @@ def test_checkpoint_round_trip_and_exact_resume(store, tmp_path, text):
     assert out1["pos"].shape == (4, 2, 2, 3) and out1["quat"].shape == (4, 2, 2, 4)
     assert out1["joints"].shape == (4, 2, 14) and out1["gripper_open"].dtype == torch.bool
     assert not list((tmp_path / "a").glob("*.pt")) and not list((tmp_path / "a").glob("*.pkl"))
+
+
+def test_interrupted_run_loses_only_the_steps_since_its_last_state_and_logs_each_step_once(
+    store, tmp_path, monkeypatch
+):
+    monkeypatch.setattr(kstar.train, "LOG_EVERY", 1)
+    cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 6})
+    train(cfg, store, tmp_path / "a", steps=8, progress=False, state_every=2)
+
+    def interrupt(step, _metrics):  # killed in step 5: the state of step 4 is saved, no checkpoint is
+        if step == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, store, tmp_path / "b", steps=8, on_step=interrupt, progress=False, state_every=2)
+    assert not (tmp_path / "b" / "checkpoints").exists()
+    report = train(cfg, store, tmp_path / "b", steps=8, resume=True, progress=False, state_every=2)
+    assert report.resumed_from == 4
+    logged = [json.loads(line)["step"] for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert logged == list(range(1, 9))  # step 5, logged before the interruption, is not logged twice
+    pa, pb = load_policy(tmp_path / "a"), load_policy(tmp_path / "b")
+    for (na, wa), (_, wb) in zip(pa.model.state_dict().items(), pb.model.state_dict().items(), strict=True):
+        torch.testing.assert_close(wa, wb, msg=f"resumed weights differ at {na}")
+    with pytest.raises(KStarError, match="state_every"):
+        train(cfg, store, tmp_path / "c", steps=2, progress=False, state_every=0)
 
 
 def test_data_of_another_task_and_missing_statistics(store, tmp_path):

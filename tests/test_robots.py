@@ -16,6 +16,7 @@ from kstar import scene
 from kstar.exceptions import JointMismatchError, RobotDescriptionError, ShapeError, UnknownRobotError
 from kstar.robots import BimanualRobot, load_robot, register_robot
 from kstar.robots.builtin import PANDA_TOOL, aloha_mjcf, panda_pair_arms, panda_urdf
+from kstar.robots.limits import joint_limit_margins, min_joint_limit_margin
 from kstar.robots.transforms import pose_matrix, rotation_angle
 
 N_CONFIGS = 1000
@@ -149,6 +150,18 @@ def test_fk_accepts_leading_dims_and_cuda_when_present(panda_pair):
 def test_start_pose_is_within_limits(panda_pair, aloha):
     for robot in (panda_pair, aloha):
         assert np.all(robot.start_joints >= robot.lower) and np.all(robot.start_joints <= robot.upper)
+
+
+def test_joint_limit_margin_is_distance_to_the_nearer_limit_and_negative_past_it(panda_pair):
+    lo, hi = panda_pair.lower, panda_pair.upper
+    q = panda_pair.clamp(torch.as_tensor(panda_pair.start_joints)).numpy().copy()
+    inside = min_joint_limit_margin(q, lo, hi)
+    assert inside == pytest.approx(np.min(np.minimum(q - lo, hi - q))) and inside > 0
+    q[3] = lo[3] - 0.05  # one joint pressed past its lower limit
+    margins = joint_limit_margins(np.stack([panda_pair.start_joints, q]), lo, hi)
+    assert margins.shape == (2, panda_pair.n_joints)
+    assert margins[1, 3] == pytest.approx(-0.05) and min_joint_limit_margin(q, lo, hi) == pytest.approx(-0.05)
+    assert joint_limit_margins(hi, lo, hi).max() == pytest.approx(0.0)  # at the upper limit: zero everywhere
 
 
 def test_bad_q_shape_is_refused(panda_pair):

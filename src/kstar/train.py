@@ -3,7 +3,8 @@
 ``train(config, data, out)`` trains on one or more episode stores (several = multi-task, conditioned
 on the instruction). Every ``checkpoint_every`` steps and at the end it exports the EMA policy to
 ``out`` (``model.safetensors`` + ``config.json`` + ``stats.json`` + ``run.json``, also kept as
-``out/checkpoints/step_N/``) and the training state to ``out/train_state``. With ``validate=K`` each
+``out/checkpoints/step_N/``) and the training state to ``out/train_state``, which is also saved every
+``state_every`` steps in between (an interrupted run loses fewer than that many steps). With ``validate=K`` each
 checkpoint is also rolled out on K validation seeds per task and the top level holds the best one
 (:class:`~kstar.evaluate.Validator`) instead of the latest. ``resume=True``
 continues from that state exactly (same data order, same noise). A loss that turns NaN stops
@@ -44,6 +45,7 @@ from kstar.provenance import code_commit
 from kstar.robots import load_robot
 
 LOG_EVERY = 10  # steps between TensorBoard / metrics.jsonl records
+STATE_EVERY = 100  # steps between saves of the resumable training state (and at every checkpoint)
 
 
 @dataclass
@@ -294,16 +296,32 @@ def _run_info(dataset, paths, seed: int, robot, text, episodes, accel) -> dict:
     }
 
 
+def _logged_step(line: str) -> float:
+    """The step of a ``metrics.jsonl`` record (infinite for a line cut short by an interruption)."""
+    try:
+        return float(json.loads(line)["step"])
+    except (ValueError, KeyError, TypeError):
+        return math.inf
+
+
 class RunLog:
     """TensorBoard (``out/logs``) and ``out/metrics.jsonl``; silent outside the main process."""
 
-    def __init__(self, out: Path, enabled: bool):
+    def __init__(self, out: Path, enabled: bool, start_step: int = 0):
+        """``start_step``: the step a resumed run restarts from; the records the interrupted run wrote
+        after it are dropped, so that ``metrics.jsonl`` holds each step once."""
         self.writer = self.metrics = None
         if enabled:
             from torch.utils.tensorboard import SummaryWriter  # slow to import: only where it writes
 
             self.writer = SummaryWriter(str(out / "logs"))
-            self.metrics = (out / "metrics.jsonl").open("a")
+            path = out / "metrics.jsonl"
+            if path.exists():
+                kept = [line for line in path.read_text().splitlines() if _logged_step(line) <= start_step]
+                tmp = path.with_suffix(".jsonl.tmp")
+                tmp.write_text("".join(line + "\n" for line in kept))
+                tmp.replace(path)
+            self.metrics = path.open("a")
 
     def scalars(self, step: int, values: dict, prefix: str = "train", jsonl: bool = True) -> None:
         if self.writer is None:
@@ -367,6 +385,7 @@ class TrainLoop:
     meter: ThroughputMeter
     on_step: Callable[[int, dict], None] | None = None
     targets: Callable[[dict, torch.Tensor], dict] | None = None  # extra loss inputs per batch (a Distiller)
+    state_every: int = STATE_EVERY
 
     def run(self, loader: InMemoryLoader, sampler: EpochSampler) -> tuple[int, float]:
         """Train from ``optim.start_step`` to ``steps``; the last step and its loss."""
@@ -406,6 +425,10 @@ class TrainLoop:
             if main:
                 self.checkpoint(step, self.optim)
             self.meter.pause()  # checkpoints and validation are not training time
+        elif step % self.state_every == 0:
+            if main:
+                self.optim.save_state(self.out, step)
+            self.meter.pause()
 
 
 @holds_lock("out", "run directory")
@@ -423,16 +446,20 @@ def train(
     validate_seed: int = VALIDATION_SEED,
     threads: int | None = None,
     validate_ik_seed: str = "predicted",
+    state_every: int = STATE_EVERY,
 ) -> TrainReport:
     """Train ``config`` on the stores ``data`` into ``out`` (see the module docstring).
 
     ``validate_ik_seed``: how the validation rollouts seed the IK (as ``kstar eval --ik-seed``).
+    ``state_every``: steps between saves of the resumable training state besides the checkpoints.
     ``threads``: torch's intra-op threads (default: torch's own choice, i.e. ``OMP_NUM_THREADS`` or
     every core); batches are built in this process, so no loader worker competes for the cores.
     """
     from accelerate import Accelerator  # slow to import: only when training
     from tqdm import tqdm
 
+    if state_every < 1:
+        raise KStarError(f"state_every must be a positive number of steps, not {state_every}")
     out = ensure_writable_dir(out, "run directory")
     paths = [data] if isinstance(data, str | Path) else list(data)
     steps = int(steps or config.steps)
@@ -457,7 +484,7 @@ def train(
     main = accel.is_main_process
     if main:
         config.save(out / "config.json")
-    log = RunLog(out, main)
+    log = RunLog(out, main, optim.start_step)
     bar = tqdm(total=steps, initial=optim.start_step, desc=f"train {config.policy}", unit="step",
                disable=not (progress and main))  # fmt: skip
     validator = Validator(out, dataset.tasks, validate, validate_seed, validate_ik_seed) if validate > 0 else None
@@ -465,7 +492,9 @@ def train(
     checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write)
     meter = ThroughputMeter(config.batch_size * accel.num_processes)
     t0 = time.perf_counter()
-    loop = TrainLoop(config, steps, out, accel, optim, text, log, bar, checkpoint, meter, on_step, distiller)
+    loop = TrainLoop(
+        config, steps, out, accel, optim, text, log, bar, checkpoint, meter, on_step, distiller, state_every
+    )
     step, last_loss = loop.run(loader, sampler)
     bar.close()
     seconds = time.perf_counter() - t0

@@ -38,6 +38,7 @@ from kstar.policy.registry import PolicySpec, register_policy
 from kstar.policy.rollout import finish_episode, observation
 from kstar.protocol import MAX_DECISIONS, EpisodeEval
 from kstar.robots import BimanualRobot
+from kstar.robots.limits import min_joint_limit_margin
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
 
 
@@ -161,7 +162,7 @@ def run_joint_trajectory_episode(policy, env: MujocoTask, seed: int, recorder=No
                     recorder.capture(info)
                 contact += int(info.arm_contact)
                 q = env.joint_positions()
-                ev.min_joint_margin = min(ev.min_joint_margin, float(np.min(np.minimum(q - lo, hi - q))))
+                ev.min_joint_margin = min(ev.min_joint_margin, min_joint_limit_margin(q, lo, hi))
                 if k < policy.config.action_horizon - 1:
                     dense_observation(policy, env, states, render=False)  # the control-rate state history
                 if env.succeeded:

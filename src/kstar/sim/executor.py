@@ -28,6 +28,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from kstar.exceptions import InvalidTarget
+from kstar.robots.limits import min_joint_limit_margin
 from kstar.robots.transforms import quat_to_matrix
 from kstar.sim.ik import ArmIK, rotation_error
 from kstar.sim.mujoco_task import MujocoTask, StepInfo
@@ -210,9 +211,7 @@ class PoseExecutor:
         info = self.env.step_joints(q, grip)
         report.steps += 1
         actual = self.env.joint_positions()
-        report.min_joint_margin = min(
-            report.min_joint_margin, float(np.min(np.minimum(actual - self.lower, self.upper - actual)))
-        )
+        report.min_joint_margin = min(report.min_joint_margin, min_joint_limit_margin(actual, self.lower, self.upper))
         if info.arm_contact:
             report.contact_steps += 1
             report.contacts.extend(c for c in info.contacts if c not in report.contacts)
