@@ -480,8 +480,9 @@ def build(
                          "one table, one commit: rerun the odd cells at the tables' tag")  # fmt: skip
     rows = {name: s["cells"] for name, s in reports.items()}
     done = {name: len(s["cells"]) for name, s in reports.items()}
+    filling = any(done.get(n, 0) < len(plan.cells()) for n, plan in PLANS.items())
     lines = [
-        "# Issue 17: the paper's claims, tested (tables filling)",
+        "# Issue 17: the paper's claims, tested" + (" (tables filling)" if filling else ""),
         "",
         "Built by `python benchmarks/tables.py` from the cells `benchmarks/tables.sh` has finished; every cell "
         f"at commit {', '.join(sorted(commits)) or '-'}. Images (`--config cpu`: three 96 px RGB-D views), "

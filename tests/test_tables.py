@@ -261,6 +261,7 @@ def test_the_claims_summary_quotes_the_committed_tables(benchmark_script):
         f"{rate('panda100', 'kstar')} vs {rate('panda100', 'dp-ee')} ({pooled(p100, 'kstar', 'dp-ee')})",
         f"{rate('panda100', 'dp-j')} ({pooled(p100, 'kstar', 'dp-j')})",
         f"{rate('panda20', 'kstar')} vs {rate('panda20', 'dp-ee')} ({pooled(p20, 'kstar', 'dp-ee')})",
+        f"{rate('panda20', 'dp-j')} ({pooled(p20, 'kstar', 'dp-j')})",
         f"{rate('panda100', 'kstar', hand)}, {rate('panda100', 'st-only', hand)}, {rate('panda100', 'dp-ee', hand)}",
         f"(graph {pooled(ablation, 'st-only', 'dp-ee', hand, False)}, "
         f"regularizer {pooled(p100, 'kstar', 'st-only', hand, False)})",
