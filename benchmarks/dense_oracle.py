@@ -34,6 +34,7 @@ import numpy as np
 from keyframe_oracle import load_demos  # benchmarks/, beside this script
 from kstar.benchmark import wilson_interval
 from kstar.data.store import Episode
+from kstar.robots.limits import min_joint_limit_margin
 
 
 def noise_offsets(seed: int, noise_rad: float, steps: int, chunk: int, mask: np.ndarray) -> np.ndarray:
@@ -76,7 +77,7 @@ def episode(env, demo: Episode, noise_rad: float, chunk: int, mask: np.ndarray) 
         env.step_joints(targets[k], grip[k])
         steps += 1
         q = env.joint_positions()
-        margin = min(margin, float(np.min(np.minimum(q - env.joint_lower, env.joint_upper - q))))
+        margin = min(margin, min_joint_limit_margin(q, env.joint_lower, env.joint_upper))
         if env.succeeded:
             break
     every = max(1, len(q_cmd) // 40)  # the tool error on 40 steps of the trajectory is enough for a mean

@@ -317,10 +317,12 @@ class RunLog:
             self.writer = SummaryWriter(str(out / "logs"))
             path = out / "metrics.jsonl"
             if path.exists():
-                kept = [line for line in path.read_text().splitlines() if _logged_step(line) <= start_step]
-                tmp = path.with_suffix(".jsonl.tmp")
-                tmp.write_text("".join(line + "\n" for line in kept))
-                tmp.replace(path)
+                lines = path.read_text().splitlines()
+                kept = [line for line in lines if _logged_step(line) <= start_step]
+                if len(kept) < len(lines):
+                    tmp = path.with_suffix(".jsonl.tmp")
+                    tmp.write_text("".join(line + "\n" for line in kept))
+                    tmp.replace(path)
             self.metrics = path.open("a")
 
     def scalars(self, step: int, values: dict, prefix: str = "train", jsonl: bool = True) -> None:
@@ -339,8 +341,8 @@ class RunLog:
 
 
 class Checkpointer:
-    """Exports every checkpoint (``out/checkpoints/step_N``), validates it, keeps the best (or the
-    latest) at the top level of ``out``, and saves the resumable training state."""
+    """Exports every checkpoint (``out/checkpoints/step_N``), validates it and keeps the best (or the
+    latest) at the top level of ``out``."""
 
     def __init__(self, out: Path, config, normalizer, info: dict, validator, log: RunLog, say: Callable):
         self.out, self.config, self.normalizer, self.info = out, config, normalizer, info
@@ -365,7 +367,6 @@ class Checkpointer:
                 selected = {**self.info, "step": best["step"], "selected_by": {"validation": best}}
                 weights, _, _, _ = load_export(out / "checkpoints" / f"step_{best['step']:07d}")
                 export_policy(out, weights, self.config, self.normalizer, selected)
-        optim.save_state(out, step)
 
 
 @dataclass
@@ -421,14 +422,13 @@ class TrainLoop:
             self.bar.set_postfix(loss=f"{last_loss:.4f}")
             if self.on_step is not None:
                 self.on_step(step, scalars)
-        if step % self.config.checkpoint_every == 0 or step == self.steps:
+        at_checkpoint = step % self.config.checkpoint_every == 0 or step == self.steps
+        if at_checkpoint or step % self.state_every == 0:
             if main:
-                self.checkpoint(step, self.optim)
-            self.meter.pause()  # checkpoints and validation are not training time
-        elif step % self.state_every == 0:
-            if main:
-                self.optim.save_state(self.out, step)
-            self.meter.pause()
+                if at_checkpoint:
+                    self.checkpoint(step, self.optim)
+                self.optim.save_state(self.out, step)  # after the validation, whose record it then covers
+            self.meter.pause()  # checkpoints, validation and saved states are not training time
 
 
 @holds_lock("out", "run directory")
