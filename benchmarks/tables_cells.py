@@ -22,7 +22,7 @@ from pathlib import Path
 from kstar.benchmark import BenchmarkPlan, _collect_or_wait, _store, cell_dir
 from kstar.locks import DirectoryLock
 from kstar.policy import preset
-from kstar.protocol import eval_file
+from kstar.protocol import TABLES_V1_SEED, eval_file
 from kstar.sim.tasks import task_robot
 
 PANDA = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
@@ -31,7 +31,8 @@ ALOHA = ("aloha_transfer_cube", "aloha_insertion")
 #: whose two seeds disagreed most first (sweep 67/33 for KStar, pick, handover), push_box and lift_ball (100 for
 #: every policy over two seeds) last, so that a session ending mid-seed has filled the cells that decide something
 QUEUE_ORDER = ("sweep_dustpan", "pick_laptop", "handover_item_easy", "push_box", "lift_ball", *ALOHA)
-COMMON = dict(config="cpu", seeds=3, validate=10, episodes=100, workers=1, ik_seed="current")
+# tables v1: the tag's `cpu` preset (the main code's `cpu-privileged`), evaluated on seeds 100000 upward
+COMMON = dict(config="cpu", seeds=3, validate=10, episodes=100, workers=1, ik_seed="current", eval_seed=TABLES_V1_SEED)
 #: the final plan of each directory (benchmarks/tables.sh fills them in this order)
 PLANS = {
     "panda100": BenchmarkPlan(tasks=PANDA, demos=(100,), policies=("kstar", "dp-ee", "st-only", "dp-j"), **COMMON),

@@ -529,7 +529,8 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process, benchmark_s
     summary = run_benchmark(plan, out, progress=False, log=lambda m: None)  # its holder died: taken over
     assert len(summary["cells"]) == 2 and {c["policy"] for c in summary["cells"]} == {"kstar", "dp-ee"}
     assert not held.exists()
-    assert all(c["seed"] == 0 and c["eval_seed"] == 100000 and c["demos"] == 2 for c in summary["cells"])
+    assert all(c["seed"] == 0 and c["eval_seed"] == 150000 and c["demos"] == 2 for c in summary["cells"])
+    assert all(c["band"] == "development" for c in summary["cells"])
     report = (out / "report.md").read_text()
     assert "| kstar |" in report and "[98.7]" not in report  # the paper's figures are for 20/100 demos
     assert "IK failures / decision" in report and (out / "plots" / "training_curves.png").stat().st_size > 1000

@@ -34,7 +34,7 @@ def test_quickstart_writes_its_report_and_reuses_its_outputs(tmp_path):
     assert f"| success rate | {report['success_rate']:.0%} |" in md and "Phases reached: touched_by_both" in md
     assert Path(report["video"]).parent == out / "videos" and Path(report["video"]).stat().st_size > 10_000
     results = json.loads(Path(report["results_file"]).read_text())
-    assert [e["seed"] for e in results["per_episode"]] == [100000]
+    assert [e["seed"] for e in results["per_episode"]] == [150000] and results["band"] == "development"
     assert report["success_rate"] == np.mean([e["success"] for e in results["per_episode"]])
     assert report["decisions_per_episode"] == np.mean([e["decisions"] for e in results["per_episode"]])
     # a rerun finds the store, the trained run and its evaluation, and writes the same report

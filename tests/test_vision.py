@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,7 +16,7 @@ from kstar.data.collect import collect
 from kstar.data.dataset import DataSpec, KeyframeDataset, proprio_dim
 from kstar.data.frames import CACHE_DIR, points_from_depth
 from kstar.exceptions import KStarError
-from kstar.policy import preset
+from kstar.policy import PolicyConfig, preset
 from kstar.policy.augment import random_shift
 from kstar.policy.rollout import observation
 from kstar.sim.cameras import depth_to_points
@@ -46,8 +47,11 @@ def image_store(tmp_path_factory):
     return out
 
 
-def _spec(history: int = 0) -> DataSpec:
-    return DataSpec(history=2, chunk=2, obs_mode="rgbd", cameras=CAMS, image_size=SIZE, image_history=history)
+def _spec(history: int = 0, object_state: bool = False) -> DataSpec:
+    return DataSpec(
+        history=2, chunk=2, obs_mode="rgbd", cameras=CAMS, image_size=SIZE, image_history=history,
+        object_state=object_state,
+    )  # fmt: skip
 
 
 def test_points_are_the_stored_depth_unprojected_in_float16(image_store):
@@ -109,16 +113,19 @@ def test_evaluation_builds_the_training_input_for_the_same_state(image_store, pa
         env.reset(ep.seed)
         env.set_sim_state(ep.steps["sim_state"][step])
         batch = observation(policy, env, [])
+        with_objects = observation(SimpleNamespace(config=_cpu("kstar", object_state=True)), env, [])
     finally:
         env.close()
     sample = ds[i]
     assert torch.equal(batch["rgb"][0], sample["rgb"])
     assert torch.equal(batch["points"][0], sample["points"])
-    # the low-dim state too (stored as float32, hence the tolerance), so lowdim policies see the same input
+    # the low-dim state too (stored as float32, hence the tolerance): the robot's own state only
+    assert sample["state"].shape == (proprio_dim(panda_pair.n_joints),)
     torch.testing.assert_close(batch["state"][0], sample["state"], atol=1e-4, rtol=0)
     lowdim = KeyframeDataset(image_store, DataSpec(history=2, chunk=2), panda_pair)
     j = lowdim.index.index((1, step))
-    torch.testing.assert_close(lowdim[j]["state"], sample["state"])
+    torch.testing.assert_close(lowdim[j]["state"][: len(sample["state"])], sample["state"])
+    torch.testing.assert_close(with_objects["state"][0], lowdim[j]["state"], atol=1e-4, rtol=0)
 
 
 def test_random_shift_moves_rgb_and_points_together():
@@ -135,13 +142,13 @@ def test_random_shift_moves_rgb_and_points_together():
     assert torch.equal(same, coords)
 
 
-def _four_samples(image_store, panda_pair):
+def _four_samples(image_store, panda_pair, object_state: bool = False):
     """The text encoder, the image dataset, a batch of its first four samples and their text features."""
     from kstar.policy.text import TextEncoder
 
     torch.manual_seed(0)
     text = TextEncoder()
-    ds = KeyframeDataset(image_store, _spec(), panda_pair)
+    ds = KeyframeDataset(image_store, _spec(object_state=object_state), panda_pair)
     batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
     return text, ds, batch, text.encode(list(batch["instruction"]))
 
@@ -233,8 +240,8 @@ def test_keypoints_at_stride_one_read_the_xyz_of_the_very_pixel_they_attend():
 
 
 def test_keypoint_supervision_pulls_keypoints_onto_the_objects(image_store, panda_pair):
-    text, ds, batch, feats = _four_samples(image_store, panda_pair)
-    cfg = _cpu("kstar", vit_keypoints=3, vit_keypoint_pixels=True, aux_keypoints=1.0)
+    text, ds, batch, feats = _four_samples(image_store, panda_pair, object_state=True)
+    cfg = _cpu("kstar", vit_keypoints=3, vit_keypoint_pixels=True, aux_keypoints=1.0, object_state=True)
     model = build_policy(cfg, ds, text.dim)
     assert model.aux_keypoints == 1  # lift_ball has one object (the ball): keypoint 0 of each view is tied to it
     ball = model.normalizer.positions(batch["state"][:, -model.object_dim :][:, :3].float())
@@ -250,16 +257,57 @@ def test_keypoint_supervision_pulls_keypoints_onto_the_objects(image_store, pand
         opt.step()
     assert losses["loss_keypoints"].item() < first / 2, (first, losses["loss_keypoints"].item())
     with pytest.raises(KStarError, match="add --set vit_keypoints"):
-        build_policy(_cpu("kstar", aux_keypoints=1.0), ds, text.dim)
+        build_policy(_cpu("kstar", aux_keypoints=1.0, object_state=True), ds, text.dim)
 
 
-def test_the_cpu_preset_builds_and_learns_with_every_part(image_store, panda_pair):
-    """The shipped ``cpu`` recipe (keypoints that see the pixels, batch-normalised and supervised, the
-    object-state head, 10 DDIM steps), at the tests' sizes: every part is built and receives gradient."""
+def test_target_keypoints_are_pulled_onto_the_recorded_targets_of_both_arms(image_store, panda_pair):
+    """``aux_target_keypoints`` (label-free): keypoints 0..3 of every view regressed onto the chunk's two
+    target tool positions of each arm, taken from the recorded actions, not from any object."""
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
-    shipped = preset("cpu", "kstar")
+    cfg = _cpu("kstar", vit_keypoints=5, vit_keypoint_pixels=True, aux_target_keypoints=1.0)
+    model = build_policy(cfg, ds, text.dim)
+    targets = batch["target_pos"].flatten(1, 2)  # [B, m * 2, 3]: keyframe 1 left, right, keyframe 2 left, right
+    assert targets.shape == (4, 4, 3)
+    opt = torch.optim.Adam(model.backbone.parameters(), lr=3e-3)
+    first = None
+    for _ in range(40):
+        losses = model.loss(batch, feats)
+        kp = model.backbone.last_keypoints[:, :, :4, :3]  # [B, views, 4, 3]
+        torch.testing.assert_close(losses["loss_target_keypoints"], ((kp - targets[:, None]) ** 2).mean())
+        first = first if first is not None else losses["loss_target_keypoints"].item()
+        opt.zero_grad()
+        losses["loss_target_keypoints"].backward()
+        opt.step()
+    assert losses["loss_target_keypoints"].item() < first / 2, (first, losses["loss_target_keypoints"].item())
+    expected = losses["loss_ee"] * cfg.lam + (1 - cfg.lam) * losses["loss_joint"] + losses["loss_target_keypoints"]
+    torch.testing.assert_close(losses["loss"], expected)
+    with pytest.raises(KStarError, match="ties 4 keypoints"):
+        build_policy(_cpu("kstar", vit_keypoints=3, aux_target_keypoints=1.0), ds, text.dim)
+
+
+def test_the_cpu_presets_learn_only_from_what_a_robot_records_unless_named_privileged():
+    """``cpu`` and ``paper`` hold no object state and no loss on it; ``cpu-privileged`` (tables v1's recipe)
+    is the same network with the simulator's object labels."""
+    for name in ("cpu", "paper"):
+        cfg = preset(name, "kstar")
+        assert not cfg.object_state and cfg.aux_keypoints == cfg.aux_object_state == 0.0
+        assert not cfg.data_spec().object_state
+    cpu, privileged = preset("cpu", "kstar"), preset("cpu-privileged", "kstar")
+    assert (privileged.object_state, privileged.aux_keypoints, privileged.aux_object_state) == (True, 1.0, 0.5)
+    assert replace(privileged, object_state=False, aux_keypoints=0.0, aux_object_state=0.0) == cpu
+    assert preset("lowdim", "kstar").data_spec().object_state  # lowdim's input is the object state
+    # a config saved before object_state existed held the object state in its state vector
+    old = {k: v for k, v in cpu.to_dict().items() if k != "object_state"}
+    assert PolicyConfig.from_dict(old).object_state
+
+
+def test_the_privileged_cpu_preset_builds_and_learns_with_every_part(image_store, panda_pair):
+    """The ``cpu-privileged`` recipe (keypoints that see the pixels, batch-normalised and supervised, the
+    object-state head, 10 DDIM steps), at the tests' sizes: every part is built and receives gradient."""
+    text, ds, batch, feats = _four_samples(image_store, panda_pair, object_state=True)
+    shipped = preset("cpu-privileged", "kstar")
     assert (shipped.vit_keypoints, shipped.inference_steps, shipped.steps, shipped.lr) == (32, 10, 2000, 5e-4)
-    cfg = preset("cpu", "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
+    cfg = preset("cpu-privileged", "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
     model = build_policy(cfg, ds, text.dim)
     assert model.aux_head is not None and model.aux_keypoints == 1 and model.backbone.kp_norm is not None
     losses = model.loss(batch, feats)
@@ -279,8 +327,8 @@ def test_dp_j_takes_the_image_preset_without_the_auxiliary_labels_it_has_no_head
 
 
 def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, panda_pair):
-    text, ds, batch, feats = _four_samples(image_store, panda_pair)
-    model = build_policy(_cpu("kstar", aux_object_state=1.0), ds, text.dim)
+    text, ds, batch, feats = _four_samples(image_store, panda_pair, object_state=True)
+    model = build_policy(_cpu("kstar", aux_object_state=1.0, object_state=True), ds, text.dim)
     p = proprio_dim(panda_pair.n_joints)
     assert model.object_dim == batch["state"].shape[1] - p > 0
     losses = model.loss(batch, feats)
@@ -292,15 +340,17 @@ def test_auxiliary_object_state_is_a_training_label_never_an_input(image_store, 
     with torch.no_grad():
         assert torch.equal(model.condition(objects, feats)[0], model.condition(batch, feats)[0])
         assert model.loss(objects, feats)["loss_aux"] != model.loss(batch, feats)["loss_aux"]
-    assert build_policy(_cpu("kstar"), ds, text.dim).aux_head is None  # off at weight 0
+    assert build_policy(_cpu("kstar", object_state=True), ds, text.dim).aux_head is None  # off at weight 0
+    with pytest.raises(KStarError, match="cpu-privileged"):
+        build_policy(_cpu("kstar", aux_object_state=1.0), KeyframeDataset(image_store, _spec(), panda_pair), 384)
 
 
 def test_rgbd_policies_read_proprioception_but_never_object_state(image_store, panda_pair):
-    text, ds, batch, feats = _four_samples(image_store, panda_pair)
+    text, ds, batch, feats = _four_samples(image_store, panda_pair, object_state=True)
     p = proprio_dim(panda_pair.n_joints)
     assert batch["state"].shape[1] > p  # lift_ball has object state after the proprioception
     for policy in ("kstar", "dp-ee"):
-        model = build_policy(_cpu(policy), ds, text.dim).eval()
+        model = build_policy(_cpu(policy, object_state=True), ds, text.dim).eval()
         cond = model.condition(batch, feats)[0]
         objects = dict(batch, state=batch["state"].clone())
         objects["state"][:, p:] += 3.0
@@ -348,3 +398,67 @@ def test_rgbd_train_and_eval_through_the_cli(image_store, tmp_path):
     assert summary["episodes"] == 1 and summary["decisions_per_episode"] >= 1 and summary["policy"] == "dp-ee"
     bad = subprocess.run([*train_cmd[: -len(sets)], "--set", "image_size=big"], capture_output=True, text=True)
     assert bad.returncode == 2 and "image_size" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.fixture(scope="module")
+def robot_only_store(tmp_path_factory):
+    """Two lift_ball demos as a real robot records them: no object state, no simulator state."""
+    out = tmp_path_factory.mktemp("robot") / "lift"
+    collect("lift_ball", 2, out, seed=0, image_size=SIZE, cameras=CAMS, frame_stride=10, robot_only=True)
+    return out
+
+
+def test_a_store_without_object_state_trains_and_evaluates_with_the_image_presets(robot_only_store, tmp_path):
+    from kstar.data.store import SIM_ARRAYS, EpisodeStore
+    from kstar.evaluate import evaluate
+    from kstar.exceptions import DatasetError
+
+    store = EpisodeStore.open(robot_only_store)
+    first = store.episode_names()[0]
+    assert not any((robot_only_store / "episodes" / first / k).exists() for k in SIM_ARRAYS)
+    store.verify(first, full=True)
+    assert set(store.read(first, cameras=False).steps).isdisjoint(SIM_ARRAYS)
+    for name in ("cpu", "paper"):
+        cfg = preset(name, "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
+        run = tmp_path / name
+        assert train(cfg, robot_only_store, run, steps=3, progress=False).steps == 3
+        summary = evaluate(run, "lift_ball", episodes=1, max_decisions=2)
+        assert summary["band"] == "development" and summary["seed"] == 150_000
+        assert [(e["seed"], e["decisions"]) for e in summary["per_episode"]] == [(150_000, 2)]
+    with pytest.raises(DatasetError, match="has no object state"):
+        train(preset("lowdim", "kstar", **TINY), robot_only_store, tmp_path / "lowdim", steps=1, progress=False)
+    with pytest.raises(DatasetError, match="has no object state"):
+        train(preset("cpu-privileged", "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE),
+              robot_only_store, tmp_path / "privileged", steps=1, progress=False)  # fmt: skip
+
+
+def test_cpu_training_never_reads_the_object_state_a_store_holds(image_store, tmp_path):
+    """The same demonstrations with the object state replaced by noise train ``cpu`` to the very same
+    weights, and ``cpu-privileged`` (which does read it) to other ones."""
+    import dataclasses
+
+    from safetensors.torch import load_file
+
+    from kstar.data.store import EpisodeStore
+
+    source = EpisodeStore.open(image_store)
+    meta = source.meta
+    noisy = EpisodeStore.create(
+        tmp_path / "noisy", meta["task"], meta["robot"], meta["cameras"], meta["image_size"], meta["frame_stride"]
+    )
+    rng = np.random.default_rng(0)
+    for name in source.episode_names():
+        ep = source.read(name)
+        objects = (5 * rng.standard_normal(ep.steps["object_state"].shape)).astype(np.float32)
+        noisy.write(dataclasses.replace(ep, steps=dict(ep.steps, object_state=objects)), name)
+    weights = {}
+    for config in ("cpu", "cpu-privileged"):
+        cfg = preset(config, "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
+        for label, store in (("clean", image_store), ("noisy", tmp_path / "noisy")):
+            run = tmp_path / f"{config}_{label}"
+            train(cfg, store, run, steps=4, seed=0, progress=False)
+            weights[config, label] = load_file(str(run / "model.safetensors"))
+    clean, scrambled = weights["cpu", "clean"], weights["cpu", "noisy"]
+    assert clean.keys() == scrambled.keys() and all(torch.equal(clean[k], scrambled[k]) for k in clean)
+    clean, scrambled = weights["cpu-privileged", "clean"], weights["cpu-privileged", "noisy"]
+    assert not all(torch.equal(clean[k], scrambled[k]) for k in clean)

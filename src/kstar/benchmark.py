@@ -35,7 +35,7 @@ from kstar.policy import preset
 from kstar.policy.checkpoint import trained_steps
 from kstar.policy.config import PRESETS
 from kstar.policy.registry import BUILTIN_ORDER, policy_names
-from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
+from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, band_of, check_band, eval_file
 from kstar.provenance import config_hash
 from kstar.sim.tasks import task_class, task_robot
 from kstar.train import train
@@ -94,6 +94,7 @@ class BenchmarkPlan:
     workers: int = 2
     denoising_steps: int | None = None  # evaluate with this many DDIM steps instead of each checkpoint's own
     ik_seed: str = "predicted"  # "current": the IK is not seeded by KStar's predicted joints (kstar.evaluate)
+    test_band: bool = False  # evaluate on the sealed test band (kstar.protocol.check_band): the final tables only
     overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
 
     def cells(self) -> list[tuple[str, int, str, int]]:
@@ -113,6 +114,7 @@ def check_plan(plan: BenchmarkPlan) -> None:
         raise KStarError(f"unknown config {plan.config!r}; configs: {', '.join(PRESETS)}")
     if not plan.demos or min(plan.demos) < 1 or plan.seeds < 1 or plan.episodes < 1:
         raise KStarError("--demos, --seeds and --episodes must be positive")
+    check_band(plan.eval_seed, plan.episodes, plan.test_band)
 
 
 def _store(out: Path, task: str, config) -> Path:
@@ -211,6 +213,7 @@ def _run_cell(plan, out: Path, cfg, run: Path, task: str, demos: int, seed: int,
             workers=plan.workers,
             denoising_steps=plan.denoising_steps,
             ik_seed=plan.ik_seed,
+            test_band=plan.test_band,
         )
         log(f"{tag}: {s['success_rate']:.0%} success")
 
@@ -236,6 +239,7 @@ def load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
                 "selected_step": info.get("step"),
                 "validation": info.get("selected_by", {}).get("validation"),
                 "eval_seed": ev["seed"],
+                "band": ev.get("band", band_of(int(ev["seed"]))),
                 "ci95": wilson_interval(sum(outcomes.values()), len(outcomes)) if outcomes else None,
                 "outcomes": outcomes,
                 "train_commit": info.get("commit", "unknown"),
@@ -313,8 +317,8 @@ def write_report(out: str | Path, plan: BenchmarkPlan) -> dict:
         "# kstar benchmark report",
         "",
         f"Config `{plan.config}`; policies {', '.join(plan.policies)}; {plan.seeds} training seed(s) per cell; "
-        f"{plan.episodes} evaluation episodes per cell on seeds {plan.eval_seed} upward (no demonstration used "
-        f"them), at most {MAX_DECISIONS} decisions each, "
+        f"{plan.episodes} evaluation episodes per cell on seeds {plan.eval_seed} upward (the "
+        f"{band_of(plan.eval_seed)} band; no demonstration used them), at most {MAX_DECISIONS} decisions each, "
         + (
             f"{plan.denoising_steps} DDIM steps per decision."
             if plan.denoising_steps

@@ -19,7 +19,7 @@ import numpy as np
 
 from kstar.exceptions import KStarError
 from kstar.paths import ensure_writable_dir
-from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, VALIDATION_SEED
+from kstar.protocol import EVAL_SEED, IK_SEEDS, MAX_DECISIONS, TEST_SEED, VALIDATION_SEED
 
 
 def _robot_info(args: argparse.Namespace) -> int:
@@ -131,6 +131,7 @@ def _collect(args: argparse.Namespace) -> int:
         workers=args.workers,
         resume=args.resume,
         on_progress=progress,
+        robot_only=args.robot_only,
     )
     bar.close()
     out = report.to_dict()
@@ -274,7 +275,9 @@ def _eval(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from kstar.evaluate import evaluate
+    from kstar.protocol import check_band
 
+    check_band(args.seed, args.episodes, args.test_band)  # before the progress bar: the refusal is one line
     bar = tqdm(total=args.episodes, desc=f"eval {args.task}", unit="ep", disable=args.quiet, file=sys.stderr)
     wins = []
 
@@ -294,6 +297,7 @@ def _eval(args: argparse.Namespace) -> int:
         denoising_steps=args.denoising_steps,
         ik_seed=args.ik_seed,
         max_decisions=args.max_decisions,
+        test_band=args.test_band,
     )
     bar.close()
     if args.json:
@@ -338,6 +342,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         denoising_steps=args.denoising_steps,
         overrides=parse_overrides(args.set),
         ik_seed=args.ik_seed,
+        test_band=args.test_band,
     )
     summary = run_benchmark(plan, args.out, progress=not args.quiet, log=(lambda m: None) if args.json else print)
     if args.json:
@@ -435,6 +440,11 @@ def _add_collect(sub) -> None:
     col.add_argument("--frame-stride", type=int, default=10, help="render every k-th step too (default 10)")
     col.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     col.add_argument("--resume", action="store_true", help="continue an interrupted collection")
+    col.add_argument(
+        "--robot-only",
+        action="store_true",
+        help="store only what a real robot records (no object state, no simulator state), as an import would",
+    )
     col.add_argument("--json", action="store_true")
     col.add_argument("--quiet", action="store_true")
     col.set_defaults(func=_collect)
@@ -529,7 +539,14 @@ def _add_eval(sub) -> None:
     ev.add_argument("--checkpoint", required=True, help="run directory written by `kstar train`")
     ev.add_argument("--task", required=True)
     ev.add_argument("--episodes", type=int, default=100)
-    ev.add_argument("--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED})")
+    ev.add_argument(
+        "--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED}: the development band)"
+    )
+    ev.add_argument(
+        "--test-band",
+        action="store_true",
+        help=f"allow the sealed test band (seeds from {TEST_SEED}): the final tables only, once the recipe is frozen",
+    )
     ev.add_argument("--workers", type=int, default=1)
     ev.add_argument(
         "--max-decisions", type=int, default=MAX_DECISIONS, help=f"decisions per episode (default {MAX_DECISIONS})"
@@ -572,7 +589,14 @@ def _add_benchmark(sub) -> None:
     bm.add_argument("--checkpoint-every", type=int, help="steps between (validated) checkpoints")
     bm.add_argument("--validate", type=int, default=10, help="validation episodes per checkpoint (default 10)")
     bm.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (default 100)")
-    bm.add_argument("--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED})")
+    bm.add_argument(
+        "--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED}: the development band)"
+    )
+    bm.add_argument(
+        "--test-band",
+        action="store_true",
+        help=f"allow the sealed test band (seeds from {TEST_SEED}): the final tables only, once the recipe is frozen",
+    )
     bm.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
     bm.add_argument(
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision in evaluation (default: each run's)"

@@ -1,12 +1,13 @@
 """Closed-loop evaluation of a trained policy, with the kinematic-feasibility figures (BENCHMARK.md).
 
-Each episode resets the task to an evaluation seed (from 100000 upward, which no demonstration
-uses), then asks the policy for at most 25 decisions. A decision is the first element of the
-predicted chunk: a tool-tip pose and gripper command per arm, executed by the pose executor (IK
-seeded by the policy's predicted joints when the kinematics regularizer is on). Per decision we
-record IK failures (an arm's target unreachable within limits: position error over 1 cm or
-orientation error over 0.05 rad), arm-arm contacts during its execution, the smallest joint-limit
-margin along the path, and the policy's own time. A prediction with NaN is an invalid decision (the
+Each episode resets the task to an evaluation seed (the development band from 150000 upward by
+default, the sealed test band from 1000000 only with ``test_band``; :mod:`kstar.protocol`), then
+asks the policy for at most 25 decisions. A decision is the first element of the predicted chunk:
+a tool-tip pose and gripper command per arm, executed by the pose executor (IK seeded by the
+policy's predicted joints when the kinematics regularizer is on). Per decision we record IK failures
+(an arm's target unreachable within limits: position error over 1 cm or orientation error over
+0.05 rad), arm-arm contacts during its execution, the smallest joint-limit margin along the path,
+and the policy's own time. A prediction with NaN is an invalid decision (the
 arms stay), not a crash. W worker processes (this one and W - 1 spawned ones, taking episodes from a shared
 counter) evaluate the same seeds to the same results as one.
 Each policy runs its episodes with the rollout it registered: :mod:`kstar.policy.rollout` for the
@@ -39,7 +40,16 @@ from kstar.paths import ensure_writable_dir
 from kstar.policy import load_policy
 from kstar.policy.checkpoint import read_run
 from kstar.policy.registry import spec_for
-from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, EpisodeEval, check_ik_seed, eval_file, summarize
+from kstar.protocol import (
+    EVAL_SEED,
+    MAX_DECISIONS,
+    VALIDATION_SEED,
+    EpisodeEval,
+    check_band,
+    check_ik_seed,
+    eval_file,
+    summarize,
+)
 from kstar.provenance import code_commit
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env, task_class, task_robot
@@ -162,8 +172,12 @@ def evaluate(
     denoising_steps: int | None = None,
     ik_seed: str = "predicted",
     max_decisions: int = MAX_DECISIONS,
+    test_band: bool = False,
 ) -> dict:
     """Roll the run's policy out on ``episodes`` seeds from ``seed``; the summary (also written to RUN).
+
+    The seeds must lie in one band (:func:`~kstar.protocol.check_band`); the sealed test band only with
+    ``test_band``. The summary records the band.
 
     ``denoising_steps`` overrides the checkpoint's ``inference_steps``, ``ik_seed`` chooses what seeds
     the IK (:func:`run_policy_episode`), ``max_decisions`` the decision budget (RLBench2's 25; DP-J keeps
@@ -173,6 +187,7 @@ def evaluate(
         raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
     task_class(task)
     check_ik_seed(ik_seed)
+    band = check_band(seed, episodes, test_band)
     run = Path(run)
     _check(run, task)
     ensure_writable_dir(run, "checkpoint directory (the evaluation is written there)")
@@ -209,6 +224,7 @@ def evaluate(
     summary["checkpoint"] = str(run)
     summary["policy"] = policy.config.policy
     summary["seed"] = seed
+    summary["band"] = band
     summary["denoising_steps"] = policy.config.inference_steps
     summary["ik_seed"] = ik_seed
     summary["max_decisions"] = max_decisions
@@ -236,6 +252,8 @@ class Validator:
         self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED, ik_seed: str = "predicted"
     ):
         check_ik_seed(ik_seed)
+        if episodes > 0 and check_band(seed, episodes) != "validation":
+            raise KStarError(f"validation seeds must lie in the validation band ({VALIDATION_SEED} upward), not {seed}")
         self.out, self.tasks, self.episodes, self.seed, self.ik_seed = out, list(tasks), episodes, seed, ik_seed
         self.path = out / "validation.jsonl"
         self.records: list[dict] = []
@@ -264,6 +282,7 @@ class Validator:
             "decisions_per_episode": float(np.mean([r.decisions for r in results])),
             "episodes": len(results),
             "seed": self.seed,
+            "band": "validation",
             "ik_seed": self.ik_seed,
         }
         self.records = [r for r in self.records if r["step"] != step] + [record]

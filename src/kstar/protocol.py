@@ -1,8 +1,12 @@
 """The evaluation protocol in one place (``BENCHMARK.md``): constants, file names and the summariser.
 
-Seed bands: demonstrations are collected from seed 0 upward, closed-loop validation (checkpoint
-choice) uses seeds from :data:`VALIDATION_SEED`, evaluation seeds from :data:`EVAL_SEED`, so no
-evaluation episode ever starts from a scene a demonstration or a validation saw. An episode gets at
+Seed bands (:data:`BANDS`): demonstrations are collected from seed 0 upward, closed-loop validation
+(checkpoint choice) uses seeds from :data:`VALIDATION_SEED`, every comparison that chooses a recipe
+or a hyper-parameter the development band from :data:`DEVELOPMENT_SEED` (the default of ``kstar
+eval`` and ``kstar benchmark``), and the final tables the sealed test band from :data:`TEST_SEED`,
+once, after the recipe is frozen and tagged: :func:`check_band` refuses it unless asked with
+``--test-band``, and every result file records its band. Seeds 100000-149999 are the band tables v1
+were evaluated on, which recipe search also used (``tables-v1``). An episode gets at
 most :data:`MAX_DECISIONS` policy decisions (RLBench2's budget). :func:`summarize` turns the
 :class:`EpisodeEval` records of `kstar eval` into the figures every report shows (success, kinematic
 feasibility per decision and per episode, phases reached).
@@ -20,10 +24,51 @@ from kstar.exceptions import KStarError
 
 DEMO_SEED = 0
 VALIDATION_SEED = 50_000
-EVAL_SEED = 100_000
+TABLES_V1_SEED = 100_000
+DEVELOPMENT_SEED = 150_000
+TEST_SEED = 1_000_000
+#: the default first evaluation seed: the development band (the test band is asked for explicitly)
+EVAL_SEED = DEVELOPMENT_SEED
+#: (name, first seed) of each band, in order; a band ends where the next begins
+BANDS = (
+    ("demonstrations", DEMO_SEED),
+    ("validation", VALIDATION_SEED),
+    ("tables-v1", TABLES_V1_SEED),
+    ("development", DEVELOPMENT_SEED),
+    ("test", TEST_SEED),
+)
 MAX_DECISIONS = 25
 #: what seeds the IK of a keyframe decision: the policy's predicted joints first, or the current joints only
 IK_SEEDS = ("predicted", "current")
+
+
+def band_of(seed: int) -> str:
+    """The name of the band seed ``seed`` lies in (:data:`BANDS`)."""
+    if seed < 0:
+        raise KStarError(f"seed {seed} is negative; seeds start at 0")
+    return [name for name, first in BANDS if seed >= first][-1]
+
+
+def check_band(seed: int, episodes: int, test_band: bool = False) -> str:
+    """The band of the evaluation seeds ``seed .. seed + episodes - 1``, or a one-line error when they
+    cross a band's edge, reach the sealed test band without ``test_band``, or miss it with it."""
+    first, last = band_of(seed), band_of(seed + max(episodes, 1) - 1)
+    if first != last:
+        raise KStarError(
+            f"evaluation seeds {seed}..{seed + episodes - 1} cross from the {first} band into the {last} band; "
+            "keep an evaluation inside one band (protocol.BANDS)"
+        )
+    if first == "test" and not test_band:
+        raise KStarError(
+            f"seeds from {TEST_SEED} are the sealed test band, used once for the final tables after the recipe is "
+            "frozen and tagged; pass --test-band to evaluate there, or use the development band "
+            f"(--seed {DEVELOPMENT_SEED}) to compare recipes"
+        )
+    if test_band and first != "test":
+        raise KStarError(
+            f"--test-band was given but seed {seed} is in the {first} band; the test band starts at {TEST_SEED}"
+        )
+    return first
 
 
 def check_ik_seed(ik_seed: str) -> str:

@@ -169,6 +169,11 @@ def _lr_lambda(warmup: int, total: int, schedule: str = "cosine"):
 
 
 def build_policy(config: PolicyConfig, dataset: KeyframeDataset, text_dim: int) -> torch.nn.Module:
+    if dataset.spec.object_state != config.object_state:
+        raise KStarError(
+            f"the dataset serves {'a' if dataset.spec.object_state else 'no'} object state but the config has "
+            f"object_state={config.object_state}; build the dataset from config.data_spec()"
+        )
     state_dim = len(dataset.normalizer.state_mean)
     return build_model(config, dataset.robot, dataset.normalizer, state_dim, text_dim)
 

@@ -9,6 +9,10 @@ Seeds are tried in order from ``seed``; a seed's episode depends on that seed on
 processes store exactly what one process stores. ``resume`` continues a store after a kill: episodes
 without their ``complete`` mark are removed and collection goes on from the seed after the last
 stored one, so there is no duplicate and no gap.
+
+``robot_only`` stores only what a real robot records: the simulator's object state and physics state
+(:data:`~kstar.data.store.SIM_ARRAYS`) are used to render the frames and then dropped, so the store
+looks like a robot's recording (the image configs train on it; ``lowdim`` refuses it).
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from kstar.data.keyframes import keyframe_discovery
-from kstar.data.store import STEP_ARRAYS, Episode, EpisodeStore
+from kstar.data.store import SIM_ARRAYS, STEP_ARRAYS, Episode, EpisodeStore
 from kstar.exceptions import DatasetError, KStarError
 from kstar.locks import holds_lock
 from kstar.paths import ensure_writable_dir
@@ -40,10 +44,10 @@ class EpisodeRecorder:
 
     def __init__(self, env: MujocoTask):
         self.env = env
-        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in STEP_ARRAYS}
+        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in (*STEP_ARRAYS, *SIM_ARRAYS)}
 
     def reset(self) -> None:
-        self.rows = {k: [] for k in STEP_ARRAYS}
+        self.rows = {k: [] for k in (*STEP_ARRAYS, *SIM_ARRAYS)}
         self.capture()
 
     def capture(self, _info=None) -> None:
@@ -79,9 +83,15 @@ def render_frames(env: MujocoTask, sim_states: np.ndarray, steps: Sequence[int],
 
 
 def record_demo(
-    env: MujocoTask, seed: int, cameras=CAMERA_NAMES, image_size: int = 128, frame_stride: int = 10
+    env: MujocoTask,
+    seed: int,
+    cameras=CAMERA_NAMES,
+    image_size: int = 128,
+    frame_stride: int = 10,
+    robot_only: bool = False,
 ) -> tuple[Episode | None, EpisodeEval]:
-    """Run the expert on ``seed``; the recorded episode when it succeeded, else None."""
+    """Run the expert on ``seed``; the recorded episode when it succeeded, else None (``robot_only``:
+    without the simulator-only arrays)."""
     recorder = EpisodeRecorder(env)
     result = run_expert_episode(env, seed, stop_on_success=False, on_step=recorder.capture, on_reset=recorder.reset)
     if not result.success:
@@ -94,6 +104,8 @@ def record_demo(
         sorted(set(keyframes.tolist()) | set(range(0, len(keyframes) and steps["sim_state"].shape[0], frame_stride)))
     )
     cams = render_frames(env, steps["sim_state"], frame_steps, cameras, image_size) if cameras else {}
+    if robot_only:
+        steps = {k: v for k, v in steps.items() if k not in SIM_ARRAYS}
     episode = Episode(
         seed=seed,
         task=env.task_name,
@@ -113,17 +125,16 @@ _worker_env: MujocoTask | None = None  # one environment per worker process
 _worker_args: tuple = ()
 
 
-def _init_worker(task: str, image_size: int, cameras, frame_stride: int, mesh_ratio: float) -> None:
+def _init_worker(task: str, image_size: int, cameras, frame_stride: int, mesh_ratio: float, robot_only: bool) -> None:
     global _worker_env, _worker_args
 
     _worker_env = make_env(task, image_size=image_size, visual_mesh_ratio=mesh_ratio)
-    _worker_args = (tuple(cameras), image_size, frame_stride)
+    _worker_args = (tuple(cameras), image_size, frame_stride, robot_only)
 
 
 def _record_in_worker(seed: int):
     assert _worker_env is not None
-    cameras, size, stride = _worker_args
-    return record_demo(_worker_env, seed, cameras, size, stride)
+    return record_demo(_worker_env, seed, *_worker_args)
 
 
 @dataclass
@@ -161,17 +172,17 @@ class CollectReport:
 
 
 def _open_store(out: Path, task: str, robot: str, cameras, image_size: int, frame_stride: int, seed: int,
-                resume: bool, visual_mesh_ratio: float):  # fmt: skip
+                resume: bool, visual_mesh_ratio: float, robot_only: bool):  # fmt: skip
     """The store to fill, the next seed, and (on resume) what its repair removed and must be recollected."""
     if not (resume and out.exists() and (out / "zarr.json").exists()):
         store = EpisodeStore.create(out, task, robot, cameras, image_size, frame_stride)
-        store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
+        store.update_meta(visual_mesh_ratio=visual_mesh_ratio, robot_only=robot_only)
         return store, seed, {"incomplete": [], "damaged": []}, []
     store = EpisodeStore.open(out, mode="a")
     expected = {"task": task, "robot": robot, "cameras": list(cameras), "image_size": image_size,
-                "frame_stride": frame_stride}  # fmt: skip
+                "frame_stride": frame_stride, "robot_only": robot_only}  # fmt: skip
     for key, value in expected.items():
-        if store.meta.get(key) != value:
+        if store.meta.get(key, False if key == "robot_only" else None) != value:
             raise DatasetError(
                 f"{out} was collected with {key}={store.meta.get(key)!r}, not {value!r}; "
                 "resume with the same settings or choose another --out"
@@ -224,6 +235,7 @@ def collect(
     on_progress: Callable[[int, int], None] | None = None,
     max_attempts_factor: int = 3,
     visual_mesh_ratio: float = DEFAULT_RATIO,
+    robot_only: bool = False,
 ) -> CollectReport:
     """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
 
@@ -239,7 +251,7 @@ def collect(
     ensure_writable_dir(out.parent if not out.exists() else out, "store folder")
     cams = tuple(cameras)
     store, s, repaired, redo = _open_store(
-        out, task, cls.robot_name, cams, image_size, frame_stride, seed, resume, visual_mesh_ratio
+        out, task, cls.robot_name, cams, image_size, frame_stride, seed, resume, visual_mesh_ratio, robot_only
     )
     have = len(store)
     report = CollectReport(task=task, out=str(out), demos=have, new_demos=0, workers=workers)
@@ -251,14 +263,14 @@ def collect(
     env = make_env(task, image_size=image_size, visual_mesh_ratio=visual_mesh_ratio) if redo or workers == 1 else None
     for name, sd in redo:  # damaged episodes first, each under its own name and seed
         if not handle.done:
-            handle(*record_demo(env, sd, cams, image_size, frame_stride), name=name)
+            handle(*record_demo(env, sd, cams, image_size, frame_stride, robot_only), name=name)
     if workers == 1:
         while not handle.done and attempts_left > 0:
-            handle(*record_demo(env, s, cams, image_size, frame_stride))
+            handle(*record_demo(env, s, cams, image_size, frame_stride, robot_only))
             s, attempts_left = s + 1, attempts_left - 1
     else:
         ctx = mp.get_context("spawn")
-        args = (task, image_size, cams, frame_stride, visual_mesh_ratio)
+        args = (task, image_size, cams, frame_stride, visual_mesh_ratio, robot_only)
         with ctx.Pool(workers, initializer=_init_worker, initargs=args) as pool:
             pending = []
             while not handle.done and attempts_left > 0:

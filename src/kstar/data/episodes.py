@@ -23,7 +23,7 @@ from torch.utils.data import Dataset
 from kstar.data.frames import FrameCache, stack_views
 from kstar.data.keyframes import drop_start_keyframes, merge_close_keyframes
 from kstar.data.normalize import Normalizer
-from kstar.data.observation import state_vector
+from kstar.data.observation import step_state
 from kstar.data.spec import DataSpec
 from kstar.data.store import Episode, EpisodeStore
 from kstar.exceptions import DatasetError
@@ -35,15 +35,10 @@ from kstar.exceptions import DatasetError
 STATE_STD_FLOOR = 0.02
 
 
-def episode_states(ep: Episode) -> np.ndarray:
-    """The raw :func:`~kstar.data.observation.state_vector` of every step of ``ep``, ``[T, S]``."""
-    s = ep.steps
-    return np.stack(
-        [
-            state_vector(s["joint_positions"][i], s["gripper_open"][i], s["tool_poses"][i], s["object_state"][i])
-            for i in range(ep.length)
-        ]
-    )
+def episode_states(ep: Episode, object_state: bool = True) -> np.ndarray:
+    """The raw :func:`~kstar.data.observation.state_vector` of every step of ``ep``, ``[T, S]``; without
+    the object state when ``object_state`` is False (which then is never read)."""
+    return np.stack([step_state(ep.steps, i, object_state) for i in range(ep.length)])
 
 
 def compute_normalizer(
@@ -99,7 +94,7 @@ class EpisodeSet:
             self.episodes = [self.episodes[i] for i in keep]
             self.sources = [self.sources[i] for i in keep]
         self.tasks = sorted({e.task for e in self.episodes})
-        self.states = [episode_states(e) for e in self.episodes]
+        self.states = [episode_states(e, spec.object_state) for e in self.episodes]
         self.normalizer = normalizer or compute_normalizer(self.episodes, robot, ",".join(self.tasks), self.states)
         self.frame_pos = [{int(s): j for j, s in enumerate(ep.frame_steps)} for ep in self.episodes]
         self.cached = cache
@@ -127,6 +122,11 @@ class EpisodeSet:
                 raise DatasetError(
                     f"{store.path}: episode {n} has {ep.steps['joint_positions'].shape[1]} joints, robot "
                     f"{self.robot.name} has {self.robot.n_joints}"
+                )
+            if self.spec.object_state and "object_state" not in ep.steps:
+                raise DatasetError(
+                    f"{store.path}: episode {n} has no object state (a robot's recording); this config reads "
+                    "the simulator's objects: train it with --config cpu or paper"
                 )
             if self.spec.keyframe_merge > 0:
                 tips, grips, bar = ep.steps["tool_poses"][..., :3], ep.steps["gripper_open"], self.spec.keyframe_merge

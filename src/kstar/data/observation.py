@@ -28,18 +28,27 @@ from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
 
 
-def state_vector(joints, gripper_open, tool_poses, object_state) -> np.ndarray:
-    """The low-dim observation ``[J + 2 + 18 + K]``: joints, grippers, tool poses (pos + 6-D), objects."""
+def state_vector(joints, gripper_open, tool_poses, object_state=None) -> np.ndarray:
+    """The low-dim observation ``[J + 2 + 18 (+ K)]``: joints, grippers, tool poses (pos + 6-D), and the
+    simulator's object state when given (``None``: only what a robot records)."""
     tool = torch.as_tensor(np.asarray(tool_poses, dtype=np.float64))
     rot6d = matrix_to_rot6d(quat_to_matrix(tool[..., 3:])).numpy()
-    return np.concatenate(
-        [
-            np.asarray(joints, dtype=np.float64).reshape(-1),
-            np.asarray(gripper_open, dtype=np.float64).reshape(-1),
-            np.concatenate([np.asarray(tool_poses)[..., :3], rot6d], axis=-1).reshape(-1),
-            np.asarray(object_state, dtype=np.float64).reshape(-1),
-        ]
-    ).astype(np.float32)
+    parts = [
+        np.asarray(joints, dtype=np.float64).reshape(-1),
+        np.asarray(gripper_open, dtype=np.float64).reshape(-1),
+        np.concatenate([np.asarray(tool_poses)[..., :3], rot6d], axis=-1).reshape(-1),
+    ]
+    if object_state is not None:
+        parts.append(np.asarray(object_state, dtype=np.float64).reshape(-1))
+    return np.concatenate(parts).astype(np.float32)
+
+
+def step_state(steps: dict, i: int | None = None, object_state: bool = True) -> np.ndarray:
+    """:func:`state_vector` of a snapshot ``steps`` (the simulator's ``lowdim_state()``, or step ``i`` of a
+    stored episode's arrays); ``object_state=False`` leaves the object state out (and never reads it)."""
+    pick = (lambda v: v) if i is None else (lambda v: v[i])
+    objects = pick(steps["object_state"]) if object_state else None
+    return state_vector(pick(steps["joint_positions"]), pick(steps["gripper_open"]), pick(steps["tool_poses"]), objects)
 
 
 def proprio_dim(n_joints: int) -> int:

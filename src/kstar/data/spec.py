@@ -25,3 +25,5 @@ class DataSpec:
     keyframe_merge: float = 0.0  # > 0: merge keyframes closer than this (m) into the next (kstar.data.keyframes)
     keyframe_samples: bool = False  # keyframe policies: samples only at step 0 and the keyframes (PerAct's)
     keyframe_merge_start: bool = False  # with keyframe_merge: also drop leading keyframes at the start pose
+    object_state: bool = True  # the state vector holds the simulator's object state (lowdim input, privileged
+    # labels); False: only what a robot records, and a store without object state serves it

@@ -41,9 +41,10 @@ STEP_ARRAYS = (
     "tool_poses",
     "commanded_joints",
     "commanded_tool_poses",
-    "object_state",
-    "sim_state",
 )
+#: per-step arrays only a simulator records (object poses, the full physics state); optional: a store
+#: written from a real robot's recording (or an import) has none, and the image configs never read them
+SIM_ARRAYS = ("object_state", "sim_state")
 CAMERA_ARRAYS = ("rgb", "depth", "extrinsics")
 
 
@@ -213,7 +214,7 @@ class EpisodeStore:
         staging.parent.mkdir(parents=True, exist_ok=True)
         g = zarr.open_group(str(staging), mode="w")
         arrays: dict[str, np.ndarray] = {}
-        for key in STEP_ARRAYS:
+        for key in (*STEP_ARRAYS, *(k for k in SIM_ARRAYS if k in episode.steps)):
             arr = np.asarray(episode.steps[key])
             g.create_array(key, data=arr, chunks=arr.shape or (1,))
             arrays[key] = arr
@@ -252,9 +253,17 @@ class EpisodeStore:
         return name
 
     # ------------------------------------------------------------------ integrity
-    def _expected_arrays(self) -> list[str]:
+    def _expected_arrays(self, digests: dict | None = None) -> list[str]:
+        """Every array an episode must hold: the robot's, the cameras', and the simulator's ones its digests
+        name (an episode without digests is from before they were optional: it has them all)."""
         cams = [f"cameras/{c}/{k}" for c in self.meta.get("cameras", []) for k in (*CAMERA_ARRAYS, "intrinsics")]
-        return [*STEP_ARRAYS, "keyframes", "frame_steps", *cams]
+        sim = [k for k in SIM_ARRAYS if digests is None or k in digests]
+        return [*STEP_ARRAYS, *sim, "keyframes", "frame_steps", *cams]
+
+    def _step_arrays(self, attrs: dict) -> list[str]:
+        """The per-step arrays of an episode with attributes ``attrs`` (:data:`SIM_ARRAYS` when recorded)."""
+        digests = attrs.get("digests")
+        return [*STEP_ARRAYS, *(k for k in SIM_ARRAYS if digests is None or k in digests)]
 
     def verify(self, name: str, full: bool = False) -> None:
         """Raise :class:`DatasetError` naming the first problem of episode ``name``.
@@ -272,7 +281,7 @@ class EpisodeStore:
             raise DatasetError(f"{where} is incomplete; {REPAIR_HINT}")
         digests, chunks = attrs.get("digests"), attrs.get("chunks")
         folder = self.path / "episodes" / name
-        for key in self._expected_arrays():
+        for key in self._expected_arrays(digests):
             if not (folder / key / "zarr.json").is_file():
                 raise DatasetError(f"{where} is missing array '{key}'; {REPAIR_HINT}")
             if chunks is not None and _chunk_files(folder / key) != chunks.get(key):
@@ -280,7 +289,7 @@ class EpisodeStore:
                     f"{where}: array '{key}' has {_chunk_files(folder / key)} of its {chunks.get(key)} chunk files; "
                     f"{REPAIR_HINT}"
                 )
-        lengths = {k: g[k].shape[0] for k in STEP_ARRAYS}
+        lengths = {k: g[k].shape[0] for k in self._step_arrays(attrs)}
         if len(set(lengths.values())) != 1 or lengths["joint_positions"] != attrs.get("steps"):
             raise DatasetError(f"{where} has arrays of different lengths {lengths}; {REPAIR_HINT}")
         frames = g["frame_steps"].shape[0]
@@ -289,7 +298,7 @@ class EpisodeStore:
                 if g[f"cameras/{cam}/{key}"].shape[0] != frames:
                     raise DatasetError(f"{where}: camera '{cam}' {key} does not have {frames} frames; {REPAIR_HINT}")
         if full:
-            for key in self._expected_arrays():
+            for key in self._expected_arrays(digests):
                 self._check_digest(name, key, self._load(name, g, key), digests)
 
     def _load(self, name: str, group, key: str, sel=Ellipsis) -> np.ndarray:
@@ -333,7 +342,8 @@ class EpisodeStore:
         self.verify(name)
         digests = attrs.get("digests")
         steps = {}
-        for key in (*STEP_ARRAYS, "keyframes", "frame_steps"):
+        step_keys = self._step_arrays(attrs)
+        for key in (*step_keys, "keyframes", "frame_steps"):
             steps[key] = self._load(name, g, key)
             self._check_digest(name, key, steps[key], digests)
         cams: dict[str, dict[str, np.ndarray]] = {}
@@ -344,7 +354,7 @@ class EpisodeStore:
             task=attrs["task"],
             robot=attrs["robot"],
             instruction=attrs["instruction"],
-            steps={k: steps[k] for k in STEP_ARRAYS},
+            steps={k: steps[k] for k in step_keys},
             keyframes=steps["keyframes"].astype(np.int64),
             frame_steps=steps["frame_steps"].astype(np.int64),
             cameras=cams,

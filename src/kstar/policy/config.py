@@ -11,6 +11,11 @@ chunk ``m``, observation mode, cameras and image size.
 
 Presets: ``paper`` (the paper's sizes, for a GPU), ``cpu`` (images, small enough for this machine),
 ``lowdim`` (object state + proprioception instead of images; graph, regularizer and head unchanged).
+``paper`` and ``cpu`` learn only from what a robot records (RGB-D with calibration, its own joints,
+grippers and FK tool poses, its description, the instruction and the actions): ``object_state`` is off,
+so neither the input nor any loss holds the simulator's object poses, and a store without them (a real
+robot's, an import) trains as well. ``cpu-privileged`` is the tables-v1 image recipe, which trains with
+the simulator's object poses as labels (``aux_keypoints``, ``aux_object_state``); its rows say so.
 """
 
 from __future__ import annotations
@@ -58,10 +63,15 @@ class PolicyConfig:
     proprioception: bool = True  # rgbd: the backbone also reads joints, grippers and tool poses (never objects)
     augment_shift: int = 4  # rgbd training: random shift of each image by up to this many pixels (0 = off)
     state_noise: float = 0.0  # training: Gaussian noise on the standardised state and joint history (in stds)
+    object_state: bool = False  # the state vector carries the simulator's object state: an input under lowdim,
+    # a training label under rgbd (aux_*); a robot records none, so paper and cpu leave it off
     aux_object_state: float = 0.0  # rgbd training: weight of an auxiliary loss regressing the (standardised)
     # object state from H_B; the state is a label, never an input (privileged supervision; not in the paper)
     aux_keypoints: float = 0.0  # rgbd training with vit_keypoints: weight of a loss pulling keypoint j of every
     # view onto object j's position (normalised as the point maps are); a label only, like aux_object_state
+    aux_target_keypoints: float = 0.0  # rgbd training with vit_keypoints: weight of a loss pulling keypoints
+    # 0 .. 2m-1 of every view onto the chunk's target tool positions (m keyframes x 2 arms), read from the
+    # recorded actions: a robot-recorded label that draws the readout to where the grippers will act
     # vision (ViT from scratch over RGB + XYZ, paper appendix B.1)
     patch: int = 16
     vit_hidden: int = 64
@@ -130,6 +140,7 @@ class PolicyConfig:
             keyframe_merge=self.keyframe_merge,
             keyframe_samples=self.keyframe_samples,
             keyframe_merge_start=self.keyframe_merge_start,
+            object_state=self.object_state,
         )
 
     def to_dict(self) -> dict:
@@ -146,6 +157,8 @@ class PolicyConfig:
         if unknown:
             raise KStarError(f"unknown policy config keys: {', '.join(sorted(unknown))}")
         raw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+        # configs written before the field existed: every state vector then held the object state
+        raw.setdefault("object_state", True)
         return cls(**raw)
 
     @classmethod
@@ -160,9 +173,8 @@ def _with_policy(cfg: PolicyConfig, policy: str) -> PolicyConfig:
 
 PRESETS = {
     "paper": PolicyConfig(obs_mode="rgbd", image_size=256, image_history=2, point_clip=2.0),
-    # the recipe measured on all seven tasks in sessions 9-11 (docs/results/benchmark_rgbd, "S10 long"):
     # three 96 px views, a 4-layer ViT, 32 spatial-softmax keypoints per view that also see the pixels,
-    # batch-normalised and supervised by the object positions, the object-state head, 10 DDIM steps
+    # batch-normalised, 10 DDIM steps; only what a robot records (docs/results/search)
     "cpu": PolicyConfig(
         obs_mode="rgbd",
         cameras=("front", "wrist_left", "wrist_right"),
@@ -174,8 +186,6 @@ PRESETS = {
         vit_keypoint_pixels=True,
         vit_keypoint_norm=True,
         vit_keypoint_temperature=0.1,
-        aux_keypoints=1.0,
-        aux_object_state=0.5,
         backbone_dim=128,
         head_hidden=256,
         inference_steps=10,
@@ -185,8 +195,12 @@ PRESETS = {
         batch_size=32,
         checkpoint_every=500,
     ),
+    # tables v1's image recipe (docs/results/benchmark_rgbd, "S10 long"): the cpu network with keypoint 0
+    # of every view supervised by the simulator's object positions and the object-state head (privileged labels)
+    "cpu-privileged": None,
     "lowdim": PolicyConfig(
         obs_mode="lowdim",
+        object_state=True,
         steps=4000,
         warmup_steps=500,
         batch_size=64,
@@ -196,6 +210,7 @@ PRESETS = {
         ema_decay=0.995,
     ),
 }
+PRESETS["cpu-privileged"] = replace(PRESETS["cpu"], object_state=True, aux_keypoints=1.0, aux_object_state=0.5)
 
 
 def preset(name: str, policy: str = "kstar", **overrides) -> PolicyConfig:

@@ -28,7 +28,7 @@ from torch import nn
 
 from kstar.data.dense import DenseJointDataset
 from kstar.data.normalize import Normalizer
-from kstar.data.observation import ObservationProcessor, batched, proprio_dim, raw_observation, state_vector
+from kstar.data.observation import ObservationProcessor, batched, proprio_dim, raw_observation, step_state
 from kstar.exceptions import KStarError
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
@@ -48,9 +48,10 @@ class JointTrajectoryPolicy(nn.Module):
     ):
         super().__init__()
         c = config
-        if c.aux_object_state or c.aux_keypoints:
+        if c.aux_object_state or c.aux_keypoints or c.aux_target_keypoints:
             raise KStarError(
                 "dp-j has no auxiliary object-state or keypoint heads; drop --set aux_object_state / aux_keypoints"
+                " / aux_target_keypoints"
             )
         self.config, self.robot, self.normalizer = config, robot, normalizer
         self.processor = ObservationProcessor(normalizer, config.point_clip)
@@ -114,7 +115,7 @@ def dense_observation(policy, env: MujocoTask, states: list[np.ndarray], render:
     """
     cfg = policy.config
     s = env.lowdim_state()
-    states.append(state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"]))
+    states.append(step_state(s, object_state=cfg.object_state))
     hist = states[-cfg.obs_horizon :]
     hist = [hist[0]] * (cfg.obs_horizon - len(hist)) + hist
     batch = batched(raw_observation(state_history=np.stack(hist)))
@@ -193,6 +194,7 @@ register_policy(
             # has no such heads, so its config says they are off rather than carrying weights it ignores
             "aux_object_state": 0.0,
             "aux_keypoints": 0.0,
+            "aux_target_keypoints": 0.0,
         },
         description="Diffusion Policy over dense joint positions (the paper's DP-J baseline)",
     )

@@ -71,6 +71,13 @@ class KStarPolicy(nn.Module):
         # auxiliary object-state regression from H_B (images only; the object state is a training label,
         # never an input): object dims = the state vector's entries after the proprioception
         self.object_dim = state_dim - proprio_dim(robot.n_joints) if c.obs_mode == "rgbd" else 0
+        if (c.aux_keypoints > 0 or c.aux_object_state > 0) and c.obs_mode == "rgbd" and not c.object_state:
+            raise KStarError(
+                "aux_keypoints / aux_object_state train with the simulator's object state, which this config "
+                "does not read: use --config cpu-privileged (or --set object_state=true)"
+            )
+        if c.aux_target_keypoints > 0 and c.vit_keypoints < 2 * c.chunk:
+            raise KStarError(f"aux_target_keypoints ties {2 * c.chunk} keypoints: add --set vit_keypoints=32")
         self.aux_keypoints = 0  # objects whose position supervises a keypoint (aux_keypoints > 0)
         if c.aux_keypoints > 0 and self.object_dim > 0:
             if not c.vit_keypoints:
@@ -148,7 +155,18 @@ class KStarPolicy(nn.Module):
         if self.aux_keypoints:
             out["loss_keypoints"] = self._keypoint_loss(batch["state"].float())
             out["loss"] = out["loss"] + self.config.aux_keypoints * out["loss_keypoints"]
+        if self.config.aux_target_keypoints > 0 and self.config.obs_mode == "rgbd":
+            out["loss_target_keypoints"] = self._target_keypoint_loss(batch["target_pos"])
+            out["loss"] = out["loss"] + self.config.aux_target_keypoints * out["loss_target_keypoints"]
         return out
+
+    def _target_keypoint_loss(self, target_pos: torch.Tensor) -> torch.Tensor:
+        """``aux_target_keypoints``: keypoints ``0 .. 2m-1`` of every view regressed onto the chunk's target
+        tool positions (``target_pos [B, m, 2, 3]``, normalised as the point maps are). The targets are the
+        recorded actions, so the label is one a robot has: the readout is drawn to where the grippers act."""
+        targets = target_pos.flatten(1, 2)  # [B, 2m, 3]
+        kp = self.backbone.last_keypoints[:, :, : targets.shape[1], :3]  # [B, V, 2m, 3]
+        return nn.functional.mse_loss(kp, targets.unsqueeze(1).expand_as(kp))
 
     def _keypoint_loss(self, state: torch.Tensor) -> torch.Tensor:
         """``aux_keypoints``: keypoint j of every view regressed onto object j's position, both normalised

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from kstar.data.frames import camera_arrays
-from kstar.data.observation import batched, raw_observation, state_vector
+from kstar.data.observation import batched, raw_observation, step_state
 from kstar.protocol import MAX_DECISIONS, EpisodeEval
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
@@ -30,7 +30,7 @@ def observation(policy, env: MujocoTask, history: list[np.ndarray], frames: list
     """
     cfg = policy.config
     s = env.lowdim_state()
-    state = state_vector(s["joint_positions"], s["gripper_open"], s["tool_poses"], s["object_state"])
+    state = step_state(s, object_state=cfg.object_state)
     past = history[-cfg.history :] if cfg.history > 0 else []
     first = history[0] if history else s["joint_positions"]  # the episode's first joints, as in training
     past = [first] * (cfg.history - len(past)) + past

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# The label-free recipe search (issue 57) on the development band: one `kstar benchmark` cell per recipe.
+#   benchmarks/search.sh lane NAME [--set FIELD=VALUE ...]   run (or resume) recipe NAME, then archive it
+#   benchmarks/search.sh archive NAME                        copy NAME's reports into docs/results/search/NAME
+# Every cell: push_box, 100 robot-only demonstrations (seed 0 up), KStar, training seed 0, the `cpu` preset
+# (which reads no object state) with the recipe's --set fields, checkpoints chosen on 10 validation
+# episodes (50000 up), 100 evaluation episodes on the development band (150000 up), IK seeded by the
+# current joints. One lane per core (OMP_NUM_THREADS=1). The test band is never touched here.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${KSTAR_SEARCH_OUT:-outputs/search}
+TASK=${KSTAR_SEARCH_TASK:-push_box}
+DEMOS=${KSTAR_SEARCH_DEMOS:-100}
+POLICY=${KSTAR_SEARCH_POLICY:-kstar}
+STORE=$OUT/data/${TASK}_rgbd96
+
+store() {  # the shared robot-only store (collected once; a lane started meanwhile waits for its lock)
+  mkdir -p "$OUT/data"
+  while [ -e "$OUT/data/.${TASK}_rgbd96.lock" ]; do sleep 10; done
+  .venv/bin/kstar collect --task "$TASK" --demos "$DEMOS" --out "$STORE" --cameras front,wrist_left,wrist_right \
+    --image-size 96 --robot-only --workers 1 --quiet $([ -e "$STORE/zarr.json" ] && echo --resume)
+}
+
+archive() {  # $1 recipe: its report, per-episode evaluation, validation record, config and run record
+  local name=$1 run dest
+  run=$OUT/$name/runs/$TASK/$POLICY/d${DEMOS}_s0
+  dest=docs/results/search/$name
+  mkdir -p "$dest"
+  for f in report.md summary.json command.txt; do [ -f "$OUT/$name/$f" ] && cp "$OUT/$name/$f" "$dest/"; done
+  for f in config.json run.json validation.jsonl eval_*.json; do
+    for g in "$run"/$f; do [ -f "$g" ] && cp "$g" "$dest/"; done
+  done
+  echo "$(date +%T) archived $name in $dest"
+}
+
+case "${1:-}" in
+  lane)
+    name=$2; shift 2
+    export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1
+    store
+    mkdir -p "$OUT/$name"
+    [ -e "$OUT/$name/data" ] || ln -s ../data "$OUT/$name/data"
+    sets=()
+    for s in "$@"; do sets+=("$s"); done
+    printf '%s\n' "benchmarks/search.sh lane $name ${sets[*]:-}" >"$OUT/$name/command.txt"
+    .venv/bin/kstar benchmark --tasks "$TASK" --demos "$DEMOS" --policies "$POLICY" --seeds 1 --config cpu \
+      --ik-seed current --workers 1 --validate 10 --episodes 100 --seed 150000 --out "$OUT/$name" --quiet "${sets[@]}"
+    archive "$name" ;;
+  archive) archive "$2" ;;
+  *) sed -n '2,8p' "$0"; exit 2 ;;
+esac

@@ -1,0 +1,47 @@
+"""The sealed evaluation protocol: seed bands, the test band's refusal, the band every result records."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from kstar.benchmark import BenchmarkPlan, check_plan
+from kstar.exceptions import KStarError
+from kstar.protocol import BANDS, EVAL_SEED, band_of, check_band
+
+
+def test_bands_are_ordered_and_each_seed_has_exactly_one():
+    assert [first for _, first in BANDS] == [0, 50_000, 100_000, 150_000, 1_000_000]
+    assert [band_of(s) for s in (0, 49_999, 50_000, 100_000, 149_999, 150_000, 999_999, 1_000_000)] == [
+        "demonstrations", "demonstrations", "validation", "tables-v1", "tables-v1", "development", "development",
+        "test",
+    ]  # fmt: skip
+    assert EVAL_SEED == 150_000 and band_of(EVAL_SEED) == "development"
+    with pytest.raises(KStarError, match="negative"):
+        band_of(-1)
+
+
+def test_the_test_band_is_refused_unless_asked_and_asking_elsewhere_is_refused_too():
+    assert check_band(150_000, 100) == "development"
+    with pytest.raises(KStarError, match="sealed test band"):
+        check_band(1_000_000, 100)
+    assert check_band(1_000_000, 100, test_band=True) == "test"
+    with pytest.raises(KStarError, match="in the development band"):
+        check_band(150_000, 100, test_band=True)
+    with pytest.raises(KStarError, match="cross from the development band into the test band"):
+        check_band(999_950, 100, test_band=True)
+    with pytest.raises(KStarError, match="sealed test band"):
+        check_plan(BenchmarkPlan(tasks=("lift_ball",), seeds=1, eval_seed=1_000_000))
+    check_plan(BenchmarkPlan(tasks=("lift_ball",), seeds=1, eval_seed=1_000_000, test_band=True))
+
+
+def test_kstar_eval_refuses_the_test_band_in_one_line(tmp_path):
+    cmd = [sys.executable, "-m", "kstar.cli", "eval", "--checkpoint", str(tmp_path), "--task", "lift_ball"]
+    out = subprocess.run([*cmd, "--seed", "1000000"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines() == [out.stderr.strip()] and "--test-band" in out.stderr
+    bench = [sys.executable, "-m", "kstar.cli", "benchmark", "--tasks", "lift_ball", "--out", str(tmp_path / "b")]
+    out = subprocess.run([*bench, "--seed", "1000000"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "sealed test band" in out.stderr and not (tmp_path / "b").exists()
