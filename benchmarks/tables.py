@@ -484,6 +484,14 @@ def build(
     lines = [
         "# Issue 17: the paper's claims, tested" + (" (tables filling)" if filling else ""),
         "",
+        "> **Read this first: simulator labels, task v1, seeds also used for recipe search.** Tables v1's "
+        "image recipe (`--config cpu` at the tag, now named `cpu-privileged`) trains with the simulator's "
+        "object poses as labels (keypoint supervision and an object-state head), which no robot records and "
+        "the paper does not use; the recipe was chosen on the same evaluation seeds (100000 upward) these "
+        "tables report; the tasks are easier than RLBench2's (issue 58); and the sign tests pool training "
+        "seeds x the same scenes. The label-free `cpu` recipe, searched on the development band and reported "
+        "once on the sealed test band, is issue 57's work (`docs/results/search/`).",
+        "",
         "Built by `python benchmarks/tables.py` from the cells `benchmarks/tables.sh` has finished; every cell "
         f"at commit {', '.join(sorted(commits)) or '-'}. Images (`--config cpu`: three 96 px RGB-D views), "
         "100 evaluation episodes per cell from seed 100000 (no demonstration used them), the IK seeded by the "
