@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -45,3 +46,26 @@ def test_kstar_eval_refuses_the_test_band_in_one_line(tmp_path):
     bench = [sys.executable, "-m", "kstar.cli", "benchmark", "--tasks", "lift_ball", "--out", str(tmp_path / "b")]
     out = subprocess.run([*bench, "--seed", "1000000"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "sealed test band" in out.stderr and not (tmp_path / "b").exists()
+
+
+def test_the_search_index_reads_development_cells_and_refuses_any_other_band(tmp_path, benchmark_script):
+    from kstar.policy import preset
+
+    report = benchmark_script("search_report")
+    cell = tmp_path / "target_kp"
+    cell.mkdir()
+    (cell / "config.json").write_text(json.dumps(preset("cpu", "kstar", aux_target_keypoints=1.0).to_dict()))
+    (cell / "run.json").write_text(json.dumps({"seed": 0, "step": 1500, "commit": "abc", "selected_by": {}}))
+    (cell / "command.txt").write_text("benchmarks/search.sh lane target_kp --set aux_target_keypoints=1.0\n")
+    episodes = [{"seed": 150_000 + i, "success": i % 4 != 0} for i in range(8)]
+    ev = {"task": "push_box", "policy": "kstar", "seed": 150_000, "band": "development", "per_episode": episodes,
+          "arm_contact_episode_rate": 0.0, "ik_failure_rate": 0.0}  # fmt: skip
+    (cell / "eval_push_box_seed150000_n8_ikcurrent.json").write_text(json.dumps(ev))
+    (row,) = report.cells(tmp_path)
+    assert (row["success_rate"], row["episodes"], row["changes"]) == (0.75, 8, {"aux_target_keypoints": 1.0})
+    assert "| target_kp | push_box | kstar | aux_target_keypoints=1.0 | 0 | 75% [41%, 93%] | 1500 (-) |" in (
+        report.write([row], tmp_path)
+    )
+    (cell / "eval_push_box_seed1000000_n8_ikcurrent.json").write_text(json.dumps(dict(ev, band="test")))
+    with pytest.raises(SystemExit, match="on the test band"):
+        report.cells(tmp_path)

@@ -1,0 +1,118 @@
+"""The recipe search's index (issue 57): one row per development cell archived by ``benchmarks/search.sh``.
+
+Reads ``docs/results/search/*/`` (each a recipe: its ``command.txt``, ``config.json``, ``run.json``,
+``validation.jsonl`` and ``eval_*.json``) and writes ``docs/results/search/cells.md`` and ``cells.json``:
+task, policy, recipe (the config fields it changes from the `cpu` preset), training seed, development-band
+success with its Wilson interval, the checkpoint chosen and its validation success, commits and command.
+Refuses any evaluation that is not on the development band: a test-band figure never feeds the search.
+
+    python benchmarks/search_report.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from kstar.benchmark import wilson_interval
+from kstar.policy import preset
+
+ROOT = Path(__file__).resolve().parents[1]
+SEARCH = ROOT / "docs" / "results" / "search"
+
+
+def recipe_fields(config: dict) -> dict:
+    """The fields of a saved config that differ from the `cpu` preset of the same policy (the recipe)."""
+    base = preset("cpu", config["policy"]).to_dict()
+
+    def same(a, b) -> bool:
+        return (tuple(a) if isinstance(a, list | tuple) else a) == (tuple(b) if isinstance(b, list | tuple) else b)
+
+    return {k: v for k, v in config.items() if k not in ("tasks", "robot", "extra") and not same(v, base.get(k))}
+
+
+def cells(folder: Path = SEARCH) -> list[dict]:
+    rows = []
+    for cell in sorted(p for p in folder.iterdir() if p.is_dir()):
+        evals = sorted(cell.glob("eval_*.json"))
+        if not evals or not (cell / "config.json").exists():
+            continue
+        config, run = json.loads((cell / "config.json").read_text()), json.loads((cell / "run.json").read_text())
+        for path in evals:
+            ev = json.loads(path.read_text())
+            band = ev.get("band")
+            if band != "development":
+                raise SystemExit(f"error: {path} is on the {band} band; the search uses the development band only")
+            wins = sum(bool(e["success"]) for e in ev["per_episode"])
+            n = len(ev["per_episode"])
+            command = (cell / "command.txt").read_text().strip() if (cell / "command.txt").exists() else ""
+            rows.append(
+                {
+                    "recipe": cell.name,
+                    "task": ev["task"],
+                    "policy": ev["policy"],
+                    "changes": recipe_fields(config),
+                    "training_seed": run.get("seed"),
+                    "success_rate": wins / n,
+                    "episodes": n,
+                    "ci95": wilson_interval(wins, n),
+                    "eval_seed": ev["seed"],
+                    "selected_step": run.get("step"),
+                    "validation": run.get("selected_by", {}).get("validation"),
+                    "phase_rates": ev.get("phase_rates", {}),
+                    "arm_contact_episode_rate": ev.get("arm_contact_episode_rate"),
+                    "ik_failure_rate": ev.get("ik_failure_rate"),
+                    "train_commit": run.get("commit", "unknown"),
+                    "eval_commit": ev.get("commit", "unknown"),
+                    "command": command,
+                }
+            )
+    return rows
+
+
+def write(rows: list[dict], folder: Path = SEARCH) -> str:
+    lines = [
+        "# Recipe search cells (development band)",
+        "",
+        "Written by `python benchmarks/search_report.py` from the cells `benchmarks/search.sh` archived here. "
+        "Every cell: 100 robot-only demonstrations (seeds 0 up, no object or simulator state stored), the `cpu` "
+        "preset with the fields shown, training seed as given, checkpoints chosen on 10 validation episodes "
+        "(50000 up), 100 evaluation episodes on the development band (150000 up), the IK seeded by the "
+        "current joints. One training seed per cell: a recipe difference smaller than the spread between "
+        "seeds (10-15 points in tables v1) is not a finding.",
+        "",
+        "| recipe | task | policy | changes from `cpu` | seed | success (95% CI) | step (validation) | "
+        "arm-contact episodes | IK failures / decision | commit |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lo, hi = r["ci95"]
+        changes = ", ".join(f"{k}={v}" for k, v in r["changes"].items()) or "none"
+        val = r["validation"]
+        lines.append(
+            f"| {r['recipe']} | {r['task']} | {r['policy']} | {changes} | {r['training_seed']} | "
+            f"{r['success_rate']:.0%} [{lo:.0%}, {hi:.0%}] | {r['selected_step']} "
+            f"({'-' if val is None else f'{val:.0%}'}) | {r['arm_contact_episode_rate']:.0%} | "
+            f"{r['ik_failure_rate']:.3f} | {r['train_commit'][:10]} |"
+        )
+    lines += ["", "Commands (each cell's `command.txt`):", ""]
+    lines += [f"- `{r['recipe']}`: `{r['command']}`" for r in rows]
+    text = "\n".join(lines) + "\n"
+    (folder / "cells.md").write_text(text)
+    (folder / "cells.json").write_text(json.dumps(rows, indent=1))
+    return text
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--folder", type=Path, default=SEARCH)
+    ap.add_argument("--json", action="store_true", help="print the rows as one JSON object")
+    args = ap.parse_args()
+    rows = cells(args.folder)
+    text = write(rows, args.folder)
+    print(json.dumps({"cells": rows}) if args.json else text)
+
+
+if __name__ == "__main__":
+    main()
