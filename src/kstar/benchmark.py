@@ -38,6 +38,7 @@ from kstar.policy.registry import BUILTIN_ORDER, policy_names
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, band_of, check_band, eval_file
 from kstar.provenance import config_hash
 from kstar.sim.tasks import task_class, task_robot
+from kstar.stats import bootstrap_difference, seed_paired_test, sign_test, wilson_interval
 from kstar.train import train
 
 # The paper's Table 1 (RLBench2, success %, mean over 3 seeds), for the report's side-by-side columns.
@@ -255,29 +256,14 @@ def load_cells(out: Path, plan: BenchmarkPlan) -> list[dict]:
     return rows
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval of a success rate (95% for z = 1.96): honest at 0% and 100%."""
-    if n <= 0:
-        return float("nan"), float("nan")
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def sign_test(wins: int, losses: int) -> float:
-    """Two-sided exact sign test (binomial, p = 1/2) on the discordant pairs; ties carry no information."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
-    return min(1.0, 2 * tail)
-
-
 def paired_comparison(rows: list[dict], task: str, demos: int, a: str, b: str) -> dict | None:
     """Policy ``a`` against ``b`` on the same evaluation episodes (matched by training seed and episode
-    seed): episodes only ``a`` solved, only ``b`` solved, the difference in success and the sign test."""
+    seed). Primary, with the training seed as the unit (:mod:`kstar.stats`): the per-seed differences,
+    their paired t-test and a bootstrap over seeds and scenes. Secondary, pooling seeds x scenes: episodes
+    only ``a`` solved, only ``b`` solved, the difference in success and the sign test."""
     cells = {(r["policy"], r["seed"]): r["outcomes"] for r in rows if (r["task"], r["demos"]) == (task, demos)}
+    by_seed_a = {s: o for (p, s), o in cells.items() if p == a}
+    by_seed_b = {s: o for (p, s), o in cells.items() if p == b}
     only_a = only_b = pairs = 0
     for (policy, seed), out_a in cells.items():
         out_b = cells.get((b, seed)) if policy == a else None
@@ -289,9 +275,17 @@ def paired_comparison(rows: list[dict], task: str, demos: int, a: str, b: str) -
             only_b += out_b[ep] and not out_a[ep]
     if not pairs:
         return None
+
+    def rates(by_seed: dict) -> dict:
+        return {s: float(np.mean(list(o.values()))) for s, o in by_seed.items() if o}
+
+    seeds = seed_paired_test(rates(by_seed_a), rates(by_seed_b))
+    boot = bootstrap_difference(by_seed_a, by_seed_b)
     return {
         "task": task, "demos": demos, "a": a, "b": b, "pairs": pairs, "only_a": only_a, "only_b": only_b,
         "difference": (only_a - only_b) / pairs, "p_value": sign_test(only_a, only_b),
+        "seed_differences": seeds["differences"], "seed_p_value": seeds["p_value"],
+        "bootstrap_ci95": list(boot["ci"]),
     }  # fmt: skip
 
 
@@ -455,16 +449,23 @@ def _paired_lines(plan: BenchmarkPlan, rows: list[dict], summary: dict) -> list[
     lines = [
         f"## Paired comparisons ({plan.policies[0]} against each other policy, same evaluation episodes)",
         "",
-        "Episodes matched by training seed and scene seed; the sign test counts the episodes only one of "
-        "the two solved (two-sided, exact).",
+        "The training seed is the unit: per-seed differences in success (points), their paired t-test "
+        "(two-sided; `-` with one seed) and a 95% bootstrap interval of the difference resampling seeds, then "
+        "scenes within each seed. Secondary, pooling seeds x scenes (the same scenes at every seed, so not "
+        "independent): the episodes only one of the two solved and their exact sign test.",
         "",
-        "| task | demos | against | pairs | only " + plan.policies[0] + " | only the other | difference | p |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | demos | against | per-seed difference | p (seeds, paired t) | bootstrap 95% | pairs | only "
+        + plan.policies[0]
+        + " | only the other | p (episodes, sign) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in found:
+        per_seed = ", ".join(f"{100 * d:+.0f}" for d in c["seed_differences"])
+        p_seed = "-" if math.isnan(c["seed_p_value"]) else f"{c['seed_p_value']:.3g}"
+        lo, hi = c["bootstrap_ci95"]
         lines.append(
-            f"| {c['task']} | {c['demos']} | {c['b']} | {c['pairs']} | {c['only_a']} | {c['only_b']} | "
-            f"{100 * c['difference']:+.1f} | {c['p_value']:.3g} |"
+            f"| {c['task']} | {c['demos']} | {c['b']} | {per_seed} | {p_seed} | [{100 * lo:+.1f}, {100 * hi:+.1f}] | "
+            f"{c['pairs']} | {c['only_a']} | {c['only_b']} | {c['p_value']:.3g} |"
         )
     return lines + [""]
 
