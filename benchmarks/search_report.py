@@ -59,7 +59,7 @@ def cells(folder: Path = SEARCH) -> list[dict]:
                     "ci95": wilson_interval(wins, n),
                     "eval_seed": ev["seed"],
                     "selected_step": run.get("step"),
-                    "validation": run.get("selected_by", {}).get("validation"),
+                    "validation": (run.get("selected_by", {}).get("validation") or {}).get("success_rate"),
                     "phase_rates": ev.get("phase_rates", {}),
                     "arm_contact_episode_rate": ev.get("arm_contact_episode_rate"),
                     "ik_failure_rate": ev.get("ik_failure_rate"),
@@ -94,7 +94,7 @@ def write(rows: list[dict], folder: Path = SEARCH) -> str:
             f"| {r['recipe']} | {r['task']} | {r['policy']} | {changes} | {r['training_seed']} | "
             f"{r['success_rate']:.0%} [{lo:.0%}, {hi:.0%}] | {r['selected_step']} "
             f"({'-' if val is None else f'{val:.0%}'}) | {r['arm_contact_episode_rate']:.0%} | "
-            f"{r['ik_failure_rate']:.3f} | {r['train_commit'][:10]} |"
+            f"{r['ik_failure_rate']:.3f} | {r['train_commit']} |"
         )
     lines += ["", "Commands (each cell's `command.txt`):", ""]
     lines += [f"- `{r['recipe']}`: `{r['command']}`" for r in rows]

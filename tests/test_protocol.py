@@ -55,7 +55,9 @@ def test_the_search_index_reads_development_cells_and_refuses_any_other_band(tmp
     cell = tmp_path / "target_kp"
     cell.mkdir()
     (cell / "config.json").write_text(json.dumps(preset("cpu", "kstar", aux_target_keypoints=1.0).to_dict()))
-    (cell / "run.json").write_text(json.dumps({"seed": 0, "step": 1500, "commit": "abc", "selected_by": {}}))
+    (cell / "run.json").write_text(
+        json.dumps({"seed": 0, "step": 1500, "commit": "abc", "selected_by": {"validation": {"success_rate": 0.9}}})
+    )
     (cell / "command.txt").write_text("benchmarks/search.sh lane target_kp --set aux_target_keypoints=1.0\n")
     episodes = [{"seed": 150_000 + i, "success": i % 4 != 0} for i in range(8)]
     ev = {"task": "push_box", "policy": "kstar", "seed": 150_000, "band": "development", "per_episode": episodes,
@@ -63,7 +65,7 @@ def test_the_search_index_reads_development_cells_and_refuses_any_other_band(tmp
     (cell / "eval_push_box_seed150000_n8_ikcurrent.json").write_text(json.dumps(ev))
     (row,) = report.cells(tmp_path)
     assert (row["success_rate"], row["episodes"], row["changes"]) == (0.75, 8, {"aux_target_keypoints": 1.0})
-    assert "| target_kp | push_box | kstar | aux_target_keypoints=1.0 | 0 | 75% [41%, 93%] | 1500 (-) |" in (
+    assert "| target_kp | push_box | kstar | aux_target_keypoints=1.0 | 0 | 75% [41%, 93%] | 1500 (90%) |" in (
         report.write([row], tmp_path)
     )
     (cell / "eval_push_box_seed1000000_n8_ikcurrent.json").write_text(json.dumps(dict(ev, band="test")))
