@@ -408,7 +408,8 @@ def robot_only_store(tmp_path_factory):
     return out
 
 
-def test_a_store_without_object_state_trains_and_evaluates_with_the_image_presets(robot_only_store, tmp_path):
+def test_a_store_without_object_state_trains_and_evaluates_with_the_image_presets(robot_only_store, tmp_path, capsys):
+    from kstar.cli import main
     from kstar.data.store import SIM_ARRAYS, EpisodeStore
     from kstar.evaluate import evaluate
     from kstar.exceptions import DatasetError
@@ -418,6 +419,9 @@ def test_a_store_without_object_state_trains_and_evaluates_with_the_image_preset
     assert not any((robot_only_store / "episodes" / first / k).exists() for k in SIM_ARRAYS)
     store.verify(first, full=True)
     assert set(store.read(first, cameras=False).steps).isdisjoint(SIM_ARRAYS)
+    assert main(["dataset", "info", str(robot_only_store), "--verify", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (info["demos"], info["episodes_with_object_state"], info["verified"]) == (2, 0, "full")
     for name in ("cpu", "paper"):
         cfg = preset(name, "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
         run = tmp_path / name

@@ -178,6 +178,8 @@ def _dataset_info(args: argparse.Namespace) -> int:
         "seeds": [e.seed for e in eps],
         "incomplete_episodes": len(store.episode_names(complete_only=False)) - len(names),
         "episodes_with_digests": sum("digests" in store.episode_attrs(n) for n in names),
+        # episodes with the simulator's object state (lowdim and cpu-privileged need it; cpu and paper never read it)
+        "episodes_with_object_state": sum("object_state" in e.steps for e in eps),
         "verified": "full" if args.verify else "cheap",
     }
     if args.json:
@@ -188,7 +190,12 @@ def _dataset_info(args: argparse.Namespace) -> int:
             f"{info['path']}: {info['demos']} {info['task']} demos ({info['robot']}), {info['frames']} steps, "
             f"{info['camera_frames']} camera frames of {len(info['cameras'])} cameras at {info['image_size']} px, "
             f"keyframes per demo {k['min']}/{k['mean']:.1f}/{k['max']} (min/mean/max), "
-            f"{info['bytes'] / 1e6:.1f} MB, schema {info['schema_version']}; "
+            f"{info['bytes'] / 1e6:.1f} MB, schema {info['schema_version']}, "
+            + (
+                "with the simulator's object state; "
+                if info["episodes_with_object_state"] == info["demos"]
+                else f"object state in {info['episodes_with_object_state']} of {info['demos']} (robot-only); "
+            )
             + ("every array read and checked" if args.verify else "all chunks present (--verify reads every array)")
         )
         legacy = info["demos"] - info["episodes_with_digests"]
