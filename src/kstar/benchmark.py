@@ -180,7 +180,10 @@ def _collect_or_wait(task: str, want: int, store: Path, cfg, workers: int, log: 
         try:
             log(f"collect {task}: {want} demos into {store} (have {have})")
             cams = tuple(cfg.cameras) if cfg.obs_mode == "rgbd" else ()
-            collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=workers, resume=exists)
+            # a store collected --robot-only (by hand) is continued as one; the benchmark's own are complete
+            robot_only = bool(EpisodeStore.open(store).meta.get("robot_only", False)) if exists else False
+            collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=workers, resume=exists,
+                    robot_only=robot_only)  # fmt: skip
             return
         except BusyError as exc:
             log(f"collect {task}: waiting, {exc}")

@@ -182,9 +182,10 @@ def _open_store(out: Path, task: str, robot: str, cameras, image_size: int, fram
     expected = {"task": task, "robot": robot, "cameras": list(cameras), "image_size": image_size,
                 "frame_stride": frame_stride, "robot_only": robot_only}  # fmt: skip
     for key, value in expected.items():
-        if store.meta.get(key, False if key == "robot_only" else None) != value:
+        had = store.meta.get(key, False if key == "robot_only" else None)  # stores before --robot-only had all
+        if had != value:
             raise DatasetError(
-                f"{out} was collected with {key}={store.meta.get(key)!r}, not {value!r}; "
+                f"{out} was collected with {key}={had!r}, not {value!r}; "
                 "resume with the same settings or choose another --out"
             )
     repaired = store.repair()
