@@ -27,7 +27,7 @@ import argparse
 import json
 from pathlib import Path
 
-from kstar.benchmark import sign_test, wilson_interval
+from kstar.stats import sign_test, wilson_interval
 
 EVAL = "eval_{task}_seed100000_n100_ikcurrent.json"  # what `kstar eval` writes for PROTOCOL
 PROTOCOL = "--episodes 100 --seed 100000 --ik-seed current"  # the tables' evaluation

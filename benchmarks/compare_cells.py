@@ -6,7 +6,7 @@ compared episode by episode. For each of the two this prints the success rate wi
 interval, the rate of every phase of the task (issue 9), decisions per episode, the share of decisions
 whose IK failed and how many failed episodes had an IK failure or ran every decision; then, on the episodes
 both ran, how many only the first solved, how many only the second, and the two-sided sign test
-(:func:`kstar.benchmark.sign_test`).
+(:func:`kstar.stats.sign_test`).
 
     python benchmarks/compare_cells.py docs/results/tables/cells/panda20/runs/pick_laptop/kstar/d20_s1 \\
         docs/results/tables/cells/panda100/runs/pick_laptop/kstar/d100_s1 [--ik-seed current] [--json]
@@ -21,7 +21,8 @@ import json
 import sys
 from pathlib import Path
 
-from kstar.benchmark import paired_comparison, wilson_interval
+from kstar.benchmark import paired_comparison
+from kstar.stats import wilson_interval
 
 
 class CellError(ValueError):

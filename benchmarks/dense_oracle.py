@@ -32,9 +32,9 @@ import mujoco
 import numpy as np
 
 from keyframe_oracle import load_demos  # benchmarks/, beside this script
-from kstar.benchmark import wilson_interval
 from kstar.data.store import Episode
 from kstar.robots.limits import min_joint_limit_margin
+from kstar.stats import wilson_interval
 
 
 def noise_offsets(seed: int, noise_rad: float, steps: int, chunk: int, mask: np.ndarray) -> np.ndarray:

@@ -30,13 +30,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kstar.benchmark import wilson_interval
 from kstar.policy import load_policy
 from kstar.policy.rollout import observation
 from kstar.protocol import MAX_DECISIONS
 from kstar.robots.transforms import quat_to_matrix
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.tasks import make_env
+from kstar.stats import wilson_interval
 
 
 class BestEffortExecutor(PoseExecutor):

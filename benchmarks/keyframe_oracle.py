@@ -40,7 +40,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kstar.benchmark import wilson_interval
 from kstar.data.keyframes import drop_start_keyframes, merge_close_keyframes
 from kstar.data.store import Episode, EpisodeStore
 from kstar.exceptions import KStarError
@@ -49,6 +48,7 @@ from kstar.policy.rollout import observation
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env
+from kstar.stats import wilson_interval
 
 
 def load_demos(path: Path, episodes: int | None = None) -> tuple[list[Episode], str, MujocoTask]:

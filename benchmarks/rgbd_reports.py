@@ -13,7 +13,8 @@ import json
 import shutil
 from pathlib import Path
 
-from kstar.benchmark import PAPER_TABLE1, PUBLISHED_ALOHA, BenchmarkPlan, wilson_interval, write_report
+from kstar.benchmark import PAPER_TABLE1, PUBLISHED_ALOHA, BenchmarkPlan, write_report
+from kstar.stats import wilson_interval
 
 PANDA = ("lift_ball", "push_box", "handover_item_easy", "pick_laptop", "sweep_dustpan")
 ALOHA = ("aloha_transfer_cube", "aloha_insertion")

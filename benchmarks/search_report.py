@@ -15,8 +15,8 @@ import argparse
 import json
 from pathlib import Path
 
-from kstar.benchmark import wilson_interval
 from kstar.policy import preset
+from kstar.stats import wilson_interval
 
 ROOT = Path(__file__).resolve().parents[1]
 SEARCH = ROOT / "docs" / "results" / "search"

@@ -38,9 +38,9 @@ from kstar.benchmark import (
     PAPER_TABLE1,
     PUBLISHED_ALOHA,
     paired_comparison,
-    sign_test,
     write_report,
 )
+from kstar.stats import sign_test
 
 
 def _sibling(name: str):

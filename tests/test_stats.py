@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from kstar.stats import bootstrap_difference, seed_paired_test, sign_test, wilson_interval
+from kstar.stats import bootstrap_difference, seed_paired_test
 
 
 def test_seed_paired_test_is_students_t_on_the_per_seed_differences():
@@ -33,9 +33,3 @@ def test_the_bootstrap_resamples_seeds_so_disagreeing_seeds_widen_the_interval()
     assert disagree["ci"] == (0.0, 1.0)  # the seeds drawn decide: both the good one, both the other, or one each
     assert bootstrap_difference({0: half}, {0: half})["ci"] == (0.0, 0.0)
     assert bootstrap_difference({0: half}, {1: half})["seeds"] == 0  # no seed in common
-
-
-def test_the_secondary_figures_keep_their_values():
-    assert sign_test(0, 0) == 1.0 and sign_test(5, 0) == pytest.approx(2 / 32)
-    lo, hi = wilson_interval(6, 8)
-    assert (round(lo, 3), round(hi, 3)) == (0.409, 0.929)

@@ -12,7 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from kstar.benchmark import sign_test
+from kstar.stats import sign_test
 
 ROOT = Path(__file__).parents[1]
 DOCS = ROOT / "docs" / "results" / "tables"

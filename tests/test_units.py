@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from kstar.benchmark import _fmt, _mean_std, paired_comparison, sign_test, wilson_interval
+from kstar.benchmark import _fmt, _mean_std, paired_comparison
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.normalize import Normalizer
 from kstar.exceptions import DatasetError, KStarError
@@ -17,6 +17,7 @@ from kstar.protocol import EpisodeEval, summarize
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.ik import IK_POS_TOL
 from kstar.sim.tasks import make_env
+from kstar.stats import sign_test, wilson_interval
 from kstar.train import _lr_lambda
 
 
@@ -207,6 +208,10 @@ def test_wilson_intervals_sign_test_and_paired_comparison():
     c = paired_comparison(rows, "t", 10, "kstar", "dp-ee")
     assert (c["pairs"], c["only_a"], c["only_b"]) == (10, 3, 1)
     assert c["difference"] == pytest.approx(0.2) and c["p_value"] == pytest.approx(sign_test(3, 1))
+    # with the training seed as the unit: 60 - 40 and 40 - 20 points, the same at both seeds
+    assert c["seed_differences"] == pytest.approx([0.2, 0.2]) and c["seed_p_value"] == 0.0
+    lo, hi = c["bootstrap_ci95"]
+    assert lo < 0.2 < hi
     assert paired_comparison(rows, "t", 10, "kstar", "st-only") is None
 
 
