@@ -237,3 +237,59 @@ def test_parser_noise_stays_off_the_terminal_unless_verbose(tmp_path):
     assert len(json.loads(quiet.stdout.strip().splitlines()[-1])["joints"]) == 14
     loud = _cli("--verbose", "robot", "info", str(desc))
     assert loud.returncode == 0 and "Unknown tag" in loud.stderr
+
+
+def _set_seed(episode: Path, seed: int) -> None:
+    meta = json.loads((episode / "zarr.json").read_text())
+    meta["attributes"]["seed"] = seed
+    (episode / "zarr.json").write_text(json.dumps(meta))
+
+
+def test_one_verdict_on_foreign_duplicate_and_copied_episodes_and_resume_quarantines_them(copy, store, tmp_path):
+    from kstar.data.audit import audit
+
+    other = tmp_path / "push"
+    collect("push_box", 1, other, seed=0, image_size=16, cameras=CAMS, frame_stride=20)
+    shutil.copytree(other / "episodes" / "000000", copy / "episodes" / "000002")  # another task's episode
+    shutil.copytree(copy / "episodes" / "000001", copy / "episodes" / "000003")  # a duplicate (same seed)
+    shutil.copytree(copy / "episodes" / "000001", copy / "episodes" / "000004")  # a copy claiming another seed
+    _set_seed(copy / "episodes" / "000004", 7)
+    faults = audit(EpisodeStore.open(copy))
+    assert [(f.episode, f.kind) for f in faults] == [
+        ("000002", "foreign_task"), ("000003", "duplicate_seed"), ("000004", "identical")
+    ]  # fmt: skip
+    proc = _cli("dataset", "info", str(copy), "--verify")
+    _one_line_error(proc, "episode 000002 holds task 'push_box'", "2 more fault(s)")
+    assert [line for line in proc.stdout.splitlines() if line.startswith("fault:")] == [
+        f"fault: {f.message}" for f in faults
+    ]
+    with pytest.raises(DatasetError, match="episode 000002 repeats seed 0 of episode 000000"):
+        KeyframeDataset(copy, DataSpec(history=2, chunk=2), load_robot("panda_pair"))
+    report = collect("lift_ball", 2, copy, image_size=16, cameras=CAMS, frame_stride=20, resume=True)
+    assert report.new_demos == 0 and [q["kind"] for q in report.quarantined] == [f.kind for f in faults]
+    s = EpisodeStore.open(copy)
+    assert s.episode_names() == ["000000", "000001"] and audit(s) == []
+    kept = sorted(p.name for p in (copy / "quarantine").iterdir())
+    assert kept == [f"{n}{ext}" for n in ("000002", "000003", "000004") for ext in ("", ".note.json")]
+    note = json.loads((copy / "quarantine" / "000002.note.json").read_text())
+    assert note["kind"] == "foreign_task" and note["seed"] == 0
+    moved = json.loads((copy / "quarantine" / "000002" / "zarr.json").read_text())["attributes"]
+    original = json.loads((other / "episodes" / "000000" / "zarr.json").read_text())["attributes"]
+    assert moved == original  # moved aside intact, never deleted
+
+
+def test_lost_store_metadata_is_rebuilt_from_the_episodes_or_refused_in_one_line(copy, store):
+    before = EpisodeStore.open(store)
+    (copy / "zarr.json").unlink()
+    args = ["collect", "--task", "lift_ball", "--demos", "2", "--out", str(copy), "--cameras", ",".join(CAMS),
+            "--frame-stride", "20", "--resume", "--quiet"]  # fmt: skip
+    error = _one_line_error(_cli(*args, "--image-size", "32"), "episode 000000 holds 16 px images", "--image-size 16")
+    assert "pass --resume" not in error and not (copy / "zarr.json").exists()  # refused: nothing written
+    proc = _cli(*args, "--image-size", "16", "--json")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["rebuilt_metadata"] and report["new_demos"] == 0 and report["demos"] == 2
+    after = EpisodeStore.open(copy)
+    for key in ("task", "robot", "cameras", "image_size", "frame_stride", "schema_version"):
+        assert after.meta[key] == before.meta[key], key
+    assert after.seeds() == [0, 1] and after.read("000001").seed == 1

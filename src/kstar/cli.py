@@ -149,18 +149,30 @@ def _collect(args: argparse.Namespace) -> int:
                 f"damaged episode(s){': ' + damaged if damaged else ''}; recollected {len(out['recollected'])} "
                 "of them under their own names"
             )
+        for q in out["quarantined"]:
+            print(f"quarantined: {q['message']}; moved to {q['to']}")
+        if out["rebuilt_metadata"]:
+            print(f"rebuilt the store's lost metadata from its {out['demos']} episodes")
     return 0
 
 
 def _dataset_info(args: argparse.Namespace) -> int:
+    from kstar.data.audit import audit
     from kstar.data.store import EpisodeStore
 
     store = EpisodeStore.open(args.dir)
     names = store.episode_names()
+    if args.verify:  # one verdict: every fault training would refuse, one line each
+        faults = audit(store, full=True)
+        if faults:
+            for f in faults:
+                print(json.dumps(f.to_dict()) if args.json else f"fault: {f.message}")
+            more = f" (and {len(faults) - 1} more fault(s) above)" if len(faults) > 1 else ""
+            raise KStarError(
+                f"{faults[0].message}{more}; `kstar collect --resume` with the store's settings recollects damaged "
+                "episodes and moves the others to quarantine/"
+            )
     eps = [store.read(n, cameras=False) for n in names]  # cheap checks + digests of the step arrays
-    if args.verify:
-        for n in names:
-            store.verify(n, full=True)
     kf = [len(e.keyframes) for e in eps] or [0]
     info = {
         "path": str(store.path),

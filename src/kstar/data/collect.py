@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kstar.data.audit import QUARANTINED_KINDS, audit, metadata_lost, quarantine, rebuild_metadata
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import SIM_ARRAYS, STEP_ARRAYS, Episode, EpisodeStore
 from kstar.exceptions import DatasetError, KStarError
@@ -150,6 +151,8 @@ class CollectReport:
     dropped_incomplete: list[str] = field(default_factory=list)  # half-written episodes removed on resume
     dropped_damaged: list[dict] = field(default_factory=list)  # damaged episodes removed on resume
     recollected: list[str] = field(default_factory=list)  # of those, recollected under their own name
+    quarantined: list[dict] = field(default_factory=list)  # foreign, duplicate or copied episodes moved aside
+    rebuilt_metadata: bool = False  # the store's lost top-level metadata was rebuilt from its episodes
 
     def to_dict(self) -> dict:
         return {
@@ -164,6 +167,8 @@ class CollectReport:
             "dropped_incomplete": self.dropped_incomplete,
             "dropped_damaged": self.dropped_damaged,
             "recollected": self.recollected,
+            "quarantined": self.quarantined,
+            "rebuilt_metadata": self.rebuilt_metadata,
             "demos_per_minute": 60.0 * self.new_demos / self.seconds if self.seconds > 0 else 0.0,
             "demos_per_minute_per_core": 60.0 * self.new_demos / self.seconds / self.workers
             if self.seconds > 0
@@ -173,12 +178,19 @@ class CollectReport:
 
 def _open_store(out: Path, task: str, robot: str, cameras, image_size: int, frame_stride: int, seed: int,
                 resume: bool, visual_mesh_ratio: float, robot_only: bool):  # fmt: skip
-    """The store to fill, the next seed, and (on resume) what its repair removed and must be recollected."""
+    """The store to fill, the next seed, and (on resume) what its repair removed and must be recollected,
+    and the faulty episodes it moved aside (:mod:`kstar.data.audit`)."""
+    rebuilt = False
+    if resume and metadata_lost(out):  # every episode may be intact: rebuild from them, or refuse in one line
+        rebuild_metadata(out, task, robot, cameras, image_size, frame_stride, robot_only)
+        rebuilt = True
     if not (resume and out.exists() and (out / "zarr.json").exists()):
         store = EpisodeStore.create(out, task, robot, cameras, image_size, frame_stride)
         store.update_meta(visual_mesh_ratio=visual_mesh_ratio, robot_only=robot_only)
-        return store, seed, {"incomplete": [], "damaged": []}, []
+        return store, seed, {"incomplete": [], "damaged": [], "quarantined": [], "rebuilt": False}, []
     store = EpisodeStore.open(out, mode="a")
+    if rebuilt:
+        store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
     expected = {"task": task, "robot": robot, "cameras": list(cameras), "image_size": image_size,
                 "frame_stride": frame_stride, "robot_only": robot_only}  # fmt: skip
     for key, value in expected.items():
@@ -189,6 +201,9 @@ def _open_store(out: Path, task: str, robot: str, cameras, image_size: int, fram
                 "resume with the same settings or choose another --out"
             )
     repaired = store.repair()
+    faults = [f for f in audit(store, full=False) if f.kind in QUARANTINED_KINDS]
+    repaired["quarantined"] = [{**f.to_dict(), "to": str(quarantine(store, f))} for f in faults]
+    repaired["rebuilt"] = rebuilt
     redo = [(n, sd) for n, sd, _ in repaired["damaged"] if sd is not None]
     seeds = store.seeds() + [sd for _, sd in redo]
     return store, (max(seeds) + 1 if seeds else seed), repaired, redo
@@ -258,6 +273,8 @@ def collect(
     report = CollectReport(task=task, out=str(out), demos=have, new_demos=0, workers=workers)
     report.dropped_incomplete = list(repaired["incomplete"])
     report.dropped_damaged = [{"episode": n, "seed": sd, "problem": why} for n, sd, why in repaired["damaged"]]
+    report.quarantined = repaired["quarantined"]
+    report.rebuilt_metadata = repaired["rebuilt"]
     handle = _Collector(store, report, demos, on_progress)
     start = time.perf_counter()
     attempts_left = max_attempts_factor * max(demos - have, 1) + 10

@@ -116,8 +116,15 @@ class EpisodeSet:
         names = store.episode_names()
         if not names:
             raise DatasetError(f"{store.path} holds no complete episode; collect demos first")
+        seeds: dict[int, str] = {}
         for n in names:
             ep = store.read(n, cameras=False)
+            if ep.seed in seeds:  # a copied episode would be trained on twice
+                raise DatasetError(
+                    f"{store.path}: episode {n} repeats seed {ep.seed} of episode {seeds[ep.seed]}; "
+                    "`kstar collect --resume` moves it to quarantine/"
+                )
+            seeds[ep.seed] = n
             if ep.steps["joint_positions"].shape[1] != self.robot.n_joints:
                 raise DatasetError(
                     f"{store.path}: episode {n} has {ep.steps['joint_positions'].shape[1]} joints, robot "
