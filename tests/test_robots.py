@@ -448,5 +448,60 @@ def test_joints_fk_cannot_use_are_refused_by_name(tmp_path):
     for bad, why in cases:
         with pytest.raises(RobotDescriptionError, match=why):
             load(bad)
-    equal = load(text.replace(one, 'lower="0.5" upper="0.5"', 1))  # a locked joint (lower == upper) is allowed
-    assert equal.lower[0] == equal.upper[0] == 0.5
+    with pytest.raises(RobotDescriptionError, match=r"joint 'panda_joint1' in arm.urdf has the zero-width range "
+                       r"\[0.5, 0.5\]; give it limits, make it a fixed joint, or declare it continuous"):  # fmt: skip
+        load(text.replace(one, 'lower="0.5" upper="0.5"', 1))  # normalising it would divide by zero
+
+
+def test_continuous_joints_get_a_wrapped_range_that_trains(tmp_path, capsys):
+    """A joint without limits (URDF ``continuous``) is [-pi, pi] with its angle wrapped, shown by ``robot
+    info``; the kinematics regularizer trains on it with a finite loss and its predicted angle moves."""
+    from kstar.cli import main
+    from kstar.data.normalize import Normalizer
+    from kstar.policy.kinematics import KinematicsRegularizer
+
+    text = panda_urdf().read_text()
+    head, tail = text.split('<joint name="panda_joint7" type="revolute">')
+    tail = tail.replace('lower="-2.8973" upper="2.8973" ', "", 1)  # joint 7's own <limit>: effort, velocity only
+    text = head + '<joint name="panda_joint7" type="continuous">' + tail
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(text)
+    arm = {"file": str(urdf), "root": "panda_link0", "end": "panda_link7", "dof": 7}
+    (tmp_path / "wrist.json").write_text(json.dumps({"arms": [{**arm, "name": "a"}, {**arm, "name": "b"}]}))
+    robot = load_robot(tmp_path / "wrist.json")
+    assert robot.continuous.tolist() == [False] * 6 + [True] + [False] * 6 + [True]
+    assert robot.lower[6] == -np.pi and robot.upper[6] == np.pi and robot.lower[5] == pytest.approx(-0.0175)
+    q = torch.zeros(1, 14, dtype=torch.float64)
+    q[0, 6], q[0, 5] = 1.5 * np.pi, 9.0
+    clamped = robot.clamp(q)
+    assert clamped[0, 6].item() == pytest.approx(-0.5 * np.pi) and clamped[0, 5].item() == pytest.approx(3.7525)
+    # the same posture: FK of the wrapped angle equals FK of the original
+    wrist = torch.as_tensor(robot.start_joints, dtype=torch.float64).clone()[None]  # within every other limit
+    wrist[0, 6] = 1.5 * np.pi
+    fk = robot.forward_kinematics
+    torch.testing.assert_close(fk(robot.clamp(wrist)).tool_poses, fk(wrist).tool_poses)
+    assert main(["robot", "info", str(tmp_path / "wrist.json")]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if "continuous (angle" in line]
+    assert [line.split()[0] for line in lines] == ["a/panda_joint7", "b/panda_joint7"]
+    assert "-3.1416    3.1416  continuous (angle wrapped into [-pi, pi))" in lines[0]
+    norm = Normalizer([-1.0] * 3, [1.0] * 3, robot.lower.tolist(), robot.upper.tolist(), [0.0], [1.0],
+                      joint_continuous=robot.continuous.tolist())  # fmt: skip
+    angles = torch.zeros(2, 14)
+    angles[0, 6], angles[1, 6] = 1.5 * np.pi, -0.5 * np.pi
+    normalised = norm.joints(angles)
+    assert normalised[0, 6].item() == pytest.approx(-0.5, abs=1e-6)
+    torch.testing.assert_close(normalised[0], normalised[1])  # the same posture, the same input
+    torch.manual_seed(0)
+    reg = KinematicsRegularizer(robot, in_dim=16, chunk=1, hidden=32)
+    cond, target = torch.randn(8, 16), norm.joints(torch.full((8, 1, 14), 3.0))  # 3 rad on the wrist: near pi
+    opt = torch.optim.Adam(reg.parameters(), lr=1e-2)
+    first = None
+    for _ in range(30):
+        joints_norm, joints, _ = reg(cond, norm)
+        loss = torch.nn.functional.mse_loss(joints_norm, target)
+        first = loss.item() if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert np.isfinite(loss.item()) and loss.item() < first / 2
+    assert joints[:, 0, 6].mean().item() > 1.0  # the continuous wrist moved toward 3 rad

@@ -36,8 +36,8 @@ def _robot_info(args: argparse.Namespace) -> int:
     for arm in info["arms"]:
         print(f"  arm {arm['name']}: {arm['root'] or '(root)'} -> {arm['end']} from {arm['file']}")
     print(f"  {'joint':<28}{'lower':>10}{'upper':>10}")
-    for name, lo, hi in zip(info["joints"], info["lower"], info["upper"], strict=True):
-        print(f"  {name:<28}{lo:>10.4f}{hi:>10.4f}")
+    for name, lo, hi, cont in zip(info["joints"], info["lower"], info["upper"], info["continuous"], strict=True):
+        print(f"  {name:<28}{lo:>10.4f}{hi:>10.4f}" + ("  continuous (angle wrapped into [-pi, pi))" if cont else ""))
     print(
         f"graph: {info['nodes_per_step']} nodes and {info['spatial_edges']} edges per step; "
         f"T={info['history']}: {info['nodes']} nodes, {info['spatial_temporal_spatial_edges']} spatial + "

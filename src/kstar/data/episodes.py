@@ -52,6 +52,7 @@ def compute_normalizer(
         position_high=robot.workspace_bounds[1].tolist(),
         joint_low=robot.lower.tolist(),
         joint_high=robot.upper.tolist(),
+        joint_continuous=[bool(c) for c in getattr(robot, "continuous", [])],
         state_mean=states.mean(axis=0).tolist(),
         state_std=std.tolist(),
         task=task,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ class Normalizer:
     task: str = ""
     robot: str = ""
     episodes: int = 0
+    joint_continuous: list[bool] = field(default_factory=list)  # joints without limits: wrapped into [-pi, pi)
 
     def _t(self, values, like: torch.Tensor) -> torch.Tensor:
         return torch.as_tensor(values, dtype=like.dtype, device=like.device)
@@ -49,7 +50,12 @@ class Normalizer:
         return (p + 1) / 2 * (hi - lo) + lo
 
     def joints(self, q: torch.Tensor) -> torch.Tensor:
+        """Joint angles from their limits to [-1, 1]; a continuous joint's angle is wrapped into [-pi, pi)
+        first, so 3 pi / 2 and -pi / 2 (the same posture) normalise alike."""
         lo, hi = self._t(self.joint_low, q), self._t(self.joint_high, q)
+        if any(self.joint_continuous):
+            wrapped = torch.remainder(q + torch.pi, 2 * torch.pi) - torch.pi
+            q = torch.where(torch.as_tensor(self.joint_continuous, device=q.device), wrapped, q)
         return 2 * (q - lo) / (hi - lo) - 1
 
     def unjoints(self, q: torch.Tensor) -> torch.Tensor:

@@ -98,10 +98,31 @@ def _mjcf_assets(
     return assets
 
 
+def continuous_joints(spec: ArmSpec) -> set[str]:
+    """Names of the joints ``spec``'s file declares continuous (URDF ``type="continuous"``: a revolute joint
+    without limits, common in Kinova, UR and mobile-base descriptions)."""
+    if spec.format != "urdf":
+        return set()
+    xml = _read_xml(spec.file, "robot", spec.name)
+    return {j.get("name") for j in xml.iter("joint") if j.get("type") == "continuous"}
+
+
+def joint_limits(chain: pk.SerialChain, spec: ArmSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(lower, upper, continuous)`` of the chain's movable joints. A continuous joint gets the range
+    [-pi, pi] and ``continuous`` True: kstar wraps its angle into that range wherever it normalises or
+    clamps (:meth:`kstar.robots.BimanualRobot.clamp`, :meth:`kstar.data.normalize.Normalizer.joints`)."""
+    low, high = (np.array(x, dtype=np.float64) for x in chain.get_joint_limits())
+    declared = continuous_joints(spec)
+    continuous = np.array([j.name in declared for j in chain.get_joints()], dtype=bool)
+    low[continuous], high[continuous] = -np.pi, np.pi
+    return low, high, continuous
+
+
 def _check_joints(chain: pk.SerialChain, spec: ArmSpec) -> None:
-    """Refuse joints FK or sampling cannot use: a zero or non-finite axis, missing or inverted limits."""
+    """Refuse joints FK or sampling cannot use: a zero or non-finite axis, missing, zero-width or inverted
+    limits (continuous joints have [-pi, pi], :func:`joint_limits`)."""
     joints = chain.get_joints()
-    low, high = (np.asarray(x, dtype=np.float64) for x in chain.get_joint_limits())
+    low, high, _ = joint_limits(chain, spec)
     for j, lo, hi in zip(joints, low, high, strict=True):
         axis = j.axis.detach().cpu().numpy() if hasattr(j.axis, "detach") else np.asarray(j.axis)
         if not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
@@ -118,6 +139,11 @@ def _check_joints(chain: pk.SerialChain, spec: ArmSpec) -> None:
             raise RobotDescriptionError(
                 f"arm {spec.name!r}: joint {j.name!r} in {spec.file.name} has its lower limit {lo} above its upper "
                 f"limit {hi}; swap them"
+            )
+        if lo == hi:
+            raise RobotDescriptionError(
+                f"arm {spec.name!r}: joint {j.name!r} in {spec.file.name} has the zero-width range [{lo}, {hi}]; "
+                'give it limits, make it a fixed joint, or declare it continuous (type="continuous")'
             )
 
 

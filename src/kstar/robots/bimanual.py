@@ -17,7 +17,7 @@ import pytorch_kinematics as pk
 import torch
 
 from kstar.exceptions import RobotDescriptionError, ShapeError
-from kstar.robots.arm import ArmSpec, build_chain
+from kstar.robots.arm import ArmSpec, build_chain, joint_limits
 
 ARM_NAMES = ("left", "right")
 
@@ -57,9 +57,12 @@ class BimanualRobot:
         self.dof: tuple[int, int] = (len(arm_joints[0]), len(arm_joints[1]))
         self.n_joints = sum(self.dof)
         self.arm_index = np.repeat([0, 1], self.dof)  # which arm each joint belongs to
-        lows, highs = zip(*(c.get_joint_limits() for c in chains), strict=True)
-        self.lower = np.concatenate([np.asarray(x, dtype=np.float64) for x in lows])
-        self.upper = np.concatenate([np.asarray(x, dtype=np.float64) for x in highs])
+        lows, highs, continuous = zip(
+            *(joint_limits(c, a) for c, a in zip(chains, self.arms, strict=True)), strict=True
+        )
+        self.lower = np.concatenate(lows)
+        self.upper = np.concatenate(highs)
+        self.continuous = np.concatenate(continuous)  # joints without limits: [-pi, pi], angles wrapped
         self.base_poses = np.stack([np.asarray(a.base, dtype=np.float64) for a in self.arms])
         self.tool_offsets = np.stack([np.asarray(a.tool, dtype=np.float64) for a in self.arms])
         self.workspace_bounds = np.asarray(workspace_bounds, dtype=np.float64).reshape(2, 3)
@@ -128,10 +131,14 @@ class BimanualRobot:
         )
 
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
-        """``q`` clipped to the joint limits."""
+        """``q`` clipped to the joint limits; continuous joints wrapped into [-pi, pi) instead."""
         lo = torch.as_tensor(self.lower, dtype=q.dtype, device=q.device)
         hi = torch.as_tensor(self.upper, dtype=q.dtype, device=q.device)
-        return torch.minimum(torch.maximum(q, lo), hi)
+        clipped = torch.minimum(torch.maximum(q, lo), hi)
+        if not self.continuous.any():
+            return clipped
+        wrapped = torch.remainder(q + torch.pi, 2 * torch.pi) - torch.pi
+        return torch.where(torch.as_tensor(self.continuous, device=q.device), wrapped, clipped)
 
     def sample_joints(self, n: int, generator: np.random.Generator) -> np.ndarray:
         """``n`` configurations drawn uniformly within the joint limits ``[n, n_joints]``."""
@@ -155,6 +162,7 @@ class BimanualRobot:
             "joints": list(self.joint_names),
             "lower": np.round(self.lower, 6).tolist(),
             "upper": np.round(self.upper, 6).tolist(),
+            "continuous": self.continuous.tolist(),
             "start_joints": np.round(self.start_joints, 6).tolist(),
             "workspace_bounds": self.workspace_bounds.tolist(),
         }
