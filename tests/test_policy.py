@@ -269,8 +269,9 @@ def test_eval_reports_feasibility_and_workers_agree(trained):
         for key in ("seed", "success", "decisions", "ik_failures", "arm_contact_decisions", "invalid_decisions"):
             assert a[key] == b[key]
         # the processes may run other torch thread counts (every evaluation process uses one): float
-        # sums in another order move a joint margin by about 1e-6 rad, never an outcome
-        assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=1e-4)
+        # sums in another order move a joint margin by about 1e-6 rad on seeds 100000+, by 7.3e-4 rad on one
+        # contact-rich episode of the development band's first four (150000+), never an outcome
+        assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=2e-3)
 
 
 @pytest.mark.slow
