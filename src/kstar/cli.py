@@ -558,14 +558,7 @@ def _add_eval(sub) -> None:
     ev.add_argument("--checkpoint", required=True, help="run directory written by `kstar train`")
     ev.add_argument("--task", required=True)
     ev.add_argument("--episodes", type=int, default=100)
-    ev.add_argument(
-        "--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED}: the development band)"
-    )
-    ev.add_argument(
-        "--test-band",
-        action="store_true",
-        help=f"allow the sealed test band (seeds from {TEST_SEED}): the final tables only, once the recipe is frozen",
-    )
+    _add_band_args(ev)
     ev.add_argument("--workers", type=int, default=1)
     ev.add_argument(
         "--max-decisions", type=int, default=MAX_DECISIONS, help=f"decisions per episode (default {MAX_DECISIONS})"
@@ -583,6 +576,18 @@ def _add_eval(sub) -> None:
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
+
+
+def _add_band_args(parser) -> None:
+    """``--seed`` (the first evaluation seed) and ``--test-band`` (kstar.protocol's seed bands)."""
+    parser.add_argument(
+        "--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED}: the development band)"
+    )
+    parser.add_argument(
+        "--test-band",
+        action="store_true",
+        help=f"allow the sealed test band (seeds from {TEST_SEED}): the final tables only, once the recipe is frozen",
+    )
 
 
 def _add_benchmark(sub) -> None:
@@ -608,14 +613,7 @@ def _add_benchmark(sub) -> None:
     bm.add_argument("--checkpoint-every", type=int, help="steps between (validated) checkpoints")
     bm.add_argument("--validate", type=int, default=10, help="validation episodes per checkpoint (default 10)")
     bm.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (default 100)")
-    bm.add_argument(
-        "--seed", type=int, default=EVAL_SEED, help=f"first evaluation seed (default {EVAL_SEED}: the development band)"
-    )
-    bm.add_argument(
-        "--test-band",
-        action="store_true",
-        help=f"allow the sealed test band (seeds from {TEST_SEED}): the final tables only, once the recipe is frozen",
-    )
+    _add_band_args(bm)
     bm.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
     bm.add_argument(
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision in evaluation (default: each run's)"
