@@ -23,13 +23,12 @@ from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from kstar import __version__
-from kstar.data.store import META_KEY, SCHEMA_VERSION, EpisodeStore, _zarr
+from kstar.data.store import META_KEY, EpisodeStore, _zarr, new_meta
 from kstar.exceptions import DatasetError
 
 QUARANTINE = "quarantine"
 #: faults that :func:`quarantine` repairs (the episode is moved aside); ``damaged`` is recollected instead
-QUARANTINED_KINDS = ("foreign_task", "foreign_robot", "cameras", "image_size", "joints", "duplicate_seed", "identical")
+QUARANTINED_KINDS = ("foreign_task", "foreign_robot", "image_size", "joints", "duplicate_seed", "identical")
 
 
 @dataclass(frozen=True)
@@ -161,12 +160,7 @@ def rebuild_metadata(
         complete.append(name)
     if not complete:
         raise DatasetError(f"cannot rebuild the metadata of {path}: it holds no complete episode; collect it anew")
-    meta = {
-        "schema_version": SCHEMA_VERSION, "task": task, "robot": robot, "cameras": list(cameras),
-        "image_size": int(image_size), "frame_stride": int(frame_stride),
-        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), "kstar_version": __version__,
-        "rebuilt_from_episodes": len(complete),
-    }  # fmt: skip
+    meta = {**new_meta(task, robot, cameras, image_size, frame_stride), "rebuilt_from_episodes": len(complete)}
     top = path / "zarr.json"
     if top.exists():
         try:

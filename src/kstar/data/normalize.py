@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from kstar.data.rotations import wrap_angle
 from kstar.exceptions import DatasetError
 
 
@@ -54,8 +55,7 @@ class Normalizer:
         first, so 3 pi / 2 and -pi / 2 (the same posture) normalise alike."""
         lo, hi = self._t(self.joint_low, q), self._t(self.joint_high, q)
         if any(self.joint_continuous):
-            wrapped = torch.remainder(q + torch.pi, 2 * torch.pi) - torch.pi
-            q = torch.where(torch.as_tensor(self.joint_continuous, device=q.device), wrapped, q)
+            q = torch.where(torch.as_tensor(self.joint_continuous, device=q.device), wrap_angle(q), q)
         return 2 * (q - lo) / (hi - lo) - 1
 
     def unjoints(self, q: torch.Tensor) -> torch.Tensor:

@@ -52,3 +52,8 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
         mujoco.mju_mat2Quat(out[i], r.reshape(9))
     out *= np.where(out[:, :1] < 0, -1.0, 1.0)
     return out.reshape(*np.shape(m)[:-2], 4)
+
+
+def wrap_angle(q: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped into [-pi, pi) (a continuous joint's posture is periodic in 2 pi)."""
+    return torch.remainder(q + torch.pi, 2 * torch.pi) - torch.pi

@@ -86,6 +86,21 @@ def _chunk_files(folder: Path) -> int:
     return sum(len([f for f in files if f != "zarr.json"]) for _, _, files in os.walk(folder))
 
 
+def new_meta(task: str, robot: str, cameras, image_size: int, frame_stride: int) -> dict[str, Any]:
+    """The top-level metadata of a store (written by :meth:`EpisodeStore.create`, or rebuilt by
+    :func:`kstar.data.audit.rebuild_metadata`)."""
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "task": task,
+        "robot": robot,
+        "cameras": list(cameras),
+        "image_size": int(image_size),
+        "frame_stride": int(frame_stride),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "kstar_version": __version__,
+    }
+
+
 class EpisodeStore:
     """A directory of demonstrations of one task, one robot, one camera setup."""
 
@@ -103,16 +118,7 @@ class EpisodeStore:
         path = Path(path)
         if path.exists() and any(path.iterdir()):
             raise DatasetError(f"{path} exists and is not empty; pass --resume to continue it or choose another --out")
-        meta = {
-            "schema_version": SCHEMA_VERSION,
-            "task": task,
-            "robot": robot,
-            "cameras": list(cameras),
-            "image_size": int(image_size),
-            "frame_stride": int(frame_stride),
-            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "kstar_version": __version__,
-        }
+        meta = new_meta(task, robot, cameras, image_size, frame_stride)
         root = zarr.open_group(str(path), mode="w")
         root.create_group("episodes")
         root.attrs[META_KEY] = meta

@@ -16,6 +16,7 @@ import numpy as np
 import pytorch_kinematics as pk
 import torch
 
+from kstar.data.rotations import wrap_angle
 from kstar.exceptions import RobotDescriptionError, ShapeError
 from kstar.robots.arm import ArmSpec, build_chain, joint_limits
 
@@ -137,8 +138,7 @@ class BimanualRobot:
         clipped = torch.minimum(torch.maximum(q, lo), hi)
         if not self.continuous.any():
             return clipped
-        wrapped = torch.remainder(q + torch.pi, 2 * torch.pi) - torch.pi
-        return torch.where(torch.as_tensor(self.continuous, device=q.device), wrapped, clipped)
+        return torch.where(torch.as_tensor(self.continuous, device=q.device), wrap_angle(q), clipped)
 
     def sample_joints(self, n: int, generator: np.random.Generator) -> np.ndarray:
         """``n`` configurations drawn uniformly within the joint limits ``[n, n_joints]``."""
