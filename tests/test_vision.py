@@ -466,3 +466,31 @@ def test_cpu_training_never_reads_the_object_state_a_store_holds(image_store, tm
     assert clean.keys() == scrambled.keys() and all(torch.equal(clean[k], scrambled[k]) for k in clean)
     clean, scrambled = weights["cpu-privileged", "clean"], weights["cpu-privileged", "noisy"]
     assert not all(torch.equal(clean[k], scrambled[k]) for k in clean)
+
+
+def test_foreground_keypoints_find_the_ball_without_a_label(image_store, panda_pair):
+    """``vit_keypoint_foreground``: the last two keypoints of the front view, restricted to what is neither
+    robot nor table (FK + depth), land on the ball's surface before any training; the ball's simulator position, which the
+    store holds, is read here only to check. Refused where it cannot apply."""
+    from kstar.sim.tasks.lift_ball import RADIUS
+
+    text, ds, batch, feats = _four_samples(image_store, panda_pair)
+    cfg = _cpu("kstar", vit_keypoints=4, vit_keypoint_pixels=True, vit_keypoint_foreground=2)
+    model = build_policy(cfg, ds, text.dim)
+    model.eval()
+    losses = model.loss(batch, feats)
+    losses["loss"].backward()
+    assert model.backbone.kp.weight.grad.abs().sum() > 0
+    lowdim = KeyframeDataset(image_store, DataSpec(history=2, chunk=2), panda_pair)
+    ball = torch.stack([lowdim[lowdim.index.index(ds.index[i])]["state"][-7:-4] for i in range(4)])  # world m
+    front = model.normalizer.unpositions(model.backbone.last_keypoints[:, 0, -2:, :3])  # [4, 2, 3]
+    # the attention-weighted mean of points on the ball's visible surface: within the ball (a few mm of
+    # margin for the depth's float16 and the map cells' averaging)
+    error = (front - ball[:, None]).norm(dim=-1)
+    assert (error < RADIUS + 0.005).all(), error
+    free = model.normalizer.unpositions(model.backbone.last_keypoints[:, 0, 0, :3])  # an unrestricted keypoint
+    assert ((free - ball).norm(dim=-1) > RADIUS).all(), (free - ball).norm(dim=-1)
+    with pytest.raises(KStarError, match="image_history <= history"):
+        build_policy(_cpu("kstar", vit_keypoints=4, vit_keypoint_foreground=2, image_history=3), ds, text.dim)
+    with pytest.raises(KStarError, match="vit_keypoint_foreground"):
+        build_policy(replace(_cpu("dp-j", vit_keypoints=4, vit_keypoint_foreground=2)), ds, text.dim)

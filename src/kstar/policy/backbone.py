@@ -22,10 +22,14 @@ cell (2 px in ``cpu``: about 2.5 cm in gym-aloha's views, where the 4 cm cube is
 ``keypoint_stride = s > 0`` computes the pixel logits at ``1/s`` of the image instead (``1``: every
 pixel, a 3x3 convolution to 16 channels then a 1x1 to the K logits, the FiLM logits upsampled
 bilinearly), so the readout averages the XYZ of the attended pixels themselves.
-``keypoint_temperature`` starts the softmax's (learned) temperature below 1, so that sharp maps need
-smaller weights; ``keypoint_norm`` batch-normalises the keypoint features, whose variation with a small
-object is ~1e-3 of the point maps' scale; ``last_keypoints`` keeps the last pass's keypoints for the
-keypoint supervision (``aux_keypoints``, :class:`kstar.policy.kstar.KStarPolicy`).
+``foreground_keypoints = F`` restricts the last F keypoints of every view to the scene's foreground,
+the cells that are neither robot nor table nor outside the workspace
+(:func:`kstar.policy.foreground.foreground_mask`, from the point maps and the robot's FK), so that they
+read out the objects' mean position with no object label. ``keypoint_temperature`` starts the
+softmax's (learned) temperature below 1, so that sharp maps need smaller weights; ``keypoint_norm``
+batch-normalises the keypoint features, whose variation with a small object is ~1e-3 of the point
+maps' scale; ``last_keypoints`` keeps the last pass's keypoints for the keypoint supervision
+(``aux_keypoints``, :class:`kstar.policy.kstar.KStarPolicy`).
 
 ``LowdimBackbone``: the same FiLM fusion over an MLP encoding of the low-dim state vector.
 """
@@ -54,14 +58,21 @@ class FiLM(nn.Module):
 
 
 ACTIVATIONS = {"leaky_relu": nn.functional.leaky_relu, "relu": nn.functional.relu, "gelu": nn.functional.gelu}
+FOREGROUND_BIAS = -30.0  # added to a foreground keypoint's scaled logits off the foreground (e^-30: none)
 KEYPOINT_DIM = 5  # per keypoint: world x, y, z (as the point maps are normalised) and image u, v in [-1, 1]
 
 
-def spatial_keypoints(logits: torch.Tensor, points: torch.Tensor, temperature: torch.Tensor) -> torch.Tensor:
+def spatial_keypoints(
+    logits: torch.Tensor, points: torch.Tensor, temperature: torch.Tensor, bias: torch.Tensor | None = None
+) -> torch.Tensor:
     """``logits [N, K, h, w]``, ``points [N, 3, H, W]`` -> ``[N, K, 5]``: the softmax-weighted mean XYZ
-    (the point map averaged down to ``h x w``) and image coordinates of each of the K attention maps."""
+    (the point map averaged down to ``h x w``) and image coordinates of each of the K attention maps.
+    ``bias [N, K, h, w]`` is added after the temperature (the foreground restriction)."""
     n, k, h, w = logits.shape
-    att = torch.softmax(logits.flatten(2) / temperature, dim=-1)  # [N, K, h*w]
+    scaled = logits / temperature
+    if bias is not None:
+        scaled = scaled + bias
+    att = torch.softmax(scaled.flatten(2), dim=-1)  # [N, K, h*w]
     xyz = nn.functional.adaptive_avg_pool2d(points, (h, w)).flatten(2).transpose(1, 2)  # [N, h*w, 3]
     v, u = torch.meshgrid(
         torch.linspace(-1, 1, h, device=logits.device), torch.linspace(-1, 1, w, device=logits.device), indexing="ij"
@@ -94,8 +105,12 @@ class VisionBackbone(nn.Module):
         keypoint_stride: int = 0,
         keypoint_temperature: float = 1.0,
         keypoint_norm: bool = False,
+        foreground_keypoints: int = 0,
     ):
         super().__init__()
+        if foreground_keypoints > keypoints:
+            raise ValueError(f"{foreground_keypoints} foreground keypoints of {keypoints}: set vit_keypoints higher")
+        self.foreground_keypoints = foreground_keypoints
         if activation not in ACTIVATIONS:
             raise ValueError(f"unknown ViT activation {activation!r}; use one of {', '.join(ACTIVATIONS)}")
         if image_size % patch:
@@ -171,20 +186,44 @@ class VisionBackbone(nn.Module):
             keypoint_stride=c.vit_keypoint_stride,
             keypoint_temperature=c.vit_keypoint_temperature,
             keypoint_norm=c.vit_keypoint_norm,
+            foreground_keypoints=c.vit_keypoint_foreground,
         )
 
-    def read_keypoints(self, tok: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """FiLM maps ``tok [N, D, h, w]`` and pixels ``x [N, 6, H, W]`` (RGB, XYZ) -> keypoints ``[N, K, 5]``."""
+    @property
+    def keypoint_map_size(self) -> int:
+        """Side of the keypoint attention maps (where :func:`kstar.policy.foreground.foreground_mask` is read)."""
+        if self.kp_size is not None:
+            return self.kp_size
+        return self.grid * 2 ** len(self.ups)
+
+    def read_keypoints(
+        self, tok: torch.Tensor, x: torch.Tensor, foreground: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """FiLM maps ``tok [N, D, h, w]`` and pixels ``x [N, 6, H, W]`` (RGB, XYZ) -> keypoints ``[N, K, 5]``.
+
+        ``foreground [N, h', w']`` bool at the keypoint maps' size: the last ``foreground_keypoints``
+        keypoints attend only to those cells (a view without any attends as if unrestricted)."""
         logits = self.kp(tok)
         if self.kp_size is not None:
             logits = nn.functional.interpolate(logits, size=(self.kp_size,) * 2, mode="bilinear")
         if self.kp_pixels is not None:
             logits = logits + self.kp_pixels(x)
-        return spatial_keypoints(logits, x[:, 3:], self.kp_log_temperature.exp())
+        bias = None
+        if self.foreground_keypoints and foreground is not None:
+            f = self.foreground_keypoints
+            bias = torch.zeros_like(logits)
+            bias[:, -f:] = FOREGROUND_BIAS * (~foreground).to(logits.dtype).unsqueeze(1)
+        return spatial_keypoints(logits, x[:, 3:], self.kp_log_temperature.exp(), bias)
 
     def forward(
-        self, rgb: torch.Tensor, points: torch.Tensor, text: torch.Tensor, proprio: torch.Tensor | None = None
+        self,
+        rgb: torch.Tensor,
+        points: torch.Tensor,
+        text: torch.Tensor,
+        proprio: torch.Tensor | None = None,
+        foreground: torch.Tensor | None = None,
     ) -> torch.Tensor:
+        """``foreground [B, V, h, w]`` bool at :attr:`keypoint_map_size` (with ``foreground_keypoints``)."""
         b, c = rgb.shape[:2]
         x = torch.cat([rgb, points], dim=2).flatten(0, 1)  # [B*C, 6, H, W]
         tok = self.embed(x).flatten(2).transpose(1, 2).reshape(b, c, -1, self.hidden)  # [B, C, P, D]
@@ -195,7 +234,8 @@ class VisionBackbone(nn.Module):
             tok = torch.relu(film(up(tok), cond))
         pooled = tok.mean(dim=(2, 3)).reshape(b, c, -1)  # [B, C, D]
         if self.keypoints:
-            kp = self.read_keypoints(tok, x)  # [B*C, K, 5]
+            fg = foreground.flatten(0, 1) if foreground is not None else None
+            kp = self.read_keypoints(tok, x, fg)  # [B*C, K, 5]
             self.last_keypoints = kp.reshape(b, c, self.keypoints, KEYPOINT_DIM)  # for aux_keypoints' loss
             kp = kp.reshape(b, -1)  # [B, C*K*5]
             if self.kp_norm is not None:

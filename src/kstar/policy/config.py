@@ -87,6 +87,9 @@ class PolicyConfig:
     vit_keypoint_pixels: bool = False  # with vit_keypoints: the keypoints' attention also sees the pixels
     vit_keypoint_stride: int = 0  # with vit_keypoint_pixels: keypoint maps at 1/stride of the image (1 = every
     # pixel, XYZ read per pixel); 0 = at the FiLM map's resolution (session 8's cells)
+    vit_keypoint_foreground: int = 0  # with vit_keypoints: the last this many keypoints of every view attend
+    # only to the foreground, pixels neither robot (by FK) nor table nor outside the workspace
+    # (kstar.policy.foreground): a label-free object readout
     vit_keypoint_temperature: float = 1.0  # the spatial softmax's initial temperature (learned from there)
     vit_keypoint_norm: bool = False  # standardise the keypoint features by batch normalisation (running
     # statistics at inference) before H_B's output layer: a small object moves a diffuse keypoint's mean XYZ by

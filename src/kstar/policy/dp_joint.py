@@ -48,10 +48,10 @@ class JointTrajectoryPolicy(nn.Module):
     ):
         super().__init__()
         c = config
-        if c.aux_object_state or c.aux_keypoints or c.aux_target_keypoints:
+        if c.aux_object_state or c.aux_keypoints or c.aux_target_keypoints or c.vit_keypoint_foreground:
             raise KStarError(
-                "dp-j has no auxiliary object-state or keypoint heads; drop --set aux_object_state / aux_keypoints"
-                " / aux_target_keypoints"
+                "dp-j has no auxiliary object-state or keypoint heads and no foreground keypoints; drop --set"
+                " aux_object_state / aux_keypoints / aux_target_keypoints / vit_keypoint_foreground"
             )
         self.config, self.robot, self.normalizer = config, robot, normalizer
         self.processor = ObservationProcessor(normalizer, config.point_clip)

@@ -32,6 +32,7 @@ from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_head
+from kstar.policy.foreground import foreground_mask
 from kstar.policy.kinematics import KinematicsRegularizer
 from kstar.policy.registry import PolicySpec, register_policy
 from kstar.policy.rollout import run_keyframe_episode
@@ -76,6 +77,8 @@ class KStarPolicy(nn.Module):
                 "aux_keypoints / aux_object_state train with the simulator's object state, which this config "
                 "does not read: use --config cpu-privileged (or --set object_state=true)"
             )
+        if c.vit_keypoint_foreground and c.image_history > c.history:
+            raise KStarError("vit_keypoint_foreground reads each frame's joints: set image_history <= history")
         if c.aux_target_keypoints > 0 and c.vit_keypoints < 2 * c.chunk:
             raise KStarError(f"aux_target_keypoints ties {2 * c.chunk} keypoints: add --set vit_keypoints=32")
         self.aux_keypoints = 0  # objects whose position supervises a keypoint (aux_keypoints > 0)
@@ -101,7 +104,10 @@ class KStarPolicy(nn.Module):
             rgb, points = batch["rgb"], batch["points"]
             if self.training and self.config.augment_shift:
                 rgb, points = random_shift(rgb, points, self.config.augment_shift)
-            h_b = self.backbone(rgb, points, text, batch["state"])
+            foreground = (
+                self._foreground(points, batch["joint_history"]) if self.config.vit_keypoint_foreground else None
+            )
+            h_b = self.backbone(rgb, points, text, batch["state"], foreground)
         else:
             h_b = self.backbone(batch["state"], text)
         parts = [h_b]
@@ -113,6 +119,20 @@ class KStarPolicy(nn.Module):
             joints_norm, joints, h_r = self.regularizer(torch.cat(parts, dim=-1), self.normalizer)
             parts.append(h_r)
         return torch.cat(parts, dim=-1), joints_norm, joints
+
+    @torch.no_grad()
+    def _foreground(self, points: torch.Tensor, joint_history: torch.Tensor) -> torch.Tensor:
+        """``[B, V, h, w]`` foreground at the keypoint maps' size from the normalised ``points [B, V, 3, H, W]``
+        (back to world metres) and the joints at each view's frame (``joint_history [B, n+1, J]`` radians:
+        the views of image-history frame f use the joints of the same decision point)."""
+        size = self.backbone.keypoint_map_size
+        stride = max(1, points.shape[-1] // size)
+        world = self.normalizer.unpositions(points[..., ::stride, ::stride].movedim(2, -1)).movedim(-1, 2)
+        b, v = points.shape[:2]
+        frames = self.config.image_history + 1
+        per_view = joint_history[:, -frames:].repeat_interleave(v // frames, dim=1)  # [B, V, J]
+        masks = foreground_mask(world.flatten(0, 1).unsqueeze(1), per_view.flatten(0, 1), self.robot)
+        return masks.reshape(b, v, *masks.shape[-2:])
 
     def _target_action(self, batch: dict) -> torch.Tensor:
         grip = batch["target_gripper"].unsqueeze(-1) * 2 - 1
