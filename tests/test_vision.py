@@ -470,8 +470,8 @@ def test_cpu_training_never_reads_the_object_state_a_store_holds(image_store, tm
 
 def test_foreground_keypoints_find_the_ball_without_a_label(image_store, panda_pair):
     """``vit_keypoint_foreground``: the last two keypoints of the front view, restricted to what is neither
-    robot nor table (FK + depth), land on the ball's surface before any training; the ball's simulator position, which the
-    store holds, is read here only to check. Refused where it cannot apply."""
+    robot nor table (FK + depth), land on the ball's surface before any training; the ball's simulator
+    position, which the store holds, is read here only to check. Refused where it cannot apply."""
     from kstar.sim.tasks.lift_ball import RADIUS
 
     text, ds, batch, feats = _four_samples(image_store, panda_pair)
