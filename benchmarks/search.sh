@@ -14,11 +14,13 @@ DEMOS=${KSTAR_SEARCH_DEMOS:-100}
 POLICY=${KSTAR_SEARCH_POLICY:-kstar}
 STORE=$OUT/data/${TASK}_rgbd96
 
-store() {  # the shared robot-only store (collected once; a lane started meanwhile waits for its lock)
+store() {  # the shared robot-only store (collected once; lanes started together take turns by flock)
   mkdir -p "$OUT/data"
-  while [ -e "$OUT/data/.${TASK}_rgbd96.lock" ]; do sleep 10; done
+  exec 9>"$OUT/data/.${TASK}_rgbd96.collect"
+  flock 9
   .venv/bin/kstar collect --task "$TASK" --demos "$DEMOS" --out "$STORE" --cameras front,wrist_left,wrist_right \
     --image-size 96 --robot-only --workers 1 --quiet $([ -e "$STORE/zarr.json" ] && echo --resume)
+  flock -u 9
 }
 
 archive() {  # $1 recipe: its report, per-episode evaluation, validation record, config and run record
