@@ -305,6 +305,17 @@ def _eval(args: argparse.Namespace) -> int:
         bar.update(1)
         bar.set_postfix(success=f"{np.mean(wins):.0%}")
 
+    if args.remote:
+        from kstar.evaluate import evaluate_remote
+
+        summary = evaluate_remote(
+            args.remote, args.task, episodes=args.episodes, seed=args.seed, on_episode=tick, ik_seed=args.ik_seed,
+            max_decisions=args.max_decisions, test_band=args.test_band, out=args.out,
+        )  # fmt: skip
+        bar.close()
+        return _print_eval(summary, args)
+    if not args.checkpoint:
+        raise KStarError("give --checkpoint RUN (or --remote ws://HOST:PORT to ask a `kstar serve` server)")
     summary = evaluate(
         args.checkpoint,
         args.task,
@@ -319,6 +330,10 @@ def _eval(args: argparse.Namespace) -> int:
         test_band=args.test_band,
     )
     bar.close()
+    return _print_eval(summary, args)
+
+
+def _print_eval(summary: dict, args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "per_episode"}))
     else:
@@ -555,7 +570,11 @@ def _add_eval(sub) -> None:
         help="evaluate a checkpoint in closed loop",
         description="Closed-loop evaluation with the kinematic-feasibility figures.",
     )
-    ev.add_argument("--checkpoint", required=True, help="run directory written by `kstar train`")
+    ev.add_argument("--checkpoint", help="run directory written by `kstar train`")
+    ev.add_argument(
+        "--remote", metavar="ws://HOST:PORT", help="ask a policy server (`kstar serve`) instead of a local checkpoint"
+    )
+    ev.add_argument("--out", metavar="FILE", help="with --remote: write the summary here")
     ev.add_argument("--task", required=True)
     ev.add_argument("--episodes", type=int, default=100)
     _add_band_args(ev)
@@ -576,6 +595,52 @@ def _add_eval(sub) -> None:
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from kstar.policy import load_policy
+    from kstar.serve import PolicyServer
+
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    server = PolicyServer(load_policy(args.checkpoint, args.denoising_steps), args.checkpoint)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: serving on {args.host}: anyone who can reach this port can drive the policy", file=sys.stderr)
+
+    def ready(port: int) -> None:
+        meta = server.metadata()
+        print(
+            f"serving {meta['policy']} ({args.checkpoint}) on ws://{args.host}:{port} "
+            f"(health: http://{args.host}:{port}/healthz); Ctrl-C stops",
+            flush=True,
+        )
+
+    try:
+        asyncio.run(server.serve(args.host, args.port, ready=ready))
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def _add_serve(sub) -> None:
+    sv = sub.add_parser(
+        "serve",
+        help="serve a policy over openpi's websocket protocol",
+        description="Serve a trained keyframe-pose policy to openpi's websocket client (kstar.serve documents the "
+        "observation and action keys; the metadata sent on connect lists them with shapes and dtypes).",
+    )
+    sv.add_argument("--checkpoint", required=True, help="run directory written by `kstar train`")
+    sv.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    sv.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
+    sv.add_argument(
+        "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision (default: the checkpoint's)"
+    )
+    sv.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    sv.set_defaults(func=_serve)
 
 
 def _add_band_args(parser) -> None:
@@ -661,6 +726,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_distill(sub)
     _add_eval(sub)
+    _add_serve(sub)
     _add_benchmark(sub)
     _add_quickstart(sub)
     return parser

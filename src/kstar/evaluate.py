@@ -237,6 +237,63 @@ def evaluate(
     return summary
 
 
+def evaluate_remote(
+    uri: str,
+    task: str,
+    episodes: int = 100,
+    seed: int = EVAL_SEED,
+    on_episode=None,
+    ik_seed: str = "predicted",
+    max_decisions: int = MAX_DECISIONS,
+    test_band: bool = False,
+    out: str | Path | None = None,
+) -> dict:
+    """:func:`evaluate` with the decisions asked of a policy server (``kstar serve``) through openpi's
+    client, the simulator here; the summary is written to ``out`` when given."""
+    from kstar.policy.rollout import run_keyframe_episode
+    from kstar.serve import RemoteDecider, connect
+
+    if max_decisions < 1:
+        raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
+    task_class(task)
+    check_ik_seed(ik_seed)
+    band = check_band(seed, episodes, test_band)
+    client = connect(uri)
+    meta = client.get_server_metadata()
+    if meta.get("tasks") and task not in meta["tasks"]:
+        raise CheckpointError(f"the served policy was trained on {', '.join(meta['tasks'])}, not {task}")
+    if meta.get("robot") != task_robot(task):
+        raise CheckpointError(
+            f"the served policy is for robot {meta.get('robot')!r}; task {task} uses {task_robot(task)}"
+        )
+    env = make_env(task, image_size=meta.get("image_size") or 128)
+    start = time.perf_counter()
+    results: list[EpisodeEval] = []
+    try:
+        for s in range(seed, seed + episodes):
+            decider = RemoteDecider(client, s)
+            results.append(
+                run_keyframe_episode(None, env, s, max_decisions=max_decisions, ik_seed=ik_seed, decider=decider)
+            )
+            if on_episode is not None:
+                on_episode(results[-1])
+    finally:
+        env.close()
+        client.close() if hasattr(client, "close") else None
+    summary = summarize(task, results, time.perf_counter() - start, 1, task_class(task).phases)
+    summary.update(
+        server=uri, checkpoint=meta.get("checkpoint"), policy=meta.get("policy"), seed=seed, band=band,
+        ik_seed=ik_seed, max_decisions=max_decisions, commit=code_commit(), videos=[],
+        per_episode=[asdict(r) for r in results],
+    )  # fmt: skip
+    if out is not None:
+        Path(out).write_text(json.dumps(summary, indent=1))
+        summary["results_file"] = str(out)
+    else:
+        summary["results_file"] = "(not written: --out FILE keeps it)"
+    return summary
+
+
 class Validator:
     """Closed-loop success of each exported checkpoint on validation seeds; keeps the best one.
 

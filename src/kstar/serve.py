@@ -1,0 +1,402 @@
+"""A policy server that speaks openpi's websocket protocol, and the simulator as its client.
+
+``kstar serve --checkpoint RUN`` serves a keyframe-pose policy (KStar, ST-only, DP-EE) to any client of
+openpi's ``openpi_client.websocket_client_policy.WebsocketClientPolicy``:
+
+- **Transport** (as openpi's server): a websocket on ``ws://HOST:PORT`` (127.0.0.1 unless told), no
+  compression, no message-size limit; every frame is msgpack with numpy arrays as openpi encodes them
+  (``{b"__ndarray__": True, b"data": bytes, b"dtype": dtype.str, b"shape": shape}``). ``GET /healthz``
+  answers ``200 OK``.
+- **On connect** the server sends its metadata (:meth:`PolicyServer.metadata`): the policy, robot, joint
+  names, cameras, and ``observation_spec`` / ``action_spec``, every key with its shape and dtype.
+- **Each request** is one observation dict (:data:`OBSERVATION_KEYS`); the reply is
+  ``{"actions": [m, 16] float32, "joints": [m, J] float32 (KStar), "server_timing": {"infer_ms"}}``:
+  the next ``m`` keyframes, per arm ``x y z`` (m, world frame), quaternion ``w x y z`` and the gripper
+  (1 open, 0 closed), left arm first. Element 0 is the next decision.
+- **Episodes**: the temporal graph reads the joints of the previous decisions, so each connection keeps
+  its own history; a request with ``"reset": True`` starts a new episode on it (with ``"seed": s`` the
+  diffusion noise is drawn as ``kstar eval`` draws it for seed ``s``, so the same scene gives the same
+  actions in process and over the wire). A new connection starts with an empty history.
+- **Errors**: a bad request (unknown or missing key, wrong shape or dtype, NaN, a camera the policy does
+  not read) gets a text frame ``error: ...`` (openpi's client raises it as ``RuntimeError``) and the
+  connection stays open, its history untouched; other connections are not affected. Inference runs in
+  a worker thread, one request at a time, so the event loop keeps answering pings and health checks.
+
+:class:`RemoteDecider` is the other side: the simulator's snapshot sent to a server through openpi's
+client, the reply turned back into the rollout's prediction (``kstar eval --remote ws://...``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import http
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import torch
+
+from kstar import __version__
+from kstar.data.frames import stack_views
+from kstar.exceptions import KStarError
+
+ACTION_PER_ARM = ("x", "y", "z", "qw", "qx", "qy", "qz", "gripper_open")
+#: the observation's keys: the robot's own state, each camera's RGB-D with calibration, the instruction
+OBSERVATION_KEYS = ("observation/joint_positions", "observation/gripper_open", "observation/tool_poses")
+IMAGE_FIELDS = ("rgb", "depth", "intrinsics", "extrinsics")
+
+
+class RequestError(KStarError):
+    """A request the server refuses (answered with an error frame; the connection stays open)."""
+
+
+# ---------------------------------------------------------------------------------------------- msgpack
+def _pack_array(obj):
+    """openpi's encoding of numpy arrays and scalars inside msgpack."""
+    if isinstance(obj, np.ndarray | np.generic) and obj.dtype.kind in ("V", "O", "c"):
+        raise TypeError(f"unsupported dtype {obj.dtype}")
+    if isinstance(obj, np.ndarray):
+        return {b"__ndarray__": True, b"data": obj.tobytes(), b"dtype": obj.dtype.str, b"shape": obj.shape}
+    if isinstance(obj, np.generic):
+        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
+    return obj
+
+
+def _unpack_array(obj: dict):
+    if b"__ndarray__" in obj:
+        return np.ndarray(buffer=obj[b"data"], dtype=np.dtype(obj[b"dtype"]), shape=obj[b"shape"])
+    if b"__npgeneric__" in obj:
+        return np.dtype(obj[b"dtype"]).type(obj[b"data"])
+    return obj
+
+
+def packb(obj) -> bytes:
+    return msgpack.packb(obj, default=_pack_array)
+
+
+def unpackb(data: bytes):
+    return msgpack.unpackb(data, object_hook=_unpack_array)
+
+
+# ---------------------------------------------------------------------------------------------- server
+@dataclass
+class Session:
+    """One connection's episode: the joints (and frames) of its previous decisions, its noise generator."""
+
+    history: list = field(default_factory=list)
+    frames: list = field(default_factory=list)
+    generator: torch.Generator = field(default_factory=lambda: torch.Generator().manual_seed(0))
+    text_cache: dict = field(default_factory=dict)
+
+    def reset(self, seed: int) -> None:
+        self.history, self.frames = [], []
+        self.generator = torch.Generator().manual_seed(int(seed))
+
+
+class PolicyServer:
+    """A loaded policy answering observation dicts (:meth:`infer`), served over websockets (:meth:`serve`)."""
+
+    def __init__(self, policy, checkpoint: str | Path = ""):
+        from kstar.policy.registry import spec_for
+        from kstar.policy.rollout import run_keyframe_episode
+
+        if spec_for(policy.config).rollout is not run_keyframe_episode:
+            raise KStarError(
+                f"kstar serve serves the keyframe-pose policies (kstar, st-only, dp-ee); {policy.config.policy} "
+                "decides joint trajectories at the control rate"
+            )
+        self.policy = policy
+        self.checkpoint = str(checkpoint)
+        self.config = policy.config
+        self.robot = policy.robot
+        self._lock = threading.Lock()  # one inference at a time: the model keeps per-pass buffers
+
+    # ------------------------------------------------------------------ the interface, written down
+    def observation_spec(self) -> dict:
+        cfg, j = self.config, self.robot.n_joints
+        spec = {
+            "observation/joint_positions": {"shape": [j], "dtype": "float64", "unit": "rad"},
+            "observation/gripper_open": {"shape": [2], "dtype": "float64", "unit": "1 open, 0 closed"},
+            "observation/tool_poses": {"shape": [2, 7], "dtype": "float64", "unit": "m, quaternion wxyz"},
+            "prompt": {"shape": [], "dtype": "str"},
+            "reset": {"shape": [], "dtype": "bool", "optional": True},
+            "seed": {"shape": [], "dtype": "int", "optional": True},
+        }
+        if cfg.object_state:
+            spec["observation/object_state"] = {"shape": [int(self.policy.info["state_dim"]) - _proprio(j)],
+                                                "dtype": "float64"}  # fmt: skip
+        if cfg.obs_mode == "rgbd":
+            s = cfg.image_size
+            for cam in cfg.cameras:
+                spec[f"observation/images/{cam}/rgb"] = {"shape": [s, s, 3], "dtype": "uint8"}
+                spec[f"observation/images/{cam}/depth"] = {"shape": [s, s], "dtype": "float32", "unit": "m"}
+                spec[f"observation/images/{cam}/intrinsics"] = {"shape": [3, 3], "dtype": "float64"}
+                spec[f"observation/images/{cam}/extrinsics"] = {
+                    "shape": [4, 4], "dtype": "float64", "unit": "camera-to-world, OpenCV axes",
+                }  # fmt: skip
+        return spec
+
+    def action_spec(self) -> dict:
+        m = self.config.chunk
+        names = [f"{arm}/{f}" for arm in ("left", "right") for f in ACTION_PER_ARM]
+        spec = {"actions": {"shape": [m, len(names)], "dtype": "float32", "names": names}}
+        if self.config.use_regularizer:
+            names = list(self.robot.joint_names)
+            spec["joints"] = {"shape": [m, self.robot.n_joints], "dtype": "float32", "names": names}
+        return spec
+
+    def metadata(self) -> dict:
+        cfg = self.config
+        return {
+            "server": "kstar",
+            "kstar_version": __version__,
+            "checkpoint": self.checkpoint,
+            "policy": cfg.policy,
+            "tasks": list(self.policy.tasks),
+            "robot": cfg.robot,
+            "joint_names": list(self.robot.joint_names),
+            "cameras": list(cfg.cameras) if cfg.obs_mode == "rgbd" else [],
+            "image_size": cfg.image_size if cfg.obs_mode == "rgbd" else 0,
+            "history": cfg.history,
+            "chunk": cfg.chunk,
+            "observation_spec": self.observation_spec(),
+            "action_spec": self.action_spec(),
+        }
+
+    # ------------------------------------------------------------------ one request
+    def _array(self, obs: dict, key: str, spec: dict) -> np.ndarray:
+        if key not in obs:
+            raise RequestError(f"missing {key!r} (shape {spec['shape']}); see the metadata's observation_spec")
+        value = np.asarray(obs[key])
+        if list(value.shape) != spec["shape"]:
+            raise RequestError(f"{key!r} has shape {list(value.shape)}, the policy reads {spec['shape']}")
+        if spec["dtype"] == "uint8":
+            if value.dtype != np.uint8:
+                raise RequestError(f"{key!r} is {value.dtype}; send uint8 RGB")
+            return value
+        if value.dtype.kind not in "fiub":
+            raise RequestError(f"{key!r} is {value.dtype}, not a number")
+        value = value.astype(np.float64 if spec["dtype"] == "float64" else np.float32)
+        if not np.all(np.isfinite(value)):
+            raise RequestError(f"{key!r} holds NaN or infinity")
+        return value
+
+    def parse(self, obs) -> tuple[dict, tuple | None, str]:
+        """A request's robot snapshot, this decision's views and its instruction (:class:`RequestError`)."""
+        if not isinstance(obs, dict):
+            raise RequestError(f"a request is a dict of observations, got {type(obs).__name__}")
+        spec = self.observation_spec()
+        unknown = sorted(str(k) for k in obs if k not in spec)
+        if unknown:
+            raise RequestError(f"unknown keys {', '.join(unknown)}; the metadata's observation_spec lists every key")
+        prompt = obs.get("prompt")
+        if not isinstance(prompt, str) or not prompt:
+            raise RequestError("missing 'prompt': the task's instruction, a non-empty string")
+        snap = {
+            "joint_positions": self._array(obs, "observation/joint_positions", spec["observation/joint_positions"]),
+            "gripper_open": self._array(obs, "observation/gripper_open", spec["observation/gripper_open"]),
+            "tool_poses": self._array(obs, "observation/tool_poses", spec["observation/tool_poses"]),
+        }
+        if self.config.object_state:
+            snap["object_state"] = self._array(obs, "observation/object_state", spec["observation/object_state"])
+        now = None
+        if self.config.obs_mode == "rgbd":
+            views = []
+            for cam in self.config.cameras:
+                k = f"observation/images/{cam}/"
+                views.append(tuple(self._array(obs, k + f, spec[k + f]) for f in IMAGE_FIELDS))
+            now = stack_views(views)
+        return snap, now, prompt
+
+    def infer(self, obs, session: Session) -> dict:
+        """The reply to one request (raises :class:`RequestError` for a bad one, leaving ``session`` as it was)."""
+        from kstar.policy.rollout import snapshot_observation
+
+        snap, now, prompt = self.parse(obs)
+        if obs.get("reset"):
+            session.reset(int(obs.get("seed", 0)))
+        t0 = time.perf_counter()
+        history, frames = list(session.history), list(session.frames)
+        batch = snapshot_observation(self.config, snap, now, history, frames)
+        with self._lock:
+            if prompt not in session.text_cache:
+                session.text_cache[prompt] = self.policy.text.encode([prompt])
+            pred = self.policy.model.predict_action(batch, session.text_cache[prompt], generator=session.generator)
+        session.history = history + [snap["joint_positions"].astype(np.float32)]
+        session.frames = frames
+        pos, quat = pred["pos"][0].float().numpy(), pred["quat"][0].float().numpy()  # [m, 2, 3], [m, 2, 4]
+        grip = pred["gripper_open"][0].float().numpy()[..., None]  # [m, 2, 1]
+        reply = {"actions": np.concatenate([pos, quat, grip], axis=-1).reshape(len(pos), -1).astype(np.float32)}
+        if pred["joints"] is not None:
+            reply["joints"] = pred["joints"][0].float().numpy()
+        reply["server_timing"] = {"infer_ms": 1000 * (time.perf_counter() - t0)}
+        return reply
+
+    # ------------------------------------------------------------------ the websocket
+    async def _handler(self, websocket) -> None:
+        import websockets
+
+        session = Session()
+        await websocket.send(packb(self.metadata()))
+        while True:
+            try:
+                data = await websocket.recv()
+            except websockets.ConnectionClosed:
+                return
+            try:
+                if isinstance(data, str):
+                    raise RequestError("send msgpack binary frames (openpi_client's packer), not text")
+                try:
+                    obs = unpackb(data)
+                except Exception as exc:  # msgpack's errors have no common base
+                    raise RequestError(f"the frame is not msgpack: {exc}") from exc
+                reply = await asyncio.to_thread(self.infer, obs, session)
+            except RequestError as exc:
+                await websocket.send(f"error: {exc}")
+                continue
+            except Exception as exc:  # a fault of the policy itself: say so, keep serving
+                await websocket.send(f"error: the policy failed on this request: {type(exc).__name__}: {exc}")
+                continue
+            await websocket.send(packb(reply))
+
+    @staticmethod
+    def _health(connection, request):
+        if request.path == "/healthz":
+            return connection.respond(http.HTTPStatus.OK, "OK\n")
+        return None
+
+    async def serve(self, host: str = "127.0.0.1", port: int = 8000, ready=None) -> None:
+        """Serve until cancelled; ``ready(port)`` is called once listening (port 0 picks a free one)."""
+        from websockets.asyncio.server import serve
+
+        async with serve(
+            self._handler, host, port, compression=None, max_size=None, process_request=self._health
+        ) as server:
+            bound = server.sockets[0].getsockname()[1]
+            if ready is not None:
+                ready(bound)
+            await server.serve_forever()
+
+
+def _proprio(n_joints: int) -> int:
+    from kstar.data.observation import proprio_dim
+
+    return proprio_dim(n_joints)
+
+
+class BackgroundServer:
+    """A :class:`PolicyServer` on its own thread and event loop (tests, ``kstar eval --remote`` demos)."""
+
+    def __init__(self, server: PolicyServer, host: str = "127.0.0.1", port: int = 0):
+        self.server, self.host = server, host
+        self._ready = threading.Event()
+        self.port = port
+        self._loop = asyncio.new_event_loop()
+        self._task = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        self._task = self._loop.create_task(self.server.serve(self.host, self.port, ready=self._bound))
+        try:
+            self._loop.run_until_complete(self._task)
+        except asyncio.CancelledError:
+            pass
+
+    def _bound(self, port: int) -> None:
+        self.port = port
+        self._ready.set()
+
+    def __enter__(self) -> BackgroundServer:
+        self._thread.start()
+        if not self._ready.wait(30):
+            raise KStarError("the policy server did not start within 30 s")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._loop.call_soon_threadsafe(self._task.cancel)
+        self._thread.join(10)
+
+    @property
+    def uri(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+
+# ---------------------------------------------------------------------------------------------- client
+def wait_for_server(uri: str, timeout: float = 30.0) -> None:
+    """Poll ``/healthz`` until the server answers (openpi_client 0.1.2 does not retry a refused connect)."""
+    import urllib.request
+
+    url = uri.replace("ws://", "http://").replace("wss://", "https://").rstrip("/") + "/healthz"
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        if time.monotonic() > deadline:
+            raise KStarError(f"no policy server answers at {uri} (GET /healthz) after {timeout:.0f} s")
+        time.sleep(0.2)
+
+
+def connect(uri: str):
+    """openpi's own client connected to ``uri`` (``ws://host:port``)."""
+    try:
+        from openpi_client.websocket_client_policy import WebsocketClientPolicy
+    except ImportError as exc:
+        raise KStarError("kstar eval --remote uses openpi's client: pip install openpi-client") from exc
+    wait_for_server(uri)
+    host, _, port = uri.removeprefix("ws://").rstrip("/").rpartition(":")
+    return WebsocketClientPolicy(host=host, port=int(port))
+
+
+def snapshot_request(env, metadata: dict, reset: bool = False, seed: int | None = None) -> dict:
+    """The observation dict of the simulator's current state, as the server's metadata asks for it."""
+    s = env.lowdim_state()
+    obs = {
+        "observation/joint_positions": np.asarray(s["joint_positions"], dtype=np.float64),
+        "observation/gripper_open": np.asarray(s["gripper_open"], dtype=np.float64),
+        "observation/tool_poses": np.asarray(s["tool_poses"], dtype=np.float64),
+        "prompt": env.instruction,
+    }
+    if "observation/object_state" in metadata["observation_spec"]:
+        obs["observation/object_state"] = np.asarray(s["object_state"], dtype=np.float64)
+    if metadata["cameras"]:
+        frames = env.render(metadata["cameras"], size=metadata["image_size"])
+        for cam in metadata["cameras"]:
+            f = frames[cam]
+            for name, value in zip(IMAGE_FIELDS, (f.rgb, f.depth, f.intrinsics, f.extrinsics), strict=True):
+                obs[f"observation/images/{cam}/{name}"] = np.ascontiguousarray(value)
+    if reset:
+        obs["reset"] = True
+        if seed is not None:
+            obs["seed"] = int(seed)
+    return obs
+
+
+class RemoteDecider:
+    """The rollout's decisions from a policy server (:func:`kstar.policy.rollout.run_keyframe_episode`'s
+    ``decider``): the first request of an episode resets the connection's history with the episode's seed."""
+
+    def __init__(self, client, seed: int):
+        self.client, self.seed, self.first = client, seed, True
+        self.metadata = client.get_server_metadata()
+        self.replies: list[dict] = []
+
+    def __call__(self, env) -> dict:
+        reply = self.client.infer(snapshot_request(env, self.metadata, reset=self.first, seed=self.seed))
+        self.first = False
+        self.replies.append(reply)
+        a = torch.as_tensor(np.array(reply["actions"], dtype=np.float32)).reshape(1, -1, 2, len(ACTION_PER_ARM))
+        joints = reply.get("joints")
+        return {
+            "pos": a[..., :3],
+            "quat": a[..., 3:7],
+            "gripper_open": a[..., 7] > 0.5,
+            "joints": torch.as_tensor(np.array(joints, dtype=np.float32))[None] if joints is not None else None,
+        }
