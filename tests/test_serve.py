@@ -3,6 +3,7 @@ requests answered with one error frame while serving goes on, concurrent connect
 
 from __future__ import annotations
 
+import json
 import threading
 import urllib.request
 
@@ -193,3 +194,24 @@ def test_serve_refuses_a_joint_trajectory_policy_and_binds_to_localhost_by_defau
 
     with pytest.raises(KStarError, match="keyframe-pose policies"):
         PolicyServer(DPJ())
+
+
+def test_kstar_eval_remote_runs_the_simulator_as_the_client(served, tmp_path, capsys):
+    from kstar.cli import main
+
+    policy, run = served
+    out = tmp_path / "remote.json"
+    with BackgroundServer(PolicyServer(policy, run)) as server:
+        code = main(["eval", "--remote", server.uri, "--task", "lift_ball", "--episodes", "2", "--max-decisions", "3",
+                     "--out", str(out), "--json", "--quiet"])  # fmt: skip
+        assert code == 0
+        wrong = main(["eval", "--remote", server.uri, "--task", "push_box", "--episodes", "1", "--quiet"])
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out.strip().splitlines()[0])
+    saved = json.loads(out.read_text())
+    assert summary["episodes"] == 2 and summary["band"] == "development" and summary["policy"] == "kstar"
+    assert [e["seed"] for e in saved["per_episode"]] == [150000, 150001]
+    assert all(e["decisions"] == 3 for e in saved["per_episode"]) and saved["server"] == server.uri
+    assert wrong == 2 and "trained on lift_ball, not push_box" in captured.err
+    assert main(["eval", "--task", "lift_ball"]) == 2  # neither a checkpoint nor a server
+    assert "give --checkpoint RUN (or --remote" in capsys.readouterr().err
