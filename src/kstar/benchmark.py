@@ -1,5 +1,5 @@
 """``kstar benchmark``: collection, training and evaluation over tasks x demos x policies x seeds, and
-the report of ``BENCHMARK.md`` (success mean +/- std beside the paper's Table 1, kinematic feasibility,
+the report of ``docs/benchmark.md`` (success mean +/- std beside the paper's Table 1, kinematic feasibility,
 plots).
 
 Layout of ``OUT`` (every stage skips what an earlier, interrupted run finished, so rerunning the same
@@ -409,7 +409,7 @@ def _success_lines(plan: BenchmarkPlan, rows: list[dict], tables: dict) -> list[
 
 
 def _feasibility_lines(plan: BenchmarkPlan, rows: list[dict]) -> list[str]:
-    """The kinematic-feasibility table per demo count (BENCHMARK.md)."""
+    """The kinematic-feasibility table per demo count (docs/benchmark.md)."""
     lines: list[str] = []
     lines += [
         "## Kinematic feasibility (per decision during evaluation, mean over cells)",

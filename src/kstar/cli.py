@@ -663,7 +663,7 @@ def _add_benchmark(sub) -> None:
     bm = sub.add_parser(
         "benchmark",
         help="collect, train and evaluate over tasks, demos, policies and seeds, then report",
-        description="The BENCHMARK.md protocol: resumable; rerun the same command to continue it.",
+        description="The benchmark protocol (docs/benchmark.md): resumable; rerun the same command to continue it.",
     )
     bm.add_argument(
         "--tasks", default=",".join(RLBENCH2_TASKS), help="comma-separated tasks (default: the five RLBench2 tasks)"

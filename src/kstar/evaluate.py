@@ -1,4 +1,4 @@
-"""Closed-loop evaluation of a trained policy, with the kinematic-feasibility figures (BENCHMARK.md).
+"""Closed-loop evaluation of a trained policy, with the kinematic-feasibility figures (docs/benchmark.md).
 
 Each episode resets the task to an evaluation seed (the development band from 150000 upward by
 default, the sealed test band from 1000000 only with ``test_band``; :mod:`kstar.protocol`), then

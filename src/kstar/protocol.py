@@ -1,4 +1,4 @@
-"""The evaluation protocol in one place (``BENCHMARK.md``): constants, file names and the summariser.
+"""The evaluation protocol in one place (``docs/benchmark.md``): constants, file names and the summariser.
 
 Seed bands (:data:`BANDS`): demonstrations are collected from seed 0 upward, closed-loop validation
 (checkpoint choice) uses seeds from :data:`VALIDATION_SEED`, every comparison that chooses a recipe

@@ -2,13 +2,14 @@
 
 kstar's world frame is the MuJoCo world frame of the bimanual Panda scene: origin on the floor
 under the centre of the table, z up, x from the left arm's base to the right arm's base
-(``TASKS.md`` measures heights from the table top instead; add :data:`TABLE_TOP_Z`).
+(``docs/tasks.md`` gives heights above the table top as well; add :data:`TABLE_TOP_Z`).
 
 - The table top is at ``z = TABLE_TOP_Z`` (0.8 m, robosuite's table height).
 - The two Pandas face each other across the table, their bases (``panda_link0``) 1.3 m apart on
   the x axis: the left arm at ``x = -0.65`` facing +x, the right arm at ``x = +0.65`` facing -x,
   both at robosuite's standard mounted height (``link0`` 0.112 m above the table top).
-  ``TASKS.md`` reads about 1.1 m off RLBench2's scene; with robosuite's Panda (a pointing-down tool
+  The project's first task notes put them about 1.1 m apart (RLBench2's base poses live only in its
+  binary scene file, ``docs/tasks.md``); with robosuite's Panda (a pointing-down tool
   tip cannot come closer than about 0.3 m to its own base at table height) 1.1 m leaves no room to
   approach the 0.30 m ball from the side, so kstar moves each base 0.1 m back.
 - :data:`PANDA_PAIR_BOUNDS` is the workspace box used to normalise positions (RLBench2 style:

@@ -1,4 +1,4 @@
-"""PerAct2's bimanual keyframe discovery (``TASKS.md``; PerAct's ``keypoint_discovery`` for two arms).
+"""PerAct2's bimanual keyframe discovery (``docs/tasks.md``; PerAct's ``keypoint_discovery`` for two arms).
 
 For each frame i > 0: the arms are *stopped* at i when every joint velocity of both arms is within
 ``stopping_delta`` (0.1 rad/s) of zero, each arm's binary gripper state is the same at i-2, i-1, i

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-#: A solution is feasible when its residual is within these (BENCHMARK.md's IK failure bar).
+#: A solution is feasible when its residual is within these (the IK failure bar of docs/benchmark.md).
 IK_POS_TOL = 0.01
 IK_ROT_TOL = 0.05
 
