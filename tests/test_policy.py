@@ -265,6 +265,13 @@ def test_eval_reports_feasibility_and_workers_agree(trained):
     for key in ("success_rate", "episodes", "ik_failure_rate", "arm_contact_rate", "ms_per_decision"):
         assert key in one
     assert one["episodes"] == 4 and 1 <= one["decisions_per_episode"] <= 25
+    from kstar.protocol import EVAL_SEED
+
+    assert (
+        [e["seed"] for e in one["per_episode"]]
+        == list(range(EVAL_SEED, EVAL_SEED + 4))
+        == [e["seed"] for e in two["per_episode"]]
+    )
     for a, b in zip(one["per_episode"], two["per_episode"], strict=True):  # same up to float summation order
         for key in ("seed", "success", "decisions", "ik_failures", "arm_contact_decisions", "invalid_decisions"):
             assert a[key] == b[key]

@@ -1,0 +1,164 @@
+"""The paper's own terms pinned to values, and what a reported figure is made of (issue 60's items 2-3)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from kstar.data.collect import collect
+from kstar.data.dataset import KeyframeDataset
+from kstar.data.dense import DenseJointDataset
+from kstar.graph import SpatialTemporalGraph
+from kstar.policy import preset
+from kstar.policy.diffusion import make_schedulers
+from kstar.policy.text import TextEncoder
+from kstar.train import build_policy
+from tiny import TINY
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sem") / "lift"
+    collect("lift_ball", 2, out, seed=0, cameras=())
+    return out
+
+
+@pytest.fixture(scope="module")
+def text():
+    return TextEncoder()
+
+
+def _batch(ds, n=8):
+    return next(iter(torch.utils.data.DataLoader(ds, batch_size=n, shuffle=False)))
+
+
+def test_the_loss_is_lambda_l_ee_plus_one_minus_lambda_l_joint_computed_by_hand(store, panda_pair, text):
+    """Paper Eq. 9 with L_EE the denoising MSE of the action and L_joint the MSE of the regularizer's
+    normalised joints against the demonstrated ones; L_joint alone reaches the regularizer's projection."""
+    for lam in (0.9, 0.3):
+        torch.manual_seed(0)
+        cfg = preset("lowdim", "kstar", **TINY, lam=lam)
+        ds = KeyframeDataset(store, cfg.data_spec(), panda_pair)
+        model = build_policy(cfg, ds, text.dim).eval()  # eval: no dropout, no state noise
+        batch = _batch(ds)
+        feats = text.encode(list(batch["instruction"]))
+        torch.manual_seed(1)
+        losses = model.loss(batch, feats)
+        torch.manual_seed(1)  # the same noise and timesteps, drawn by hand
+        cond, joints_norm, _ = model.condition(batch, feats)
+        grip = batch["target_gripper"].unsqueeze(-1) * 2 - 1
+        a0 = torch.cat([batch["target_pos"], batch["target_rot6d"], grip], dim=-1).flatten(1)
+        noisy, t, target = model.head.training_pair(a0)
+        l_ee = ((model.denoiser(noisy, t, cond) - a0) ** 2).mean()
+        l_joint = ((joints_norm - batch["target_joints"]) ** 2).mean()
+        assert torch.equal(target, a0)  # a_0 prediction (Sec. 3.4)
+        torch.testing.assert_close(losses["loss_ee"], l_ee)
+        torch.testing.assert_close(losses["loss_joint"], l_joint)
+        torch.testing.assert_close(losses["loss"], lam * l_ee + (1 - lam) * l_joint)
+        assert l_joint.item() > 1e-3 and abs(l_ee.item() - l_joint.item()) > 1e-4  # the weights matter
+    model.zero_grad()
+    losses["loss_joint"].backward()
+    assert model.regularizer.proj[-1].weight.grad.abs().sum() > 0
+
+
+def test_the_graph_is_undirected_and_each_time_step_informs_the_others(panda_pair):
+    graph = SpatialTemporalGraph(panda_pair, history=3)
+    edges = {tuple(e) for e in graph.edge_index.t().tolist()}
+    assert edges == {(j, i) for i, j in edges}  # every edge in both directions
+    j = panda_pair.n_joints
+    # node t * J + k is joint k at time t; each joint is linked to itself at every other time step
+    for k in (0, 7, 13):
+        for t in range(3):
+            for u in range(3):
+                if t != u:
+                    assert (t * j + k, u * j + k) in edges
+    from kstar.graph import RobotGraphEncoder
+
+    torch.manual_seed(0)
+    enc = RobotGraphEncoder(graph, hidden=16, layers=2)
+    hist = torch.tensor(panda_pair.start_joints, dtype=torch.float32).repeat(1, 3, 1)
+    base = enc(hist)[0].reshape(3, j, -1)
+    for changed in range(3):  # a change at any one time step reaches the features of the other two
+        moved = hist.clone()
+        moved[0, changed, 3] += 0.3
+        out = enc(moved)[0].reshape(3, j, -1)
+        for other in set(range(3)) - {changed}:
+            assert (out[other] - base[other]).abs().max() > 1e-4, (changed, other)
+
+
+def test_the_noise_schedule_is_the_squared_cosine_of_improved_ddpm():
+    """alpha_bar(t) = f(t) / f(0), f(t) = cos((t / T + s) / (1 + s) * pi / 2)^2, s = 0.008, beta capped at
+    0.999 (Nichol & Dhariwal 2021; diffusers' squaredcos_cap_v2), T = 100."""
+    train, sample = make_schedulers(100)
+
+    def f(t):
+        return math.cos((t / 100 + 0.008) / 1.008 * math.pi / 2) ** 2
+
+    betas = [min(1 - f(i + 1) / f(i), 0.999) for i in range(100)]
+    abar = np.cumprod([1 - b for b in betas])
+    for t in (0, 10, 50, 90, 99):
+        assert train.alphas_cumprod[t].item() == pytest.approx(abar[t], rel=1e-4)  # float32 products
+        assert sample.alphas_cumprod[t].item() == pytest.approx(abar[t], rel=1e-4)
+    assert abar[0] == pytest.approx(0.999369, abs=1e-6) and abar[99] < 1e-4
+
+
+@pytest.mark.parametrize("policy", ["kstar", "dp-ee", "dp-j"])
+def test_sampling_calls_the_denoiser_exactly_k_times(store, panda_pair, text, policy):
+    for k in (1, 3, 7):
+        torch.manual_seed(0)
+        cfg = preset("lowdim", policy, **TINY, inference_steps=k)
+        if policy == "dp-j":
+            ds = DenseJointDataset(store, cfg.data_spec(), panda_pair)
+        else:
+            ds = KeyframeDataset(store, cfg.data_spec(), panda_pair)
+        model = build_policy(cfg, ds, text.dim).eval()
+        batch = _batch(ds, 2)
+        calls: list[int] = []
+        handle = model.denoiser.register_forward_hook(lambda *_, calls=calls: calls.append(1))
+        model.predict_action(batch, text.encode(list(batch["instruction"])))
+        handle.remove()
+        assert len(calls) == k, (policy, k, len(calls))
+
+
+def test_evaluation_runs_consecutive_seeds_on_different_scenes():
+    from kstar.sim.tasks import make_env
+
+    env = make_env("handover_item_easy", seed=150000, image_size=32)
+    try:
+        poses = []
+        for s in range(150000, 150004):
+            env.reset(s)
+            poses.append(env.object_poses()["item"].copy())
+        env.reset(150001)
+        again = env.object_poses()["item"].copy()
+    finally:
+        env.close()
+    np.testing.assert_array_equal(again, poses[1])  # a seed is its scene
+    assert min(np.linalg.norm(a[:3] - b[:3]) for i, a in enumerate(poses) for b in poses[i + 1 :]) > 1e-3
+
+
+def test_a_success_once_reached_stays_reached():
+    """lift_ball: the ball raised 20 cm by hand (it falls about 1 cm in a
+    control step) is a success at the next control step; put back down, the
+    task's success() is false again but the episode's succeeded stays true (as RLBench2 ends the episode)."""
+    from kstar.sim.tasks import make_env
+
+    env = make_env("lift_ball", seed=150000, image_size=32)
+    try:
+        q, grip = env.joint_positions(), np.ones(2, dtype=bool)
+        env.step_joints(q, grip)
+        assert not env.succeeded and not env.success()
+        rest = env.object_poses()["ball"][:3].copy()
+        env.set_free_pose(env.ball, rest + np.array([0, 0, 0.2]))
+        info = env.step_joints(q, grip)
+        assert info.success and env.succeeded
+        env.set_free_pose(env.ball, rest)
+        info = env.step_joints(q, grip)
+        assert not env.success() and info.success and env.succeeded
+        env.reset(150001)
+        assert not env.succeeded  # a new episode starts unsolved
+    finally:
+        env.close()
