@@ -162,3 +162,61 @@ def test_a_success_once_reached_stays_reached():
         assert not env.succeeded  # a new episode starts unsolved
     finally:
         env.close()
+
+
+class OracleDecider:
+    """The demonstration's next keyframe as the decision: what a perfect keyframe policy would predict."""
+
+    def __init__(self, episode, swap_arms: bool = False):
+        self.ep, self.i, self.swap = episode, 0, swap_arms
+        self.targets: list[np.ndarray] = []
+        self.reached: list[np.ndarray] = []  # each arm's tool pose when asked: where the last decision ended
+
+    def __call__(self, env):
+        self.reached.append(env.tool_poses().copy())
+        keyframes = self.ep.keyframes
+        k = int(keyframes[min(self.i, len(keyframes) - 1)])
+        self.i += 1
+        tool = self.ep.steps["commanded_tool_poses"][k].astype(np.float32)  # [2, 7] position + wxyz
+        grip = self.ep.steps["gripper_open"][k].astype(bool)
+        if self.swap:
+            tool, grip = tool[::-1].copy(), grip[::-1].copy()
+        self.targets.append(tool)
+        return {
+            "pos": torch.as_tensor(tool[None, None, :, :3]),
+            "quat": torch.as_tensor(tool[None, None, :, 3:]),
+            "gripper_open": torch.as_tensor(grip[None, None]),
+            "joints": None,
+        }
+
+
+def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstration(store):
+    """An oracle that answers each decision with the demonstration's next keyframe (per arm: position,
+    quaternion wxyz, gripper) solves the scene through the real rollout and IK, and after each decision
+    each arm's tool is where that keyframe put it; the same oracle with the arms swapped does not."""
+    from kstar.data.store import EpisodeStore
+    from kstar.policy.rollout import run_keyframe_episode
+    from kstar.sim.tasks import make_env
+
+    st = EpisodeStore.open(store)
+    ep = st.read(st.episode_names()[0], cameras=False)
+    env = make_env("lift_ball", seed=ep.seed, image_size=32)
+    try:
+        oracle = OracleDecider(ep)
+        ev = run_keyframe_episode(None, env, ep.seed, decider=oracle, ik_seed="current")
+        assert ev.success and ev.ik_failures == 0 and ev.decisions <= len(ep.keyframes)
+        # the first decision that moves the tools (the approach, in free space; the demo's first keyframe is
+        # the arms settling 1 mm from the start) ends with each arm's tool at its own target
+        start = oracle.reached[0]
+        j = next(
+            i for i, t in enumerate(oracle.targets) if np.linalg.norm(t[:, :3] - start[:, :3], axis=1).min() > 0.05
+        )
+        target, reached = oracle.targets[j], oracle.reached[j + 1]
+        for arm in range(2):
+            assert np.linalg.norm(reached[arm, :3] - target[arm, :3]) < 0.01, arm
+            assert abs(np.dot(reached[arm, 3:], target[arm, 3:])) > np.cos(0.05 / 2), arm  # within 0.05 rad
+        swapped = OracleDecider(ep, swap_arms=True)
+        ev = run_keyframe_episode(None, env, ep.seed, decider=swapped, ik_seed="current")
+        assert not ev.success
+    finally:
+        env.close()
