@@ -2,10 +2,11 @@
 # The label-free recipe search (issue 57) on the development band: one `kstar benchmark` cell per recipe.
 #   benchmarks/search.sh lane NAME [--set FIELD=VALUE ...]   run (or resume) recipe NAME, then archive it
 #   benchmarks/search.sh archive NAME                        copy NAME's reports into docs/results/search/NAME
-# Every cell: push_box, 100 robot-only demonstrations (seed 0 up), KStar, training seed 0, the `cpu` preset
-# (which reads no object state) with the recipe's --set fields, checkpoints chosen on 10 validation
-# episodes (50000 up), 100 evaluation episodes on the development band (150000 up), IK seeded by the
-# current joints. One lane per core (OMP_NUM_THREADS=1). The test band is never touched here.
+# Every cell: KSTAR_SEARCH_TASK (default push_box), KSTAR_SEARCH_DEMOS (100) robot-only demonstrations (seed 0
+# up), KSTAR_SEARCH_POLICY (kstar), training seed 0, the `cpu` preset (which reads no object state) with the
+# recipe's --set fields, checkpoints chosen on 10 validation episodes (50000 up), 100 evaluation episodes on
+# the development band (150000 up), IK seeded by the current joints. One lane per core (OMP_NUM_THREADS=1).
+# The test band is never touched here. command.txt records the variables with the command.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${KSTAR_SEARCH_OUT:-outputs/search}
@@ -44,7 +45,8 @@ case "${1:-}" in
     [ -e "$OUT/$name/data" ] || ln -s ../data "$OUT/$name/data"
     sets=()
     for s in "$@"; do sets+=("$s"); done
-    printf '%s\n' "benchmarks/search.sh lane $name ${sets[*]:-}" >"$OUT/$name/command.txt"
+    printf '%s\n' "KSTAR_SEARCH_TASK=$TASK KSTAR_SEARCH_POLICY=$POLICY KSTAR_SEARCH_DEMOS=$DEMOS benchmarks/search.sh lane $name ${sets[*]:-}" \
+      >"$OUT/$name/command.txt"
     .venv/bin/kstar benchmark --tasks "$TASK" --demos "$DEMOS" --policies "$POLICY" --seeds 1 --config cpu \
       --ik-seed current --workers 1 --validate 10 --episodes 100 --seed 150000 --out "$OUT/$name" --quiet "${sets[@]}"
     archive "$name" ;;
