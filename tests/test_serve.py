@@ -122,6 +122,7 @@ def test_a_bad_request_gets_one_error_frame_and_serving_goes_on(served):
                 },
                 "unknown keys observation/images/top/rgb": {**follow, "observation/images/top/rgb": np.zeros(3)},
                 "missing 'prompt'": {k: v for k, v in follow.items() if k != "prompt"},
+                "'seed' must be an integer": {**follow, "reset": True, "seed": "seven"},
             }
             for message, request in bad.items():
                 with pytest.raises(RuntimeError, match=message):

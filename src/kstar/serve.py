@@ -195,6 +195,9 @@ class PolicyServer:
         prompt = obs.get("prompt")
         if not isinstance(prompt, str) or not prompt:
             raise RequestError("missing 'prompt': the task's instruction, a non-empty string")
+        seed = obs.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise RequestError(f"'seed' must be an integer, got {seed!r}")
         snap = {
             "joint_positions": self._array(obs, "observation/joint_positions", spec["observation/joint_positions"]),
             "gripper_open": self._array(obs, "observation/gripper_open", spec["observation/gripper_open"]),
