@@ -3,16 +3,17 @@
 #   benchmarks/search.sh lane NAME [--set FIELD=VALUE ...]   run (or resume) recipe NAME, then archive it
 #   benchmarks/search.sh archive NAME                        copy NAME's reports into docs/results/search/NAME
 # Every cell: KSTAR_SEARCH_TASK (default push_box), KSTAR_SEARCH_DEMOS (100) robot-only demonstrations (seed 0
-# up), KSTAR_SEARCH_POLICY (kstar), training seed 0, the `cpu` preset (which reads no object state) with the
-# recipe's --set fields, checkpoints chosen on 10 validation episodes (50000 up), 100 evaluation episodes on
-# the development band (150000 up), IK seeded by the current joints. One lane per core (OMP_NUM_THREADS=1).
-# The test band is never touched here. command.txt records the variables with the command.
+# up), KSTAR_SEARCH_POLICY (kstar), the `cpu` preset (which reads no object state) with the recipe's --set
+# fields, training seeds 0 .. KSTAR_SEARCH_SEEDS-1 (1), checkpoints chosen on 10 validation episodes (50000
+# up), 100 evaluation episodes on the development band (150000 up), IK seeded by the current joints. One lane
+# per core (OMP_NUM_THREADS=1). The test band is never touched here. command.txt records the variables.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${KSTAR_SEARCH_OUT:-outputs/search}
 TASK=${KSTAR_SEARCH_TASK:-push_box}
 DEMOS=${KSTAR_SEARCH_DEMOS:-100}
 POLICY=${KSTAR_SEARCH_POLICY:-kstar}
+SEEDS=${KSTAR_SEARCH_SEEDS:-1}  # training seeds 0 .. SEEDS-1; a rerun with more seeds trains only the new ones
 STORE=$OUT/data/${TASK}_rgbd96
 
 store() {  # the shared robot-only store (collected once; lanes started together take turns by flock)
@@ -25,15 +26,21 @@ store() {  # the shared robot-only store (collected once; lanes started together
 }
 
 archive() {  # $1 recipe: its report, per-episode evaluation, validation record, config and run record
-  local name=$1 run dest
-  run=$OUT/$name/runs/$TASK/$POLICY/d${DEMOS}_s0
-  dest=docs/results/search/$name
-  mkdir -p "$dest"
-  for f in report.md summary.json command.txt; do [ -f "$OUT/$name/$f" ] && cp "$OUT/$name/$f" "$dest/"; done
-  for f in config.json run.json validation.jsonl eval_*.json; do
-    for g in "$run"/$f; do [ -f "$g" ] && cp "$g" "$dest/"; done
+  local name=$1 run dest s
+  mkdir -p "docs/results/search/$name"
+  for f in report.md summary.json command.txt; do
+    [ -f "$OUT/$name/$f" ] && cp "$OUT/$name/$f" "docs/results/search/$name/"
   done
-  echo "$(date +%T) archived $name in $dest"
+  for run in "$OUT/$name/runs/$TASK/$POLICY"/d${DEMOS}_s*; do
+    s=${run##*_s}
+    dest=docs/results/search/$name
+    [ "$s" = 0 ] || dest=$dest/seed$s  # seed 0 in the recipe's folder, each further seed in seedN/
+    mkdir -p "$dest"
+    for f in config.json run.json validation.jsonl eval_*.json; do
+      for g in "$run"/$f; do [ -f "$g" ] && cp "$g" "$dest/"; done
+    done
+  done
+  echo "$(date +%T) archived $name in docs/results/search/$name"
 }
 
 case "${1:-}" in
@@ -45,9 +52,10 @@ case "${1:-}" in
     [ -e "$OUT/$name/data" ] || ln -s ../data "$OUT/$name/data"
     sets=()
     for s in "$@"; do sets+=("$s"); done
-    printf '%s\n' "KSTAR_SEARCH_TASK=$TASK KSTAR_SEARCH_POLICY=$POLICY KSTAR_SEARCH_DEMOS=$DEMOS benchmarks/search.sh lane $name ${sets[*]:-}" \
+    printf '%s\n' "KSTAR_SEARCH_TASK=$TASK KSTAR_SEARCH_POLICY=$POLICY KSTAR_SEARCH_DEMOS=$DEMOS KSTAR_SEARCH_SEEDS=$SEEDS \
+benchmarks/search.sh lane $name ${sets[*]:-}" \
       >"$OUT/$name/command.txt"
-    .venv/bin/kstar benchmark --tasks "$TASK" --demos "$DEMOS" --policies "$POLICY" --seeds 1 --config cpu \
+    .venv/bin/kstar benchmark --tasks "$TASK" --demos "$DEMOS" --policies "$POLICY" --seeds "$SEEDS" --config cpu \
       --ik-seed current --workers 1 --validate 10 --episodes 100 --seed 150000 --out "$OUT/$name" --quiet "${sets[@]}"
     archive "$name" ;;
   archive) archive "$2" ;;

@@ -32,9 +32,19 @@ def recipe_fields(config: dict) -> dict:
     return {k: v for k, v in config.items() if k not in ("tasks", "robot", "extra") and not same(v, base.get(k))}
 
 
+def cell_folders(folder: Path) -> list[tuple[str, Path]]:
+    """``(recipe, folder)`` of every archived run: a recipe's folder holds its training seed 0, and
+    ``seedN/`` inside it each further seed (``KSTAR_SEARCH_SEEDS``)."""
+    out = []
+    for cell in sorted(p for p in folder.iterdir() if p.is_dir()):
+        out.append((cell.name, cell))
+        out += [(cell.name, sub) for sub in sorted(cell.glob("seed[0-9]*")) if sub.is_dir()]
+    return out
+
+
 def cells(folder: Path = SEARCH) -> list[dict]:
     rows = []
-    for cell in sorted(p for p in folder.iterdir() if p.is_dir()):
+    for name, cell in cell_folders(folder):
         evals = sorted(cell.glob("eval_*.json"))
         if not evals or not (cell / "config.json").exists():
             continue
@@ -46,10 +56,11 @@ def cells(folder: Path = SEARCH) -> list[dict]:
                 raise SystemExit(f"error: {path} is on the {band} band; the search uses the development band only")
             wins = sum(bool(e["success"]) for e in ev["per_episode"])
             n = len(ev["per_episode"])
-            command = (cell / "command.txt").read_text().strip() if (cell / "command.txt").exists() else ""
+            commands = [c / "command.txt" for c in (cell, cell.parent) if (c / "command.txt").exists()]
+            command = commands[0].read_text().strip() if commands else ""
             rows.append(
                 {
-                    "recipe": cell.name,
+                    "recipe": name,
                     "task": ev["task"],
                     "policy": ev["policy"],
                     "changes": recipe_fields(config),
@@ -79,7 +90,7 @@ def write(rows: list[dict], folder: Path = SEARCH) -> str:
         "Every cell: 100 robot-only demonstrations (seeds 0 up, no object or simulator state stored), the `cpu` "
         "preset with the fields shown, training seed as given, checkpoints chosen on 10 validation episodes "
         "(50000 up), 100 evaluation episodes on the development band (150000 up), the IK seeded by the "
-        "current joints. One training seed per cell: a recipe difference smaller than the spread between "
+        "current joints. One row per training seed: a recipe difference smaller than the spread between "
         "seeds (10-15 points in tables v1) is not a finding.",
         "",
         "| recipe | task | policy | changes from `cpu` | seed | success (95% CI) | step (validation) | "
@@ -97,7 +108,7 @@ def write(rows: list[dict], folder: Path = SEARCH) -> str:
             f"{r['ik_failure_rate']:.3f} | {r['train_commit']} |"
         )
     lines += ["", "Commands (each cell's `command.txt`):", ""]
-    lines += [f"- `{r['recipe']}`: `{r['command']}`" for r in rows]
+    lines += [f"- `{r}`: `{c}`" for r, c in dict((r["recipe"], r["command"]) for r in rows).items()]
     text = "\n".join(lines) + "\n"
     (folder / "cells.md").write_text(text)
     (folder / "cells.json").write_text(json.dumps(rows, indent=1))

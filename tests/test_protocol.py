@@ -68,6 +68,18 @@ def test_the_search_index_reads_development_cells_and_refuses_any_other_band(tmp
     assert "| target_kp | push_box | kstar | aux_target_keypoints=1.0 | 0 | 75% [41%, 93%] | 1500 (90%) |" in (
         report.write([row], tmp_path)
     )
+    seed1 = cell / "seed1"  # a further training seed of the same recipe (KSTAR_SEARCH_SEEDS=2)
+    seed1.mkdir()
+    (seed1 / "config.json").write_text((cell / "config.json").read_text())
+    (seed1 / "run.json").write_text(json.dumps({"seed": 1, "step": 2000, "commit": "abc"}))
+    (seed1 / "eval_push_box_seed150000_n8_ikcurrent.json").write_text(
+        json.dumps(dict(ev, per_episode=[dict(e, success=True) for e in episodes]))
+    )
+    rows = report.cells(tmp_path)
+    assert [(r["recipe"], r["training_seed"], r["success_rate"]) for r in rows] == [
+        ("target_kp", 0, 0.75), ("target_kp", 1, 1.0)
+    ]  # fmt: skip
+    assert rows[1]["command"] == rows[0]["command"]  # the recipe's command, with its seeds variable
     (cell / "eval_push_box_seed1000000_n8_ikcurrent.json").write_text(json.dumps(dict(ev, band="test")))
     with pytest.raises(SystemExit, match="on the test band"):
         report.cells(tmp_path)
