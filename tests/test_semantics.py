@@ -190,17 +190,22 @@ class OracleDecider:
         }
 
 
-def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstration(store):
+@pytest.mark.parametrize("task", ["lift_ball", "aloha_transfer_cube"])
+def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstration(store, task, tmp_path):
     """An oracle that answers each decision with the demonstration's next keyframe (per arm: position,
     quaternion wxyz, gripper) solves the scene through the real rollout and IK, and after each decision
-    each arm's tool is where that keyframe put it; the same oracle with the arms swapped does not."""
+    each arm's tool is where that keyframe put it; the same oracle with the arms swapped does not. On the
+    Panda pair (7 joints an arm) and on ALOHA (6)."""
     from kstar.data.store import EpisodeStore
     from kstar.policy.rollout import run_keyframe_episode
     from kstar.sim.tasks import make_env
 
+    if task != "lift_ball":
+        store = tmp_path / task
+        collect(task, 1, store, seed=0, cameras=())
     st = EpisodeStore.open(store)
     ep = st.read(st.episode_names()[0], cameras=False)
-    env = make_env("lift_ball", seed=ep.seed, image_size=32)
+    env = make_env(task, seed=ep.seed, image_size=32)
     try:
         oracle = OracleDecider(ep)
         ev = run_keyframe_episode(None, env, ep.seed, decider=oracle, ik_seed="current")
