@@ -193,9 +193,9 @@ class OracleDecider:
 @pytest.mark.parametrize("task", ["lift_ball", "aloha_transfer_cube"])
 def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstration(store, task, tmp_path):
     """An oracle that answers each decision with the demonstration's next keyframe (per arm: position,
-    quaternion wxyz, gripper) solves the scene through the real rollout and IK, and after each decision
-    each arm's tool is where that keyframe put it; the same oracle with the arms swapped does not. On the
-    Panda pair (7 joints an arm) and on ALOHA (6)."""
+    quaternion wxyz, gripper) solves the scene through the real rollout and IK, and the first decision in
+    free space leaves each arm's tool at its own target (later ones press on objects, where the measured
+    pose stops short); the same oracle with the arms swapped fails. Panda pair (7 joints an arm), ALOHA (6)."""
     from kstar.data.store import EpisodeStore
     from kstar.policy.rollout import run_keyframe_episode
     from kstar.sim.tasks import make_env
