@@ -14,8 +14,9 @@ So, without any object label, every pixel can be told apart as
 - **outside**: beyond the workspace box (walls, floor, the far plane);
 - **foreground**: everything else, i.e. the objects on the table.
 
-:func:`foreground_mask` computes it for a batch of views; the vision backbone restricts the attention of
-its first ``vit_keypoint_foreground`` keypoints of every view to it (:mod:`kstar.policy.backbone`), so
+:func:`foreground_mask` computes it for a batch of samples (the policy passes each view as its own
+sample, so each view estimates its own table plane); the vision backbone restricts the attention of the
+last ``vit_keypoint_foreground`` keypoints of every view to it (:mod:`kstar.policy.backbone`), so
 those keypoints read out the objects' mean world position without ever being told where they are
 (the privileged recipe of tables v1 learned the same readout from the simulator's object poses).
 Not in the paper, which leaves the pooling of its ViT unspecified.
