@@ -87,6 +87,15 @@ def _check(run: Path, task: str) -> None:
         )
 
 
+def _check_request(task: str, seed: int, episodes: int, test_band: bool, ik_seed: str, max_decisions: int) -> str:
+    """Refuse an evaluation request in one line before anything loads; the seeds' band."""
+    if max_decisions < 1:
+        raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
+    task_class(task)
+    check_ik_seed(ik_seed)
+    return check_band(seed, episodes, test_band)
+
+
 def _take(counter, seeds: Sequence[int]) -> int | None:
     """The next seed nobody has taken yet (a shared counter: episodes go to whoever is free)."""
     with counter.get_lock():
@@ -183,11 +192,7 @@ def evaluate(
     the IK (:func:`run_policy_episode`), ``max_decisions`` the decision budget (RLBench2's 25; DP-J keeps
     its own); the results file's name says when any differs from the default.
     """
-    if max_decisions < 1:
-        raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
-    task_class(task)
-    check_ik_seed(ik_seed)
-    band = check_band(seed, episodes, test_band)
+    band = _check_request(task, seed, episodes, test_band, ik_seed, max_decisions)
     run = Path(run)
     _check(run, task)
     ensure_writable_dir(run, "checkpoint directory (the evaluation is written there)")
@@ -253,11 +258,7 @@ def evaluate_remote(
     from kstar.policy.rollout import run_keyframe_episode
     from kstar.serve import RemoteDecider, connect
 
-    if max_decisions < 1:
-        raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
-    task_class(task)
-    check_ik_seed(ik_seed)
-    band = check_band(seed, episodes, test_band)
+    band = _check_request(task, seed, episodes, test_band, ik_seed, max_decisions)
     client = connect(uri)
     meta = client.get_server_metadata()
     if meta.get("tasks") and task not in meta["tasks"]:
