@@ -41,6 +41,7 @@ import torch
 
 from kstar import __version__
 from kstar.data.frames import stack_views
+from kstar.data.observation import proprio_dim
 from kstar.exceptions import KStarError
 
 ACTION_PER_ARM = ("x", "y", "z", "qw", "qx", "qy", "qz", "gripper_open")
@@ -113,6 +114,7 @@ class PolicyServer:
         self.config = policy.config
         self.robot = policy.robot
         self._lock = threading.Lock()  # one inference at a time: the model keeps per-pass buffers
+        self._spec = self.observation_spec()  # what parse() checks every request against
 
     # ------------------------------------------------------------------ the interface, written down
     def observation_spec(self) -> dict:
@@ -126,7 +128,7 @@ class PolicyServer:
             "seed": {"shape": [], "dtype": "int", "optional": True},
         }
         if cfg.object_state:
-            spec["observation/object_state"] = {"shape": [int(self.policy.info["state_dim"]) - _proprio(j)],
+            spec["observation/object_state"] = {"shape": [int(self.policy.info["state_dim"]) - proprio_dim(j)],
                                                 "dtype": "float64"}  # fmt: skip
         if cfg.obs_mode == "rgbd":
             s = cfg.image_size
@@ -188,7 +190,7 @@ class PolicyServer:
         """A request's robot snapshot, this decision's views and its instruction (:class:`RequestError`)."""
         if not isinstance(obs, dict):
             raise RequestError(f"a request is a dict of observations, got {type(obs).__name__}")
-        spec = self.observation_spec()
+        spec = self._spec
         unknown = sorted(str(k) for k in obs if k not in spec)
         if unknown:
             raise RequestError(f"unknown keys {', '.join(unknown)}; the metadata's observation_spec lists every key")
@@ -282,12 +284,6 @@ class PolicyServer:
             if ready is not None:
                 ready(bound)
             await server.serve_forever()
-
-
-def _proprio(n_joints: int) -> int:
-    from kstar.data.observation import proprio_dim
-
-    return proprio_dim(n_joints)
 
 
 class BackgroundServer:
