@@ -156,6 +156,72 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
+class _EpisodeBar:
+    """A progress bar over episodes, shown from the first episode done (so an early error stands alone)."""
+
+    def __init__(self, desc: str, quiet: bool):
+        self.desc, self.quiet, self.bar = desc, quiet, None
+
+    def __call__(self, done: int, total: int) -> None:
+        from tqdm import tqdm
+
+        if self.bar is None:
+            self.bar = tqdm(desc=self.desc, total=total, unit="episode", disable=self.quiet, file=sys.stderr)
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _export(args: argparse.Namespace) -> int:
+    from kstar.interop.export import export_store
+
+    bar = _EpisodeBar(f"export {args.store}", args.quiet)
+    report = export_store(args.store, args.out, args.format, fps=args.fps, codec=args.codec, crf=args.crf,
+                          on_episode=bar)  # fmt: skip
+    bar.close()
+    out = report.to_dict()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"exported {out['episodes']} episodes ({out['frames']} frames at {out['fps']} Hz, cameras "
+            f"{', '.join(out['cameras']) or 'none'}) as a LeRobotDataset {out['format']} in {out['out']} "
+            f"({out['bytes'] / 2**20:.1f} MB); read it with LeRobotDataset(REPO_ID, root={out['out']!r})"
+        )
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from kstar.interop.importer import import_dataset
+
+    bar = _EpisodeBar(f"import {args.source}", args.quiet)
+    report = import_dataset(
+        args.source,
+        args.out,
+        args.robot,
+        task=args.task,
+        cameras=args.cameras,
+        fps=args.fps,
+        frame_stride=args.frame_stride,
+        instruction=args.instruction,
+        on_episode=bar,
+    )
+    bar.close()
+    out = report.to_dict()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"imported {out['episodes']} episodes ({out['frames']} frames at {out['fps']} Hz, {out['format']}) of "
+            f"robot {out['robot']} as task {out['task']!r} into {out['out']} (cameras "
+            f"{', '.join(out['cameras']) or 'none'}); check it with `kstar dataset info {out['out']} --verify`"
+        )
+    return 0
+
+
 def _dataset_info(args: argparse.Namespace) -> int:
     from kstar.data.audit import audit
     from kstar.data.store import EpisodeStore
@@ -484,6 +550,56 @@ def _add_collect(sub) -> None:
     col.set_defaults(func=_collect)
 
 
+def _add_interop(sub) -> None:
+    from kstar.interop.export import FORMATS
+    from kstar.interop.importer import DEFAULT_FRAME_STRIDE
+    from kstar.interop.video import DEFAULT_CODEC, DEFAULT_CRF
+
+    ex = sub.add_parser(
+        "export",
+        help="write an episode store as a LeRobotDataset (v3.0 or v2.1)",
+        description="Write an episode store as a LeRobotDataset: joints, actions, videos, and depth and "
+        "calibration as extra features (docs/interop.md).",
+    )
+    ex.add_argument("store", metavar="STORE")
+    ex.add_argument("--out", required=True, help="dataset directory (new)")
+    ex.add_argument("--format", choices=FORMATS, default=FORMATS[0], help="default lerobot-v3 (LeRobot 0.4)")
+    ex.add_argument("--fps", type=int, help="control rate in Hz (default: the robot's, 20 Panda, 50 ALOHA)")
+    ex.add_argument("--codec", default=DEFAULT_CODEC, help=f"FFmpeg video encoder (default {DEFAULT_CODEC}, AV1)")
+    ex.add_argument(
+        "--crf", type=int, default=DEFAULT_CRF, help=f"video quality, lower is better (default {DEFAULT_CRF})"
+    )
+    ex.add_argument("--json", action="store_true")
+    ex.add_argument("--quiet", action="store_true")
+    ex.set_defaults(func=_export)
+
+    im = sub.add_parser(
+        "import",
+        help="read a LeRobotDataset (v3.0, v2.1) or ACT HDF5 into an episode store",
+        description="Read a LeRobotDataset (v3.0, v2.1) or ACT/ALOHA HDF5 episodes into an episode store for "
+        "a robot; what the store needs and the recording lacks is derived (docs/interop.md).",
+    )
+    im.add_argument("source", metavar="SRC", help="a LeRobotDataset folder, an ACT .hdf5 file or a folder of them")
+    im.add_argument("--out", required=True, help="store directory (new)")
+    im.add_argument("--robot", required=True, help="robot name (kstar robot info) or a robot description file")
+    im.add_argument("--task", help="task name for the store (default: the export's, else 'imported')")
+    im.add_argument(
+        "--cameras",
+        help="cameras to keep, SRC[=NAME],... (renamed to NAME), or 'none' for joints only (default: all)",
+    )
+    im.add_argument("--fps", type=int, help="control rate in Hz when the source does not say (ACT HDF5)")
+    im.add_argument(
+        "--frame-stride",
+        type=int,
+        default=DEFAULT_FRAME_STRIDE,
+        help=f"keep camera frames at keyframes and every k-th step (default {DEFAULT_FRAME_STRIDE}, as collect)",
+    )
+    im.add_argument("--instruction", help="language instruction for every episode (default: the dataset's task)")
+    im.add_argument("--json", action="store_true")
+    im.add_argument("--quiet", action="store_true")
+    im.set_defaults(func=_import)
+
+
 def _add_dataset(sub) -> None:
     ds = sub.add_parser("dataset", help="inspect episode stores", description="Inspect episode stores.")
     ds_sub = ds.add_subparsers(dest="dataset_command", required=True, metavar="SUBCOMMAND")
@@ -723,6 +839,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_expert(sub)
     _add_collect(sub)
     _add_dataset(sub)
+    _add_interop(sub)
     _add_train(sub)
     _add_distill(sub)
     _add_eval(sub)

@@ -56,9 +56,9 @@ def state_names(robot) -> list[str]:
 def pack(joints: np.ndarray, grippers: np.ndarray, dof: Sequence[int]) -> np.ndarray:
     """``[T, n]`` joints and ``[T, 2]`` gripper values -> ``[T, n + 2]`` in LeRobot's per-arm order."""
     left = dof[0]
-    return np.concatenate(
-        [joints[:, :left], grippers[:, :1], joints[:, left:], grippers[:, 1:2]], axis=1
-    ).astype(np.float32)
+    return np.concatenate([joints[:, :left], grippers[:, :1], joints[:, left:], grippers[:, 1:2]], axis=1).astype(
+        np.float32
+    )
 
 
 def unpack(vector: np.ndarray, dof: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:

@@ -148,7 +148,11 @@ def build_episode(
     for source_cam, name in cameras.items():
         missing = [
             key.format(camera=source_cam)
-            for key, have in ((F.DEPTH_KEY, src.depth), (F.EXTRINSICS_KEY, src.extrinsics), (F.INTRINSICS_KEY, src.intrinsics))
+            for key, have in (
+                (F.DEPTH_KEY, src.depth),
+                (F.EXTRINSICS_KEY, src.extrinsics),
+                (F.INTRINSICS_KEY, src.intrinsics),
+            )
             if source_cam not in have
         ]
         if missing:
@@ -199,7 +203,8 @@ def import_dataset(
     robot_name = str(robot)
     if src.kstar.get("robot") and src.kstar["robot"] != robot_name:
         raise DatasetError(
-            f"{src.path} was exported from robot {src.kstar['robot']!r}, not {robot_name!r}; pass --robot {src.kstar['robot']}"
+            f"{src.path} was exported from robot {src.kstar['robot']!r}, not {robot_name!r}; "
+            f"pass --robot {src.kstar['robot']}"
         )
     fps = int(fps or src.fps or F.FPS.get(robot_name, 0))
     if fps <= 0:

@@ -87,7 +87,9 @@ def read_table(path: str | Path, features: dict[str, dict]) -> dict[str, np.ndar
         try:
             out[key] = values.reshape(-1, *shape) if shape != [1] else values.reshape(-1)
         except ValueError:
-            raise DatasetError(f"{path}: column {key!r} does not have the shape {shape} that meta/info.json gives") from None
+            raise DatasetError(
+                f"{path}: column {key!r} does not have the shape {shape} that meta/info.json gives"
+            ) from None
     return out
 
 

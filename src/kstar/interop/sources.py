@@ -115,7 +115,9 @@ def _lerobot(path: Path) -> Source:
             i = int(ep["episode_index"])
             where = f"{path}: episode {i}"
             if v3:
-                file = path / info["data_path"].format(chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"])
+                file = path / info["data_path"].format(
+                    chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"]
+                )
                 if file not in cache:
                     cache.clear()
                     cache[file] = read_table(file, features)
@@ -127,7 +129,9 @@ def _lerobot(path: Path) -> Source:
                 table = read_table(file, features)
                 rows = np.arange(len(table["episode_index"]))
             if len(rows) != int(ep["length"]):
-                raise DatasetError(f"{where}: {len(rows)} rows in {file.name}, the episode's metadata says {ep['length']}")
+                raise DatasetError(
+                    f"{where}: {len(rows)} rows in {file.name}, the episode's metadata says {ep['length']}"
+                )
             col = {k: v[rows] for k, v in table.items()}
             task_index = int(col["task_index"][0]) if "task_index" in col else 0
             instruction = tasks.get(task_index) or (ep.get("tasks") or [""])[0]
@@ -136,7 +140,9 @@ def _lerobot(path: Path) -> Source:
                 key = F.IMAGE_KEY.format(camera=cam)
                 if v3:
                     video = path / info["video_path"].format(
-                        video_key=key, chunk_index=ep[f"videos/{key}/chunk_index"], file_index=ep[f"videos/{key}/file_index"]
+                        video_key=key,
+                        chunk_index=ep[f"videos/{key}/chunk_index"],
+                        file_index=ep[f"videos/{key}/file_index"],
                     )
                     start, end = float(ep[f"videos/{key}/from_timestamp"]), float(ep[f"videos/{key}/to_timestamp"])
                 else:
@@ -144,7 +150,9 @@ def _lerobot(path: Path) -> Source:
                     start, end = 0.0, None
                 frames = read_video(video, start, end, info["fps"])
                 if len(frames) != src.length:
-                    raise DatasetError(f"{where}: {video.name} has {len(frames)} frames of {key}, the episode {src.length}")
+                    raise DatasetError(
+                        f"{where}: {video.name} has {len(frames)} frames of {key}, the episode {src.length}"
+                    )
                 src.images[cam] = frames
                 for target, pattern in ((src.depth, F.DEPTH_KEY), (src.extrinsics, F.EXTRINSICS_KEY)):
                     if pattern.format(camera=cam) in col:

@@ -45,7 +45,9 @@ class FeatureStats:
             self._sum, self._sumsq = self._sum + s, self._sumsq + sq
         self.count += len(values)
         self._n += len(rows)
-        keep = rows if self.kind == "vector" else rows[self._rng.integers(0, len(rows), min(len(rows), _SAMPLE_PER_BATCH))]
+        keep = (
+            rows if self.kind == "vector" else rows[self._rng.integers(0, len(rows), min(len(rows), _SAMPLE_PER_BATCH))]
+        )
         self._sample.append(keep)
 
     def to_dict(self, quantiles: bool = True) -> dict[str, list]:
