@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast lint bench quickstart mutation clean
+.PHONY: setup lerobot-env test test-fast lint bench quickstart mutation clean
 
 setup: $(VENV)/.installed
 
@@ -15,7 +15,27 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $@
 
+# LeRobot's own code, for the tests that read our exports and write datasets with it (docs/interop.md):
+# lerobot 0.4.4 pins torch < 2.11, so it lives in its own environment beside kstar's, without its pins:
+# torch 2.14.1 + torchvision 0.29.1 (on x86_64 pip takes them from this machine's disk), torchcodec (its
+# video decoder; needs FFmpeg's libraries, from Debian's ffmpeg) and the dataset code's own imports.
+LEROBOT_VENV := .venv-lerobot
+lerobot-env: $(LEROBOT_VENV)/.installed
+
+$(LEROBOT_VENV)/.installed:
+	command -v ffmpeg >/dev/null || (apt-get update -qq && apt-get install -y -qq --no-install-recommends ffmpeg)
+	$(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/pip install -q torch==2.14.1 torchvision==0.29.1
+	$(LEROBOT_VENV)/bin/pip install -q --no-deps lerobot==0.4.4 torchcodec==0.14.0
+	$(LEROBOT_VENV)/bin/pip install -q "datasets<5" "huggingface-hub<0.36" draccus==0.10.0 av "pyarrow>=19,<21" \
+		jsonlines einops packaging termcolor "numpy<2" pandas safetensors deepdiff "imageio[ffmpeg]" gymnasium tqdm \
+		accelerate
+	$(LEROBOT_VENV)/bin/python -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec"
+	touch $@
+
+# the LeRobot environment is built first; where it cannot be, its tests skip and say why
 test: setup
+	$(MAKE) lerobot-env || echo "warning: the LeRobot environment could not be built; its tests will skip"
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest
 
@@ -40,4 +60,4 @@ bench: setup
 	$(BIN)/python benchmarks/bench_graph.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(LEROBOT_VENV) .pytest_cache .ruff_cache

@@ -283,16 +283,26 @@ def _dataset_info(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from kstar.exceptions import UnknownTaskError
     from kstar.policy import preset
     from kstar.policy.config import parse_overrides
     from kstar.sim.tasks import tasks_robot
     from kstar.train import train
 
     tasks = [t for t in args.task.split(",") if t]
-    overrides = {"robot": tasks_robot(tasks)}  # the robot follows from the task
     data = [d for d in args.data.split(",") if d]
     if len(data) != len(tasks):
         raise KStarError(f"give one --data store per task: {len(tasks)} task(s), {len(data)} store(s)")
+    try:
+        robot = tasks_robot(tasks)  # the robot follows from the task
+    except UnknownTaskError:  # an imported task kstar cannot simulate: the stores say the robot
+        from kstar.data.store import EpisodeStore
+
+        robots = sorted({EpisodeStore.open(d).meta["robot"] for d in data})
+        if len(robots) != 1 or args.validate:
+            raise
+        robot = robots[0]
+    overrides = {"robot": robot}
     if args.batch_size:
         overrides["batch_size"] = args.batch_size
     overrides |= parse_overrides(args.set)
