@@ -21,6 +21,18 @@ def aloha():
     return load_robot("aloha")
 
 
+@pytest.fixture(scope="session")
+def robot_only_store(tmp_path_factory):
+    """Two robot-only lift_ball demonstrations (seeds 0, 1) with the front and left wrist RGB-D cameras at
+    32 px, as a real robot records them (no object or simulator state); shared, never written to."""
+    from kstar.data.collect import collect
+
+    out = tmp_path_factory.mktemp("robot_only") / "lift"
+    collect("lift_ball", 2, out, seed=0, image_size=32, cameras=("front", "wrist_left"), frame_stride=10,
+            robot_only=True)  # fmt: skip
+    return out
+
+
 @pytest.fixture
 def other_process():
     """A live process that is not this one (to hold a lock), and its lock-file record."""

@@ -51,6 +51,11 @@ def convert(root: str) -> None:
 
     path = Path(root)
     convert_dataset(f"{path.parent.name}/{path.name}", root=str(path.parent.parent), push_to_hub=False)
+    print(
+        json.dumps(
+            {"converted": str(path), "version": json.loads((path / "meta/info.json").read_text())["codebase_version"]}
+        )
+    )
 
 
 def write(source: str, root: str) -> None:

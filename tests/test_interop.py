@@ -14,7 +14,6 @@ import pytest
 
 from kstar.cli import main
 from kstar.data.audit import audit
-from kstar.data.collect import collect
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import EpisodeStore
 from kstar.exceptions import DatasetError, OutputError
@@ -29,12 +28,9 @@ SIZE = 32
 RGB_MEAN_ERROR = 3.0
 
 
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    """Two robot-only lift_ball demonstrations with two RGB-D cameras, as a real robot would record them."""
-    out = tmp_path_factory.mktemp("interop") / "lift"
-    collect("lift_ball", 2, out, seed=0, image_size=SIZE, cameras=CAMS, frame_stride=10, robot_only=True)
-    return out
+@pytest.fixture
+def store(robot_only_store):
+    return robot_only_store
 
 
 def _episodes(path):

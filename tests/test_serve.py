@@ -10,7 +10,6 @@ import urllib.request
 import numpy as np
 import pytest
 
-from kstar.data.collect import collect
 from kstar.policy import load_policy, preset
 from kstar.policy.rollout import LocalDecider, run_keyframe_episode
 from kstar.serve import BackgroundServer, PolicyServer, RemoteDecider, connect, snapshot_request
@@ -28,11 +27,10 @@ TIMING = ("policy_ms", "wall_seconds")
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory):
+def served(tmp_path_factory, robot_only_store):
     """A tiny label-free image KStar trained for a few steps on two robot-only lift_ball demos, loaded."""
     root = tmp_path_factory.mktemp("serve")
-    store = root / "lift"
-    collect("lift_ball", 2, store, seed=0, image_size=SIZE, cameras=CAMS, frame_stride=10, robot_only=True)
+    store = robot_only_store
     cfg = preset("cpu", "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE, vit_keypoints=4)
     train(cfg, store, root / "run", steps=3, progress=False, threads=1)
     return load_policy(root / "run"), root / "run"

@@ -1,0 +1,161 @@
+"""LeRobot's own code on kstar's datasets (issue: bring your own robot's data): its LeRobotDataset reads our
+v3.0 export with the hub offline, its v2.1 -> v3.0 converter takes our v2.1 export, and a dataset its
+writer made (``LeRobotDataset.create``, ``add_frame``, ``save_episode``) imports into a store.
+
+LeRobot 0.4.4 pins a torch kstar cannot share, so it runs in its own environment (``make lerobot-env``,
+``docs/interop.md``): these tests call ``tests/lerobot_client.py`` with that environment's Python
+(``KSTAR_LEROBOT_PYTHON`` to use another) and skip, saying why, where it is not built.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kstar.data.store import EpisodeStore
+from kstar.interop import features as F
+from kstar.interop.export import export_store
+from kstar.interop.importer import import_dataset
+from kstar.robots import load_robot
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIENT = Path(__file__).with_name("lerobot_client.py")
+PYTHON = Path(os.environ.get("KSTAR_LEROBOT_PYTHON", ROOT / ".venv-lerobot" / "bin" / "python"))
+CAMS = ("front", "wrist_left")
+SIZE = 32
+RGB_MEAN_ERROR = 3.0  # levels of 255: SVT-AV1 at crf 20 (our export) and LeRobot's crf 30 (its writer)
+
+
+@cache
+def _missing() -> str | None:
+    if not PYTHON.exists():
+        return f"the LeRobot environment is not built ({PYTHON} is missing): run `make lerobot-env`"
+    probe = subprocess.run(
+        [str(PYTHON), "-c", "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec"],
+        capture_output=True,
+        text=True,
+    )
+    if probe.returncode:
+        return f"the LeRobot environment at {PYTHON} does not import lerobot: {probe.stderr.strip().splitlines()[-1]}"
+    return None
+
+
+@pytest.fixture(autouse=True)
+def _needs_lerobot():
+    if _missing():
+        pytest.skip(_missing())
+
+
+def client(*args) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "VIRTUAL_ENV"))}
+    run = subprocess.run([str(PYTHON), str(CLIENT), *map(str, args)], capture_output=True, text=True, env=env,
+                         timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture
+def store(robot_only_store):
+    return robot_only_store
+
+
+def _episodes(path):
+    s = EpisodeStore.open(path)
+    return [s.read(n) for n in s.episode_names()]
+
+
+def _check_read(read: dict, frames_npz: Path, eps) -> None:
+    got = np.load(frames_npz)
+    assert read["frames"] == sum(e.length for e in eps) and read["episodes"] == len(eps) and read["fps"] == 20
+    assert read["tasks"] == ["lift the ball"] and read["robot_type"] == "panda_pair"
+    assert read["cameras"] == [F.IMAGE_KEY.format(camera=c) for c in CAMS]
+    start = 0
+    for i, ep in enumerate(eps):
+        rows = slice(start, start + ep.length)
+        s = ep.steps
+        assert np.array_equal(got["episode_index"][rows], np.full(ep.length, i))
+        assert np.array_equal(got["frame_index"][rows], np.arange(ep.length))
+        state, action = got["state"][rows], got["action"][rows]
+        joints, grip = F.unpack(state, (7, 7))
+        assert np.array_equal(joints, s["joint_positions"])  # bit for bit, as LeRobot serves them
+        assert np.array_equal(grip, s["gripper_opening"] / np.float32(0.08))
+        targets, command = F.unpack(action, (7, 7))
+        assert np.array_equal(targets, s["commanded_joints"]) and np.array_equal(command == 1.0, s["gripper_command"])
+        for cam in CAMS:
+            rgb = got[F.IMAGE_KEY.format(camera=cam)][rows][ep.frame_steps]
+            err = np.abs(rgb.astype(int) - ep.cameras[cam]["rgb"].astype(int)).mean()
+            assert err < RGB_MEAN_ERROR, (cam, err)
+            depth = got[F.DEPTH_KEY.format(camera=cam)][rows][ep.frame_steps]
+            assert np.array_equal(depth, ep.cameras[cam]["depth"].astype(np.float32))
+        start += ep.length
+
+
+def test_lerobot_reads_our_v3_export(store, tmp_path):
+    export_store(store, tmp_path / "ds", "lerobot-v3")
+    read = client("read", tmp_path / "ds", tmp_path / "frames.npz")
+    assert read["version"] == "v3.0"
+    assert read["state_names"][7::8] == ["left_gripper", "right_gripper"]
+    _check_read(read, tmp_path / "frames.npz", _episodes(store))
+
+
+def test_lerobot_converts_our_v21_export_and_reads_it(store, tmp_path):
+    root = tmp_path / "local" / "lift21"
+    export_store(store, root, "lerobot-v2.1")
+    client("convert", root)
+    read = client("read", root, tmp_path / "frames.npz")
+    assert read["version"] == "v3.0"
+    _check_read(read, tmp_path / "frames.npz", _episodes(store))
+
+
+def test_a_dataset_lerobot_wrote_imports(store, tmp_path):
+    eps = _episodes(store)
+    arrays = {}
+    for e, ep in enumerate(eps):
+        s, held = ep.steps, F.held_frames(ep.frame_steps, ep.length)
+        arrays[f"ep{e}_state"] = F.pack(s["joint_positions"], s["gripper_opening"] / np.float32(0.08), (7, 7))
+        arrays[f"ep{e}_action"] = F.pack(s["commanded_joints"], s["gripper_command"].astype(np.float32), (7, 7))
+        arrays[f"ep{e}_velocity"] = s["joint_velocities"]
+        for cam in CAMS:
+            c = ep.cameras[cam]
+            arrays[f"ep{e}_{cam}_rgb"] = c["rgb"][held]
+            arrays[f"ep{e}_{cam}_depth"] = c["depth"][held]
+            arrays[f"ep{e}_{cam}_extrinsics"] = c["extrinsics"][held]
+            arrays[f"ep{e}_{cam}_intrinsics"] = c["intrinsics"]
+    robot_names = F.state_names(load_robot("panda_pair"))
+    meta = {"state_dim": 16, "joints": 14, "cameras": list(CAMS), "size": SIZE, "fps": 20, "robot": "panda_pair",
+            "episodes": len(eps), "instruction": eps[0].instruction, "names": robot_names}  # fmt: skip
+    np.savez(tmp_path / "in.npz", meta=json.dumps(meta), **arrays)
+    written = client("write", tmp_path / "in.npz", tmp_path / "theirs")
+    assert written == {"frames": sum(e.length for e in eps), "episodes": 2}
+
+    report = import_dataset(tmp_path / "theirs", tmp_path / "back", "panda_pair", task="lift_ball")
+    assert (report.format, report.episodes, report.cameras) == ("lerobot-v3.0", 2, list(CAMS))
+    for a, b in zip(eps, _episodes(tmp_path / "back"), strict=True):
+        for key in ("joint_positions", "commanded_joints", "joint_velocities", "gripper_command", "gripper_open"):
+            assert np.array_equal(a.steps[key], b.steps[key]), key
+        assert np.abs(a.steps["tool_poses"][..., :3] - b.steps["tool_poses"][..., :3]).max() < 1e-6
+        assert np.array_equal(a.keyframes, b.keyframes)  # PerAct2's discovery on the same velocities and grippers
+        assert b.instruction == a.instruction
+        # frames every 10th step and at keyframes, as collect keeps them: the same steps as the store's
+        assert np.array_equal(a.frame_steps, b.frame_steps)
+        for cam in CAMS:
+            assert np.array_equal(a.cameras[cam]["depth"], b.cameras[cam]["depth"])
+            assert np.array_equal(a.cameras[cam]["extrinsics"], b.cameras[cam]["extrinsics"])
+            err = np.abs(a.cameras[cam]["rgb"].astype(int) - b.cameras[cam]["rgb"].astype(int)).mean()
+            assert err < RGB_MEAN_ERROR, (cam, err)
+
+
+def test_the_client_is_lerobots_own():
+    """The tests above run LeRobot's code, not a copy of ours: its package lives in the other environment."""
+    out = subprocess.run([str(PYTHON), "-c", "import lerobot, sys; print(lerobot.__file__, sys.prefix)"],
+                         capture_output=True, text=True, check=True)  # fmt: skip
+    path, prefix = out.stdout.split()
+    assert Path(path).is_relative_to(prefix) and Path(prefix).resolve() != Path(sys.prefix).resolve()
+    assert not Path(path).is_relative_to(ROOT / "src")
