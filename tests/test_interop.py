@@ -14,6 +14,7 @@ import pytest
 
 from kstar.cli import main
 from kstar.data.audit import audit
+from kstar.data.collect import collect
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import EpisodeStore
 from kstar.exceptions import DatasetError, OutputError
@@ -206,3 +207,38 @@ def test_cli_export_and_import_with_json(store, tmp_path, capsys):
     assert main(["import", str(tmp_path / "ds"), "--out", str(tmp_path / "st2"), "--robot", "aloha"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: " + err[0][7:]] and "pass --robot panda_pair" in err[0]
+
+
+#: lerobot's ALOHA datasets (e.g. lerobot/aloha_sim_transfer_cube_human, meta/info.json): the state's names
+LEROBOT_ALOHA_NAMES = [
+    f"{side}_{j}"
+    for side in ("left", "right")
+    for j in ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper")
+]
+
+
+def test_aloha_exports_with_lerobots_aloha_names_at_50_hz_and_comes_back(tmp_path):
+    collect("aloha_transfer_cube", 1, tmp_path / "aloha", seed=0, cameras=(), robot_only=True)
+    report = export_store(tmp_path / "aloha", tmp_path / "ds")
+    info = json.loads((tmp_path / "ds/meta/info.json").read_text())
+    assert (report.fps, info["fps"], info["robot_type"], info["video_path"]) == (50, 50, "aloha", None)
+    assert info["features"]["observation.state"]["names"] == LEROBOT_ALOHA_NAMES
+    assert info["features"]["action"]["names"] == LEROBOT_ALOHA_NAMES
+    import_dataset(tmp_path / "ds", tmp_path / "back", "aloha")
+    a, b = _episodes(tmp_path / "aloha")[0], _episodes(tmp_path / "back")[0]
+    for k in a.steps:
+        assert np.array_equal(a.steps[k], b.steps[k]), k
+    assert np.array_equal(a.keyframes, b.keyframes) and np.array_equal(a.frame_steps, b.frame_steps)
+    meta = EpisodeStore.open(tmp_path / "back").meta
+    assert (meta["task"], meta["robot"], meta["cameras"], meta["fps"]) == ("aloha_transfer_cube", "aloha", [], 50)
+
+
+def test_rates_and_gripper_ranges_are_the_simulators():
+    import inspect
+
+    from kstar.sim.aloha import PHYSICS_STEPS, AlohaTaskEnv
+    from kstar.sim.env import BimanualTaskEnv
+
+    assert F.GRIPPER_RANGE == {"panda_pair": BimanualTaskEnv.gripper_range, "aloha": AlohaTaskEnv.gripper_range}
+    panda_hz = inspect.signature(BimanualTaskEnv.__init__).parameters["control_freq"].default
+    assert F.FPS == {"panda_pair": panda_hz, "aloha": round(1 / (PHYSICS_STEPS * 0.002))}

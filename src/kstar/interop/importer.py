@@ -230,7 +230,7 @@ def import_dataset(
                     f"{s.where}: camera frames are {sorted(sizes)}; the store keeps square frames of one size "
                     "(resize them when recording or exporting)"
                 )
-            this = next(iter(sizes))[0] if sizes else 0
+            this = next(iter(sizes))[0] if sizes else int(src.kstar.get("image_size", 0))
             if store is None:
                 size = this
                 stride = int(src.kstar.get("frame_stride", frame_stride))  # a kstar export keeps its frame steps
