@@ -4,7 +4,7 @@ A policy module registers a :class:`PolicySpec` at import: the :class:`~kstar.po
 fields it sets (the paper's switches: graph, regularizer, action space), the model class, the dataset
 class that serves its training samples, and the function that runs one closed-loop episode with it.
 ``kstar train``, ``kstar eval`` and ``kstar benchmark`` look policies up here by name, so a new policy
-is one new module in this package (see the README's "Add a policy"). The built-in ones:
+is one new module in this package (see `docs/extending.md`). The built-in ones:
 ``kstar``, ``st-only`` and ``dp-ee`` (:mod:`kstar.policy.kstar`) and ``dp-j`` (:mod:`kstar.policy.dp_joint`).
 """
 
