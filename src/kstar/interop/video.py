@@ -86,6 +86,8 @@ def read_video(path: str | Path, start: float = 0.0, end: float | None = None, f
     try:
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
+            if start > half:  # an episode inside a longer file: jump to the keyframe before it
+                container.seek(int((start - half) / stream.time_base), stream=stream, backward=True)
             for frame in container.decode(stream):
                 t = float(frame.pts * stream.time_base) if frame.pts is not None else float(frame.time)
                 if t < start - half:
