@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
+# pytest-xdist processes for make test: one per core, one thread each
+TEST_WORKERS ?= 2
 
 .PHONY: setup lerobot-env test test-fast lint bench quickstart mutation clean
 
@@ -37,10 +39,10 @@ $(LEROBOT_VENV)/.installed:
 test: setup
 	$(MAKE) lerobot-env || echo "warning: the LeRobot environment could not be built; its tests will skip"
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/python -m pytest
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 test-fast: setup
-	$(BIN)/python -m pytest -m "not slow"
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -m "not slow" -n $(TEST_WORKERS) --dist loadfile
 
 # mutation testing of the core modules against the fast unit tests ([tool.mutmut] in pyproject.toml);
 # about 40 minutes on two cores; results in mutants/ and docs/results/mutation.md
