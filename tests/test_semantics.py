@@ -225,3 +225,66 @@ def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstr
         assert not ev.success
     finally:
         env.close()
+
+
+def _quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) between unit quaternions ``[..., 4]`` (either sign)."""
+    return 2 * np.arccos(np.clip(np.abs((a * b).sum(-1)), 0, 1))
+
+
+@pytest.mark.parametrize("task", ["lift_ball", "aloha_transfer_cube"])
+def test_a_policy_overfit_on_one_demo_predicts_its_next_keyframes_in_world_coordinates(store, task, tmp_path):
+    """KStar trained on one demonstration (lowdim, tiny, 600 steps) predicts, at each of its decision states,
+    the demonstration's next keyframe in world coordinates per arm and field: the commanded tool position
+    (within 4 cm), orientation (0.15 rad) and gripper (exact), and its regularizer the commanded joints
+    (0.1 rad); the first prediction executed through the rollout leaves each arm's tool at it (1 cm).
+    Measured here, largest over the decisions: Panda pair 7 mm, 0.014 rad, joints 0.001 rad; ALOHA (15
+    keyframes) 33 mm, 0.036 rad, 0.043 rad. Swapped arms, normalised positions or the other quaternion
+    convention are off by tenths of a metre or a radian."""
+    from kstar.data.store import EpisodeStore
+    from kstar.policy import load_policy
+    from kstar.policy.rollout import LocalDecider, run_keyframe_episode
+    from kstar.sim.tasks import make_env
+    from kstar.train import train
+
+    if task != "lift_ball":
+        store = tmp_path / task
+        collect(task, 1, store, seed=0, cameras=())
+    from kstar.sim.tasks import task_robot
+
+    cfg = preset("lowdim", "kstar", **{**TINY, "warmup_steps": 20, "batch_size": 8, "ema_decay": 0.99},
+                 robot=task_robot(task))  # fmt: skip
+    train(cfg, store, tmp_path / "run", steps=600, progress=False, threads=1, episodes=[0])
+    policy = load_policy(tmp_path / "run")
+    st = EpisodeStore.open(store)
+    ep = st.read(st.episode_names()[0], cameras=False)
+    ds = KeyframeDataset(store, policy.config.data_spec(), policy.robot, normalizer=policy.normalizer, episodes=[0])
+    batch = _batch(ds, n=len(ds))
+    feats = policy.text.encode(list(batch["instruction"]))
+    pred = policy.model.predict_action(batch, feats, generator=torch.Generator().manual_seed(0))
+    keyframes = ds.episodes[0].keyframes  # as the recipe merges them (the demo's step-2 settle stop dropped)
+    nxt = [int(next(k for k in keyframes if k > s)) for s in batch["step"].tolist()]
+    want = ep.steps["commanded_tool_poses"][nxt]  # [N, 2, 7] world frame, wxyz
+    pos, quat = pred["pos"][:, 0].numpy(), pred["quat"][:, 0].numpy()  # the next keyframe: [N, 2, 3], [N, 2, 4]
+    for arm in range(2):
+        assert np.abs(pos[:, arm] - want[:, arm, :3]).max() < 0.04, arm
+        assert _quat_angle(quat[:, arm], want[:, arm, 3:]).max() < 0.15, arm
+        assert np.array_equal(pred["gripper_open"][:, 0, arm].numpy(), ep.steps["gripper_open"][nxt][:, arm]), arm
+    assert np.abs(pred["joints"][:, 0].numpy() - ep.steps["commanded_joints"][nxt]).max() < 0.1
+
+    env = make_env(task, seed=ep.seed, image_size=32)
+    try:  # the first decision in closed loop, executed: each arm's tool ends where the policy put it
+        decider = LocalDecider(policy, env.instruction, ep.seed)
+        first = {}
+
+        def record(e):
+            first["pred"] = decider(e)
+            return first["pred"]
+
+        run_keyframe_episode(policy, env, ep.seed, decider=record, ik_seed="current", max_decisions=1)
+        reached = env.tool_poses()
+        target = first["pred"]
+        for arm in range(2):
+            assert np.linalg.norm(reached[arm, :3] - target["pos"][0, 0, arm].numpy()) < 0.01, arm
+    finally:
+        env.close()
