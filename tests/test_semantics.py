@@ -288,3 +288,138 @@ def test_a_policy_overfit_on_one_demo_predicts_its_next_keyframes_in_world_coord
             assert np.linalg.norm(reached[arm, :3] - target["pos"][0, 0, arm].numpy()) < 0.01, arm
     finally:
         env.close()
+
+
+def test_the_instruction_conditions_the_policy(store, panda_pair, text):
+    """FiLM (paper Sec. 3.3): the same state under two instructions gives two conditions C, and the same
+    instruction the same C."""
+    cfg = preset("lowdim", "kstar", **TINY)
+    ds = KeyframeDataset(store, cfg.data_spec(), panda_pair)
+    model = build_policy(cfg, ds, text.dim).eval()
+    batch = _batch(ds, n=4)
+    a, b = text.encode(["lift the ball"] * 4), text.encode(["push the box to the red area"] * 4)
+    with torch.no_grad():
+        ca, cb, ca2 = model.condition(batch, a)[0], model.condition(batch, b)[0], model.condition(batch, a)[0]
+    assert torch.equal(ca, ca2)
+    assert (ca - cb).abs().max() > 1e-3
+
+
+def test_the_exported_weights_are_the_ema_not_the_raw_weights(store, tmp_path):
+    """The run's exported policy (top level and checkpoint) is the EMA of the step it names, which differs
+    from the raw weights of that step (the train state keeps both)."""
+    import json
+
+    from safetensors.torch import load_file
+
+    from kstar.train import train
+
+    run = tmp_path / "run"
+    cfg = preset("lowdim", "kstar", **{**TINY, "checkpoint_every": 20, "ema_decay": 0.9})
+    train(cfg, store, run, steps=20, progress=False, threads=1)
+    trainer = json.loads((run / "train_state" / "trainer.json").read_text())
+    assert trainer["step"] == json.loads((run / "run.json").read_text())["step"] == 20
+    exported = load_file(str(run / "model.safetensors"))
+    ema, raw = (
+        load_file(str(run / "train_state" / "ema.safetensors")),
+        load_file(str(run / "train_state" / "model.safetensors")),
+    )
+    step = load_file(str(run / "checkpoints" / "step_0000020" / "model.safetensors"))
+    assert exported.keys() == ema.keys() == step.keys()
+    assert all(torch.equal(exported[k], ema[k]) and torch.equal(step[k], ema[k]) for k in ema)
+    assert any(not torch.equal(ema[k], raw[k]) for k in ema if ema[k].is_floating_point())
+
+
+class FixedVerdicts:
+    """A validator whose verdicts are given (step -> success rate) in place of rollouts, with the real
+    Validator's choice of the best record: the export logic under test is the real Checkpointer's."""
+
+    def __init__(self, rates: dict[int, float]):
+        from kstar.evaluate import Validator
+
+        self.rates, self.records, self._best = rates, [], Validator.best
+
+    def __call__(self, step, export):
+        record = {"step": step, "success_rate": self.rates[step], "decisions_per_episode": 10.0, "episodes": 1}
+        self.records.append(record)
+        return record
+
+    def best(self):
+        return self._best(self)
+
+
+def test_a_best_step_before_the_last_is_the_exported_one(store, tmp_path):
+    """Validation that prefers step 10 to step 20 leaves step 10's weights at the run's top level and run.json
+    naming step 10, though step 20 came later."""
+    import json
+    from types import SimpleNamespace
+
+    from safetensors.torch import load_file
+
+    from kstar.policy.checkpoint import load_export
+    from kstar.robots import load_robot
+    from kstar.train import Checkpointer, RunLog
+
+    cfg = preset("lowdim", "kstar", **TINY)
+    ds = KeyframeDataset(store, cfg.data_spec(), load_robot("panda_pair"))
+    out = tmp_path / "run"
+    out.mkdir()
+    optim = SimpleNamespace(ema=build_policy(cfg, ds, TextEncoder().dim))  # what the Checkpointer exports
+    checkpoint = Checkpointer(out, cfg, ds.normalizer, {"tasks": ["lift_ball"]}, FixedVerdicts({10: 1.0, 20: 0.0}),
+                              RunLog(out, enabled=False), say=lambda _: None)  # fmt: skip
+    checkpoint(10, optim)
+    with torch.no_grad():
+        for p in optim.ema.parameters():
+            p.add_(1.0)  # step 20's weights differ from step 10's
+    checkpoint(20, optim)
+    folders = (out, out / "checkpoints/step_0000010", out / "checkpoints/step_0000020")
+    top, s10, s20 = (load_file(str(p / "model.safetensors")) for p in folders)
+    assert all(torch.equal(top[k], s10[k]) for k in top) and any(not torch.equal(top[k], s20[k]) for k in top)
+    assert json.loads((out / "run.json").read_text())["step"] == 10 == load_export(out)[3]["step"]
+
+
+def test_an_unstable_episode_is_no_success_even_after_reaching_it():
+    """An episode whose simulation became unstable (it ends with a reason) does not count as a success, though
+    success was reached before."""
+    import time
+
+    from kstar.policy.rollout import finish_episode
+    from kstar.protocol import EpisodeEval
+    from kstar.sim.tasks import make_env
+
+    env = make_env("lift_ball", seed=150000, image_size=32)
+    try:
+        q, grip = env.joint_positions(), np.ones(2, dtype=bool)
+        env.step_joints(q, grip)
+        env.set_free_pose(env.ball, env.object_poses()["ball"][:3] + np.array([0, 0, 0.2]))
+        env.step_joints(q, grip)
+        assert env.succeeded
+        ok = finish_episode(EpisodeEval(150000, False, 1, 0, 0, 0, 0, 0, 1.0, 0, 0), env, 0.0, time.perf_counter())
+        assert ok.success
+        bad = EpisodeEval(150000, False, 1, 0, 0, 0, 0, 0, 1.0, 0, 0)
+        bad.reason = "simulation unstable: NaN in qacc"
+        assert not finish_episode(bad, env, 0.0, time.perf_counter()).success
+    finally:
+        env.close()
+
+
+def test_altered_step_values_are_refused_on_read(store, tmp_path):
+    """A step array rewritten with other values (valid zarr, every chunk present: the cheap check passes)
+    is refused when the episode is read, by its digest."""
+    import shutil
+
+    import zarr
+
+    from kstar.data.store import EpisodeStore
+    from kstar.exceptions import DatasetError
+
+    copy = tmp_path / "copy"
+    shutil.copytree(store, copy)
+    st = EpisodeStore.open(copy)
+    name = st.episode_names()[0]
+    arr = zarr.open_array(str(copy / "episodes" / name / "joint_positions"), mode="r+")
+    values = arr[:]
+    values[5, 3] += 0.01
+    arr[:] = values
+    st.verify(name)  # chunks and lengths are fine
+    with pytest.raises(DatasetError, match=f"episode {name} array 'joint_positions' does not match its digest"):
+        st.read(name)
