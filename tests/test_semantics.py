@@ -423,3 +423,53 @@ def test_altered_step_values_are_refused_on_read(store, tmp_path):
     st.verify(name)  # chunks and lengths are fine
     with pytest.raises(DatasetError, match=f"episode {name} array 'joint_positions' does not match its digest"):
         st.read(name)
+
+
+def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_in_order(store, tmp_path):
+    """DP-J trained on one demonstration (lowdim, tiny, 800 steps) predicts from its states the commanded
+    joints of the next 16 steps (mean error under 0.12 rad over every 20th step; measured 0.077, 95th
+    percentile 0.22) and the gripper commands (over 95% of them; measured 100%, flipped would be about 0%),
+    and its rollout executes the first decision's rows 0..7, in order, as the joint targets."""
+    from kstar.data.store import EpisodeStore
+    from kstar.policy import load_policy
+    from kstar.policy.dp_joint import dense_observation, run_joint_trajectory_episode
+    from kstar.sim.tasks import make_env
+    from kstar.train import train
+
+    cfg = preset("lowdim", "dp-j", **{**TINY, "warmup_steps": 20, "batch_size": 16, "ema_decay": 0.99})
+    train(cfg, store, tmp_path / "run", steps=800, progress=False, threads=1, episodes=[0])
+    policy = load_policy(tmp_path / "run")
+    st = EpisodeStore.open(store)
+    ep = st.read(st.episode_names()[0], cameras=False)
+    ds = DenseJointDataset(store, policy.config.data_spec(), policy.robot, normalizer=policy.normalizer, episodes=[0])
+    picks = list(range(0, len(ds), 20))
+    batch = _batch(torch.utils.data.Subset(ds, picks), n=len(picks))
+    feats = policy.text.encode(list(batch["instruction"]))
+    pred = policy.model.predict_action(batch, feats, generator=torch.Generator().manual_seed(0))
+    steps = batch["step"].numpy()
+    act = np.minimum(steps[:, None] + np.arange(1, 17)[None], ep.length - 1)  # [N, 16]
+    err = np.abs(pred["joints"].numpy() - ep.steps["commanded_joints"][act])
+    agree = (pred["gripper_open"].numpy() == ep.steps["gripper_command"][act]).mean()
+    assert err.mean() < 0.12
+    assert agree > 0.95
+
+    env = make_env("lift_ball", seed=ep.seed, image_size=32)
+    try:
+        env.reset(ep.seed)
+        first = policy.model.predict_action(
+            dense_observation(policy, env, []), policy.text.encode([env.instruction]),
+            generator=torch.Generator().manual_seed(ep.seed),
+        )["joints"][0].double().numpy()  # fmt: skip
+
+        class Targets:
+            executed: list = []
+
+            def capture(self, info):
+                self.executed.append(env.q_target.copy())
+
+        targets = Targets()
+        run_joint_trajectory_episode(policy, env, ep.seed, recorder=targets)
+        n = policy.config.action_horizon
+        assert np.allclose(np.stack(targets.executed[:n]), first[:n], atol=1e-6)
+    finally:
+        env.close()
