@@ -473,3 +473,24 @@ def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_i
         assert np.allclose(np.stack(targets.executed[:n]), first[:n], atol=1e-6)
     finally:
         env.close()
+
+
+def test_the_closed_loop_observation_is_the_training_sample_at_the_same_state(store, panda_pair):
+    """At every decision state of a demonstration, the rollout's observation built from the joints of the
+    previous decisions (oldest first, as the rollout keeps them) equals the training sample's: the same
+    state vector and the same joint history, in the same order."""
+    from kstar.data.store import EpisodeStore
+    from kstar.policy.rollout import snapshot_observation
+
+    cfg = preset("lowdim", "kstar", **TINY)
+    ds = KeyframeDataset(store, cfg.data_spec(), panda_pair, episodes=[0])
+    ep = EpisodeStore.open(store).read(EpisodeStore.open(store).episode_names()[0], cameras=False)
+    steps = [int(ds.index[i][1]) for i in range(len(ds))]  # the decision states: step 0 and the keyframes
+    assert steps == sorted(steps) and len(steps) >= 3
+    for i, step in enumerate(steps):
+        snap = {k: ep.steps[k][step] for k in ("joint_positions", "gripper_open", "tool_poses", "object_state")}
+        history = [ep.steps["joint_positions"][s] for s in steps[:i]]
+        obs = snapshot_observation(cfg, snap, None, history)
+        sample = ds[i]
+        assert torch.equal(obs["joint_history"][0], torch.as_tensor(sample["joint_history"])), step
+        assert torch.allclose(obs["state"][0], torch.as_tensor(sample["state"])), step
