@@ -581,3 +581,26 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, other_process, benchmark_s
         capture_output=True, text=True,
     )  # fmt: skip
     assert proc.returncode == 2 and "unknown policy 'dp-x'" in proc.stderr
+
+
+@pytest.mark.slow
+def test_ddp_gradients_equal_the_single_process_gradients_of_the_same_batch(store, tmp_path):
+    """Two gloo processes through kstar's training path, each on half a batch, end their backward pass with
+    the gradients one process gets for the whole batch (the mean of the halves): DDP synchronises them."""
+    import os
+
+    script = os.path.join(os.path.dirname(__file__), "ddp_gradients.py")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    one, two = tmp_path / "one.pt", tmp_path / "two.pt"
+    run = subprocess.run([sys.executable, script, str(store), str(one)], capture_output=True, text=True, env=env,
+                         timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29519",
+           script, str(store), str(two)]  # fmt: skip
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    a, b = torch.load(one), torch.load(two)
+    assert a.keys() == b.keys() and len(a) > 10
+    for k in a:
+        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-7), k
+    assert any(a[k].abs().max() > 1e-4 for k in a)  # the gradients are not all zero
