@@ -425,18 +425,23 @@ def test_altered_step_values_are_refused_on_read(store, tmp_path):
         st.read(name)
 
 
-def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_in_order(store, tmp_path):
+@pytest.mark.parametrize("task", ["lift_ball", "aloha_transfer_cube"])
+def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_in_order(store, task, tmp_path):
     """DP-J trained on one demonstration (lowdim, tiny, 800 steps) predicts from its states the commanded
-    joints of the next 16 steps (mean error under 0.12 rad over every 20th step; measured 0.077, 95th
-    percentile 0.22) and the gripper commands (over 95% of them; measured 100%, flipped would be about 0%),
-    and its rollout executes the first decision's rows 0..7, in order, as the joint targets."""
+    joints of the next 16 steps (mean error under 0.12 rad over every 20th step; measured 0.077 Panda pair,
+    0.040 ALOHA) and the gripper commands (over 95% of them; measured 100% and 99%, flipped would be about
+    0%), and its rollout executes the first decision's rows 0..7, in order, as the joint targets."""
     from kstar.data.store import EpisodeStore
     from kstar.policy import load_policy
     from kstar.policy.dp_joint import dense_observation, run_joint_trajectory_episode
-    from kstar.sim.tasks import make_env
+    from kstar.sim.tasks import make_env, task_robot
     from kstar.train import train
 
-    cfg = preset("lowdim", "dp-j", **{**TINY, "warmup_steps": 20, "batch_size": 16, "ema_decay": 0.99})
+    if task != "lift_ball":
+        store = tmp_path / task
+        collect(task, 1, store, seed=0, cameras=())
+    cfg = preset("lowdim", "dp-j", **{**TINY, "warmup_steps": 20, "batch_size": 16, "ema_decay": 0.99},
+                 robot=task_robot(task))  # fmt: skip
     train(cfg, store, tmp_path / "run", steps=800, progress=False, threads=1, episodes=[0])
     policy = load_policy(tmp_path / "run")
     st = EpisodeStore.open(store)
@@ -453,7 +458,7 @@ def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_i
     assert err.mean() < 0.12
     assert agree > 0.95
 
-    env = make_env("lift_ball", seed=ep.seed, image_size=32)
+    env = make_env(task, seed=ep.seed, image_size=32)
     try:
         env.reset(ep.seed)
         first = policy.model.predict_action(
