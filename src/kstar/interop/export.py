@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,11 +27,12 @@ import numpy as np
 
 from kstar import __version__
 from kstar.data.store import EpisodeStore
-from kstar.exceptions import DatasetError, OutputError
+from kstar.exceptions import DatasetError
 from kstar.interop import features as F
 from kstar.interop.parquet import write_table
 from kstar.interop.stats import FeatureStats, feature_kind
 from kstar.interop.video import CODEC_NAMES, DEFAULT_CODEC, DEFAULT_CRF, VideoWriter
+from kstar.paths import staged_dir
 
 FORMATS = ("lerobot-v3", "lerobot-v2.1")
 CHUNKS_SIZE = 1000  # files per chunk folder (LeRobot's default)
@@ -110,8 +109,6 @@ def export_store(
     if not names:
         raise DatasetError(f"{store.path} holds no complete episode; nothing to export")
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise OutputError(f"{out} exists and is not empty; choose another --out or remove it")
     meta, robot = store.meta, _robot(store)
     fps = int(fps or F.FPS.get(meta["robot"], 0))
     if fps <= 0:
@@ -123,10 +120,8 @@ def export_store(
         features.update(F.camera_features(cam, size, fps, CODEC_NAMES.get(codec, codec)))
     features.update(F.DEFAULT_FEATURES)
 
-    staging = out.with_name(out.name + ".partial")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    try:
+    with staged_dir(out) as staging:
+        staging.mkdir(parents=True)
         writer = (_V3Writer if fmt == "lerobot-v3" else _V21Writer)(staging, features, cameras, fps, size, codec, crf)
         tasks: dict[str, int] = {}
         for i, name in enumerate(names):
@@ -160,12 +155,6 @@ def export_store(
             },
         }
         writer.finish(tasks, info)
-        if out.exists():
-            out.rmdir()
-        os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     size_bytes = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     return ExportReport(str(out), fmt, len(names), writer.frames, cameras, fps, codec, size_bytes)
 

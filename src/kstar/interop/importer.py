@@ -22,8 +22,6 @@ aside (``OUT.partial``) and renamed when every episode is in, so a failed import
 
 from __future__ import annotations
 
-import os
-import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,9 +30,10 @@ import numpy as np
 
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.store import Episode, EpisodeStore
-from kstar.exceptions import DatasetError, OutputError
+from kstar.exceptions import DatasetError
 from kstar.interop import features as F
 from kstar.interop.sources import SourceEpisode, open_source
+from kstar.paths import staged_dir
 
 DEFAULT_FRAME_STRIDE = 10
 
@@ -194,8 +193,6 @@ def import_dataset(
     from kstar.robots import load_robot
 
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise OutputError(f"{out} exists and is not empty; choose another --out or remove it")
     if frame_stride < 1:
         raise DatasetError("--frame-stride must be at least 1")
     src = open_source(source)
@@ -215,10 +212,8 @@ def import_dataset(
     if src.episodes == 0:
         raise DatasetError(f"{src.path} holds no episode")
 
-    staging = out.with_name(out.name + ".partial")
-    shutil.rmtree(staging, ignore_errors=True)
     frames, size = 0, None
-    try:
+    with staged_dir(out) as staging:
         store = None
         for k, s in enumerate(src):
             if instruction is not None or not s.instruction:
@@ -242,11 +237,5 @@ def import_dataset(
             frames += ep.length
             if on_episode:
                 on_episode(k + 1, src.episodes)
-        if out.exists():
-            out.rmdir()
-        os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return ImportReport(str(out), str(src.path), src.format, robot_name, task, src.episodes, frames,
                         list(cams.values()), fps)  # fmt: skip
