@@ -530,6 +530,7 @@ def _add_expert(sub) -> None:
 
 
 def _add_collect(sub) -> None:
+    from kstar.policy.config import PRESETS
     from kstar.sim.cameras import CAMERA_NAMES
 
     col = sub.add_parser(
@@ -541,7 +542,12 @@ def _add_collect(sub) -> None:
     col.add_argument("--demos", type=int, required=True, help="number of successful demos wanted")
     col.add_argument("--out", required=True, help="store directory")
     col.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    col.add_argument("--image-size", type=int, default=128, help="camera resolution (default 128)")
+    col.add_argument(
+        "--image-size",
+        type=int,
+        default=PRESETS["cpu"].image_size,
+        help=f"camera resolution (default {PRESETS['cpu'].image_size}, the cpu preset's: its images train as stored)",
+    )
     col.add_argument(
         "--cameras",
         default=",".join(CAMERA_NAMES),

@@ -51,6 +51,7 @@ from kstar.protocol import (
     summarize,
 )
 from kstar.provenance import code_commit
+from kstar.scene import IMAGE_SIZE
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env, task_class, task_robot
 from kstar.sim.video import VideoRecorder
@@ -267,7 +268,7 @@ def evaluate_remote(
         raise CheckpointError(
             f"the served policy is for robot {meta.get('robot')!r}; task {task} uses {task_robot(task)}"
         )
-    env = make_env(task, image_size=meta.get("image_size") or 128)
+    env = make_env(task, image_size=meta.get("image_size") or IMAGE_SIZE)
     start = time.perf_counter()
     results: list[EpisodeEval] = []
     try:

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 TABLE_TOP_Z = 0.8
+#: camera resolution when none is asked for: RLBench2's 128 x 128 (PerAct2's conf/config.yaml)
+IMAGE_SIZE = 128
 PANDA_BASE_X = 0.65
 PANDA_BASE_Z = TABLE_TOP_Z + 0.112
 

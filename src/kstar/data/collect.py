@@ -33,6 +33,7 @@ from kstar.exceptions import DatasetError, KStarError
 from kstar.locks import holds_lock
 from kstar.paths import ensure_writable_dir
 from kstar.protocol import EpisodeEval
+from kstar.scene import IMAGE_SIZE
 from kstar.sim.cameras import CAMERA_NAMES
 from kstar.sim.expert import run_expert_episode
 from kstar.sim.light_meshes import DEFAULT_RATIO
@@ -87,7 +88,7 @@ def record_demo(
     env: MujocoTask,
     seed: int,
     cameras=CAMERA_NAMES,
-    image_size: int = 128,
+    image_size: int = IMAGE_SIZE,
     frame_stride: int = 10,
     robot_only: bool = False,
 ) -> tuple[Episode | None, EpisodeEval]:
@@ -243,7 +244,7 @@ def collect(
     demos: int,
     out: str | Path,
     seed: int = 0,
-    image_size: int = 128,
+    image_size: int = IMAGE_SIZE,
     cameras: Sequence[str] = CAMERA_NAMES,
     frame_stride: int = 10,
     workers: int = 1,

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from kstar.scene import IMAGE_SIZE
+
 
 @dataclass(frozen=True)
 class DataSpec:
@@ -17,7 +19,7 @@ class DataSpec:
     chunk: int = 2
     obs_mode: str = "lowdim"
     cameras: tuple[str, ...] = ()
-    image_size: int = 128
+    image_size: int = IMAGE_SIZE
     action_space: str = "keyframe_pose"  # or "joint_trajectory" (DP-J: dense steps, see kstar.data.dense)
     obs_horizon: int = 2  # joint_trajectory only: observed steps To
     pred_horizon: int = 16  # joint_trajectory only: predicted steps Tp

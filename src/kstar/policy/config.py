@@ -27,6 +27,7 @@ from pathlib import Path
 from kstar.data.spec import DataSpec
 from kstar.exceptions import KStarError
 from kstar.policy.registry import policy_spec
+from kstar.scene import IMAGE_SIZE
 from kstar.sim.cameras import CAMERA_NAMES
 
 #: config keys of earlier versions that no longer change anything (``workers``: image batches now come
@@ -55,7 +56,7 @@ class PolicyConfig:
     action_horizon: int = 8  # DP-J: executed control steps Ta per decision
     obs_mode: str = "lowdim"  # "lowdim" or "rgbd"
     cameras: tuple[str, ...] = CAMERA_NAMES
-    image_size: int = 128
+    image_size: int = IMAGE_SIZE
     image_history: int = 0  # rgbd: images also at this many previous keyframes ("we attach the n historical
     # observation images", Sec. 3.2); each one adds a full set of ViT tokens
     point_clip: float = 0.0  # rgbd: clamp the normalised point maps to [-point_clip, point_clip] (0 = off, as every

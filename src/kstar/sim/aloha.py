@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from kstar.robots.builtin import ALOHA_START_ARM, aloha_frames, package_dir
+from kstar.scene import IMAGE_SIZE
 from kstar.sim.cameras import CameraRig
 from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable, geom_owners
 
@@ -61,7 +62,9 @@ class AlohaTaskEnv(MujocoTask):
     #: object name -> MuJoCo body
     object_body_names: ClassVar[dict[str, str]] = {}
 
-    def __init__(self, seed: int = 0, image_size: int = 128, control_freq: int = 50, visual_mesh_ratio: float = 1.0):
+    def __init__(
+        self, seed: int = 0, image_size: int = IMAGE_SIZE, control_freq: int = 50, visual_mesh_ratio: float = 1.0
+    ):
         # gym-aloha's stack, imported for the ALOHA tasks only
         from dm_control import mujoco as dm_mujoco
         from dm_control.mujoco import wrapper

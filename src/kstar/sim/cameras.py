@@ -115,7 +115,7 @@ class CameraRig:
     def __init__(
         self,
         model: mujoco.MjModel,
-        size: int = 128,
+        size: int = scene.IMAGE_SIZE,
         camera_map: dict[str, str] | None = None,
         hidden_groups: tuple[int, ...] = (0,),
     ):

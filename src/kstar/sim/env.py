@@ -75,7 +75,7 @@ class BimanualTaskEnv(MujocoTask, ManipulationEnv):
     def __init__(
         self,
         seed: int = 0,
-        image_size: int = 128,
+        image_size: int = scene.IMAGE_SIZE,
         kp: float = 150.0,
         control_freq: int = 20,
         visual_mesh_ratio: float = DEFAULT_RATIO,

@@ -11,6 +11,7 @@ import importlib
 import pkgutil
 
 from kstar.exceptions import KStarError, UnknownTaskError
+from kstar.scene import IMAGE_SIZE
 
 # UnknownTaskError is defined with every other user error in kstar.exceptions
 __all__ = ["UnknownTaskError", "make_env", "register_task", "task_class"]
@@ -75,7 +76,7 @@ def tasks_robot(names) -> str:
     return robots[0]
 
 
-def make_env(task: str, seed: int = 0, image_size: int = 128, **kwargs):
+def make_env(task: str, seed: int = 0, image_size: int = IMAGE_SIZE, **kwargs):
     """The environment of ``task`` reset to the scene of ``seed``."""
     env = task_class(task)(seed=seed, image_size=image_size, **kwargs)
     env.reset(seed)
