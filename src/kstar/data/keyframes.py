@@ -7,14 +7,15 @@ each stop and counts down by one per frame, so two stops are at least 5 frames a
 keyframe if either arm's gripper state changed since i-1, or i is the last frame, or the arms are
 stopped. If the last two keyframes are adjacent, the second-to-last is dropped.
 
-:func:`merge_close_keyframes` is a documented variant (off by default; ``keyframe_merge`` in the
-policy config): a keyframe is merged into the next one when neither tool tip moved more than
-``min_move`` metres between them and no gripper changed state, which removes the near-duplicate stops
-the heuristic finds while an arm waits for the other (17 keyframes in a handover demo where the
-expert makes 6 decisions). :func:`drop_start_keyframes` (``keyframe_merge_start``) does the same
-against the first step: every Panda demo has a keyframe at step 2, where the arms settle after the
-reset, 1 mm from where they started; its state is the start state, so a policy trained on it sees
-one state with two targets (stay, or go to the first real keyframe) and wastes its first decision.
+:func:`merge_close_keyframes` is a documented variant, not PerAct2's (``keyframe_merge`` in the policy
+config: on in every preset, 1 cm; off in a bare ``DataSpec``, which serves PerAct2's keyframes): a
+keyframe is merged into the next one when neither tool tip moved more than ``min_move`` metres between
+them and no gripper changed state, which removes the near-duplicate stops the heuristic finds while an
+arm waits for the other (17 keyframes in a handover demo where the expert makes 6 decisions).
+:func:`drop_start_keyframes` (``keyframe_merge_start``) does the same against the first step: every
+Panda demo has a keyframe at step 2, where the arms settle after the reset, 1 mm from where they
+started; its state is the start state, so a policy trained on it sees one state with two targets (stay,
+or go to the first real keyframe) and wastes its first decision.
 """
 
 from __future__ import annotations
