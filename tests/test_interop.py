@@ -22,6 +22,7 @@ from kstar.interop import features as F
 from kstar.interop.export import export_store
 from kstar.interop.importer import import_dataset
 from kstar.interop.parquet import read_table
+from tiny import read_episodes
 
 CAMS = ("front", "wrist_left")
 SIZE = 32
@@ -34,15 +35,10 @@ def store(robot_only_store):
     return robot_only_store
 
 
-def _episodes(path):
-    s = EpisodeStore.open(path)
-    return [s.read(n) for n in s.episode_names()]
-
-
 def assert_same_store(a, b):
     """Every step array, keyframe, frame step, seed, instruction, depth and calibration equal bit for bit;
     the RGB frames within the codec's error."""
-    for ea, eb in zip(_episodes(a), _episodes(b), strict=True):
+    for ea, eb in zip(read_episodes(a), read_episodes(b), strict=True):
         assert (ea.seed, ea.instruction, ea.task) == (eb.seed, eb.instruction, eb.task)
         assert ea.steps.keys() == eb.steps.keys()
         for k in ea.steps:
@@ -58,7 +54,7 @@ def assert_same_store(a, b):
 @pytest.mark.parametrize("fmt", ["lerobot-v3", "lerobot-v2.1"])
 def test_export_then_import_gives_the_store_back(store, tmp_path, fmt):
     report = export_store(store, tmp_path / "ds", fmt)
-    eps = _episodes(store)
+    eps = read_episodes(store)
     assert report.episodes == 2 and report.frames == sum(e.length for e in eps) and report.fps == 20
     info = json.loads((tmp_path / "ds/meta/info.json").read_text())
     assert info["codebase_version"] == {"lerobot-v3": "v3.0", "lerobot-v2.1": "v2.1"}[fmt]
@@ -77,7 +73,7 @@ def test_exported_frames_hold_the_last_rendered_frame_and_stats_are_the_data_s(s
     export_store(store, tmp_path / "ds")
     info = json.loads((tmp_path / "ds/meta/info.json").read_text())
     table = read_table(tmp_path / "ds/data/chunk-000/file-000.parquet", info["features"])
-    ep = _episodes(store)[0]
+    ep = read_episodes(store)[0]
     rows = table["episode_index"] == 0
     recorded = table[F.FRAME_RECORDED][rows]
     assert np.array_equal(np.flatnonzero(recorded), ep.frame_steps)
@@ -118,11 +114,11 @@ def _write_act(path, episodes, gripper_range, state_dim=None, nan_at=None, veloc
 
 
 def test_act_hdf5_import_derives_what_the_recording_lacks(store, tmp_path):
-    eps = _episodes(store)
+    eps = read_episodes(store)
     _write_act(tmp_path / "act", eps, 0.08)
     report = import_dataset(tmp_path / "act", tmp_path / "back", "panda_pair", task="lift_ball", cameras="none", fps=20)
     assert (report.format, report.episodes, report.cameras) == ("act-hdf5", 2, [])
-    back = _episodes(tmp_path / "back")
+    back = read_episodes(tmp_path / "back")
     assert [b.seed for b in back] == [0, 1]  # HDF5 files carry no seed: the episode's index is its seed
     for a, b in zip(eps, back, strict=True):
         assert np.array_equal(a.steps["joint_positions"], b.steps["joint_positions"])
@@ -142,14 +138,14 @@ def test_act_hdf5_import_derives_what_the_recording_lacks(store, tmp_path):
     # without recorded velocities: the central difference of the joints at 20 Hz
     _write_act(tmp_path / "act2", eps[:1], 0.08, velocity=False)
     import_dataset(tmp_path / "act2", tmp_path / "back2", "panda_pair", cameras="none", fps=20)
-    b = _episodes(tmp_path / "back2")[0]
+    b = read_episodes(tmp_path / "back2")[0]
     expected = np.gradient(eps[0].steps["joint_positions"].astype(np.float64), 0.05, axis=0)
     assert np.allclose(b.steps["joint_velocities"], expected, atol=1e-5)
     assert EpisodeStore.open(tmp_path / "back2").meta["task"] == "imported"
 
 
 def test_bad_input_is_one_line_and_leaves_nothing(store, tmp_path):
-    eps = _episodes(store)
+    eps = read_episodes(store)
     cases = []
     _write_act(tmp_path / "short", eps[:1], 0.08, state_dim=14)
     cases.append((tmp_path / "short", {"cameras": "none"}, "has 14 values per frame; robot 'panda_pair' has 14 joints"))
@@ -225,7 +221,7 @@ def test_aloha_exports_with_lerobots_aloha_names_at_50_hz_and_comes_back(tmp_pat
     assert info["features"]["observation.state"]["names"] == LEROBOT_ALOHA_NAMES
     assert info["features"]["action"]["names"] == LEROBOT_ALOHA_NAMES
     import_dataset(tmp_path / "ds", tmp_path / "back", "aloha")
-    a, b = _episodes(tmp_path / "aloha")[0], _episodes(tmp_path / "back")[0]
+    a, b = read_episodes(tmp_path / "aloha")[0], read_episodes(tmp_path / "back")[0]
     for k in a.steps:
         assert np.array_equal(a.steps[k], b.steps[k]), k
     assert np.array_equal(a.keyframes, b.keyframes) and np.array_equal(a.frame_steps, b.frame_steps)

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kstar.data.store import EpisodeStore
 from kstar.interop import features as F
 from kstar.interop.export import export_store
 from kstar.interop.importer import import_dataset
 from kstar.robots import load_robot
+from tiny import read_episodes
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIENT = Path(__file__).with_name("lerobot_client.py")
@@ -66,11 +66,6 @@ def store(robot_only_store):
     return robot_only_store
 
 
-def _episodes(path):
-    s = EpisodeStore.open(path)
-    return [s.read(n) for n in s.episode_names()]
-
-
 def _check_read(read: dict, frames_npz: Path, eps) -> None:
     got = np.load(frames_npz)
     assert read["frames"] == sum(e.length for e in eps) and read["episodes"] == len(eps) and read["fps"] == 20
@@ -102,7 +97,7 @@ def test_lerobot_reads_our_v3_export(store, tmp_path):
     read = client("read", tmp_path / "ds", tmp_path / "frames.npz")
     assert read["version"] == "v3.0"
     assert read["state_names"][7::8] == ["left_gripper", "right_gripper"]
-    _check_read(read, tmp_path / "frames.npz", _episodes(store))
+    _check_read(read, tmp_path / "frames.npz", read_episodes(store))
 
 
 def test_lerobot_converts_our_v21_export_and_reads_it(store, tmp_path):
@@ -111,11 +106,11 @@ def test_lerobot_converts_our_v21_export_and_reads_it(store, tmp_path):
     client("convert", root)
     read = client("read", root, tmp_path / "frames.npz")
     assert read["version"] == "v3.0"
-    _check_read(read, tmp_path / "frames.npz", _episodes(store))
+    _check_read(read, tmp_path / "frames.npz", read_episodes(store))
 
 
 def test_a_dataset_lerobot_wrote_imports(store, tmp_path):
-    eps = _episodes(store)
+    eps = read_episodes(store)
     arrays = {}
     for e, ep in enumerate(eps):
         s, held = ep.steps, F.held_frames(ep.frame_steps, ep.length)
@@ -137,7 +132,7 @@ def test_a_dataset_lerobot_wrote_imports(store, tmp_path):
 
     report = import_dataset(tmp_path / "theirs", tmp_path / "back", "panda_pair", task="lift_ball")
     assert (report.format, report.episodes, report.cameras) == ("lerobot-v3.0", 2, list(CAMS))
-    for a, b in zip(eps, _episodes(tmp_path / "back"), strict=True):
+    for a, b in zip(eps, read_episodes(tmp_path / "back"), strict=True):
         for key in ("joint_positions", "commanded_joints", "joint_velocities", "gripper_command", "gripper_open"):
             assert np.array_equal(a.steps[key], b.steps[key]), key
         assert np.abs(a.steps["tool_poses"][..., :3] - b.steps["tool_poses"][..., :3]).max() < 1e-6

@@ -35,6 +35,15 @@ def _batch(ds, n=8):
     return next(iter(torch.utils.data.DataLoader(ds, batch_size=n, shuffle=False)))
 
 
+def _demo_store(task: str, lift_store, tmp_path):
+    """The module's lift_ball store, or one demonstration of ``task`` collected for the test."""
+    if task == "lift_ball":
+        return lift_store
+    out = tmp_path / task
+    collect(task, 1, out, seed=0, cameras=())
+    return out
+
+
 def test_the_loss_is_lambda_l_ee_plus_one_minus_lambda_l_joint_computed_by_hand(store, panda_pair, text):
     """Paper Eq. 9 with L_EE the denoising MSE of the action and L_joint the MSE of the regularizer's
     normalised joints against the demonstrated ones; L_joint alone reaches the regularizer's projection."""
@@ -200,9 +209,7 @@ def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstr
     from kstar.policy.rollout import run_keyframe_episode
     from kstar.sim.tasks import make_env
 
-    if task != "lift_ball":
-        store = tmp_path / task
-        collect(task, 1, store, seed=0, cameras=())
+    store = _demo_store(task, store, tmp_path)
     st = EpisodeStore.open(store)
     ep = st.read(st.episode_names()[0], cameras=False)
     env = make_env(task, seed=ep.seed, image_size=32)
@@ -247,9 +254,7 @@ def test_a_policy_overfit_on_one_demo_predicts_its_next_keyframes_in_world_coord
     from kstar.sim.tasks import make_env
     from kstar.train import train
 
-    if task != "lift_ball":
-        store = tmp_path / task
-        collect(task, 1, store, seed=0, cameras=())
+    store = _demo_store(task, store, tmp_path)
     from kstar.sim.tasks import task_robot
 
     cfg = preset("lowdim", "kstar", **{**TINY, "warmup_steps": 20, "batch_size": 8, "ema_decay": 0.99},
@@ -437,9 +442,7 @@ def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_i
     from kstar.sim.tasks import make_env, task_robot
     from kstar.train import train
 
-    if task != "lift_ball":
-        store = tmp_path / task
-        collect(task, 1, store, seed=0, cameras=())
+    store = _demo_store(task, store, tmp_path)
     cfg = preset("lowdim", "dp-j", **{**TINY, "warmup_steps": 20, "batch_size": 16, "ema_decay": 0.99},
                  robot=task_robot(task))  # fmt: skip
     train(cfg, store, tmp_path / "run", steps=800, progress=False, threads=1, episodes=[0])

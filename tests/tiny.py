@@ -1,4 +1,4 @@
-"""Model sizes small enough for the tests to train in seconds (shared by the test modules)."""
+"""Model sizes small enough for the tests to train in seconds, and small helpers (shared by the test modules)."""
 
 TINY = dict(
     backbone_dim=64,
@@ -15,3 +15,11 @@ TINY = dict(
 )
 #: and a ViT of one layer for the image configs
 TINY_VIT = dict(vit_hidden=32, vit_layers=1, vit_heads=2, vit_mlp=32)
+
+
+def read_episodes(path):
+    """Every complete episode of the store at ``path``, in order, with its camera frames."""
+    from kstar.data.store import EpisodeStore
+
+    store = EpisodeStore.open(path)
+    return [store.read(n) for n in store.episode_names()]
