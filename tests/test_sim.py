@@ -80,12 +80,18 @@ def test_lift_ball_success_and_near_miss(envs):
 
 
 def test_push_box_success_and_near_miss(envs):
+    from kstar.sim.poses import yaw_quat
+
     env = envs["push_box"]
     env.reset(3)
     center = env.target + np.array([0, 0, 0.064])
-    _put(env, "box", center + env.frame.vector((0.03, -0.03, 0)))
-    assert env.success()
-    _put(env, "box", center + env.frame.vector((0.0, -0.06, 0)))
+    q = yaw_quat(env.frame.yaw)
+    # RLBench2's sensor: any part of the box over the 0.10 m square. The box's half width is 0.096 m
+    # along the push and 0.192 m across it, the square's 0.05 m: overlap ends 0.146 / 0.242 m out
+    for offset, inside in (((0, -0.140), True), ((0, -0.152), False), ((0.236, 0), True), ((0.248, 0), False)):
+        _put(env, "box", center + env.frame.vector((*offset, 0)), q)
+        assert env.success() is inside, offset
+    _put(env, "box", center + [0, 0, 0.02], q)  # over the centre but lifted off the table
     assert not env.success()
 
 
@@ -97,10 +103,26 @@ def test_handover_success_needs_right_grip_and_left_release(envs):
     for commands in env.expert():
         executor.execute(commands)
         checks.append(env.success())
-    # after the right arm closes the left still holds (near miss); after the left opens: success
-    assert checks[4] is False and checks[5] is True and checks[6] is True
+    # after the right arm closes the left still holds, and once it opens its grip site is still inside
+    # the block (RLBench2's sensor): near misses; once the left has retreated: success
+    assert checks[4] is False and checks[5] is False and checks[6] is True
     _put(env, "item", [0.0, -0.3, scene.TABLE_TOP_Z + 0.3])  # in the air, in no gripper
     assert not env.success()
+
+
+def test_handover_success_is_rlbench2s_grip_sensor_and_height(envs):
+    from kstar.sim.tasks.handover_item_easy import HALF, SENSOR_MARGIN
+
+    env = envs["handover_item_easy"]
+    env.reset(5)  # both arms at their start poses, tool tips 0.34 m above the table
+    right, left = (env.mj_data.site_xpos[env.grip_sites[a]].copy() for a in (1, 0))
+    # the right grip site inside the block grown by 5 mm: held; 1 mm further out: not held
+    _put(env, "item", right - [0, 0, HALF[2] + SENSOR_MARGIN - 0.001])
+    assert env.in_gripper(1) and not env.in_gripper(0) and env.success()
+    _put(env, "item", right - [0, 0, HALF[2] + SENSOR_MARGIN + 0.001])
+    assert not env.in_gripper(1) and not env.success()
+    _put(env, "item", left)  # in the left gripper only
+    assert env.in_gripper(0) and not env.success()
 
 
 def test_pick_laptop_success_needs_a_real_lift(envs):

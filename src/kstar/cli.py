@@ -74,7 +74,7 @@ def _expert(args: argparse.Namespace) -> int:
     )
     for i, seed in enumerate(bar):
         hook = recorder.capture if recorder is not None and i < args.video_episodes else None
-        results.append(run_expert_episode(env, seed, on_step=hook))
+        results.append(run_expert_episode(env, seed, on_step=hook, ik=args.ik))
         bar.set_postfix(success=f"{np.mean([r.success for r in results]):.0%}")
     env.close()
     phases = task_class(args.task).phases
@@ -86,6 +86,7 @@ def _expert(args: argparse.Namespace) -> int:
         "sim_seconds_per_episode": float(np.mean([r.sim_seconds for r in results])),
         "ik_failures": int(sum(r.ik_failures for r in results)),
         "arm_contacts": int(sum(r.arm_contact_decisions for r in results)),
+        "ik": args.ik,
         "failures": [{"seed": r.seed, "reason": r.reason} for r in results if not r.success],
     }
     if recorder is not None:
@@ -404,6 +405,7 @@ def _eval(args: argparse.Namespace) -> int:
         ik_seed=args.ik_seed,
         max_decisions=args.max_decisions,
         test_band=args.test_band,
+        ik=args.ik,
     )
     bar.close()
     return _print_eval(summary, args)
@@ -524,6 +526,7 @@ def _add_expert(sub) -> None:
     expert.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     expert.add_argument("--video", metavar="PATH", help="write an MP4 of the first episode(s) here")
     expert.add_argument("--video-episodes", type=int, default=1, help="episodes in the video (default 1)")
+    _add_ik(expert)
     expert.add_argument("--json", action="store_true", help="print one JSON object")
     expert.add_argument("--quiet", action="store_true", help="no progress bar")
     expert.set_defaults(func=_expert)
@@ -662,6 +665,16 @@ def _add_train(sub) -> None:
     tr.set_defaults(func=_train)
 
 
+def _add_ik(parser) -> None:
+    parser.add_argument(
+        "--ik",
+        choices=("dls", "mink"),
+        default="dls",
+        help="the pose executor's IK: damped least squares per arm (default), or mink's QP over both arms "
+        "with a collision-avoidance limit between them (a target reachable only through the other arm is refused)",
+    )
+
+
 def _add_validate_ik_seed(parser) -> None:
     parser.add_argument(
         "--validate-ik-seed",
@@ -724,6 +737,7 @@ def _add_eval(sub) -> None:
         default="predicted",
         help="what seeds the IK: the policy's predicted joints first (default), or the current joints only",
     )
+    _add_ik(ev)
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_eval)

@@ -52,6 +52,7 @@ from kstar.protocol import (
 )
 from kstar.provenance import code_commit
 from kstar.scene import IMAGE_SIZE
+from kstar.sim.executor import IK_SOLVERS
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env, task_class, task_robot
 from kstar.sim.video import VideoRecorder
@@ -64,10 +65,12 @@ def run_policy_episode(
     recorder=None,
     max_decisions: int = MAX_DECISIONS,
     ik_seed: str = "predicted",
+    ik: str = "dls",
 ) -> EpisodeEval:
-    """One closed-loop episode with the rollout the policy registered (:mod:`kstar.policy.registry`)."""
+    """One closed-loop episode with the rollout the policy registered (:mod:`kstar.policy.registry`);
+    ``ik`` is the pose executor's IK (:data:`kstar.sim.executor.IK_SOLVERS`)."""
     rollout = spec_for(policy.config).rollout
-    return rollout(policy, env, seed, recorder=recorder, max_decisions=max_decisions, ik_seed=ik_seed)
+    return rollout(policy, env, seed, recorder=recorder, max_decisions=max_decisions, ik_seed=ik_seed, ik=ik)
 
 
 def _check(run: Path, task: str) -> None:
@@ -88,10 +91,14 @@ def _check(run: Path, task: str) -> None:
         )
 
 
-def _check_request(task: str, seed: int, episodes: int, test_band: bool, ik_seed: str, max_decisions: int) -> str:
+def _check_request(
+    task: str, seed: int, episodes: int, test_band: bool, ik_seed: str, max_decisions: int, ik: str = "dls"
+) -> str:
     """Refuse an evaluation request in one line before anything loads; the seeds' band."""
     if max_decisions < 1:
         raise KStarError(f"--max-decisions must be at least 1, got {max_decisions}")
+    if ik not in IK_SOLVERS:
+        raise KStarError(f"unknown --ik {ik!r}; choose one of {', '.join(IK_SOLVERS)}")
     task_class(task)
     check_ik_seed(ik_seed)
     return check_band(seed, episodes, test_band)
@@ -105,14 +112,14 @@ def _take(counter, seeds: Sequence[int]) -> int | None:
     return seeds[i] if i < len(seeds) else None
 
 
-def _worker(run: str, task: str, denoising_steps, ik_seed: str, max_decisions: int, seeds, counter, out) -> None:
+def _worker(run: str, task: str, denoising_steps, ik_seed: str, max_decisions: int, ik: str, seeds, counter, out):
     """A spawned evaluation process: load the policy once, then run episodes until the seeds run out."""
     try:
         torch.set_num_threads(1)
         policy = load_policy(run, denoising_steps)
         env = make_env(task, image_size=policy.config.image_size)
         while (s := _take(counter, seeds)) is not None:
-            out.put(run_policy_episode(policy, env, s, ik_seed=ik_seed, max_decisions=max_decisions))
+            out.put(run_policy_episode(policy, env, s, ik_seed=ik_seed, max_decisions=max_decisions, ik=ik))
         env.close()
     except Exception as e:  # reaches the parent, which raises it
         out.put(f"evaluation worker failed: {type(e).__name__}: {e}")
@@ -126,7 +133,17 @@ def _evaluate_in_parallel(policy, env, run: Path, task: str, seeds, workers: int
     """
     ctx = mp.get_context("spawn")
     counter, out = ctx.Value("i", 0), ctx.Queue()
-    args = (str(run), task, kw["denoising_steps"], kw["ik_seed"], kw["max_decisions"], list(seeds), counter, out)
+    args = (
+        str(run),
+        task,
+        kw["denoising_steps"],
+        kw["ik_seed"],
+        kw["max_decisions"],
+        kw["ik"],
+        list(seeds),
+        counter,
+        out,
+    )
     procs = [ctx.Process(target=_worker, args=args, daemon=True) for _ in range(workers - 1)]
     for p in procs:
         p.start()
@@ -156,7 +173,9 @@ def _evaluate_in_parallel(policy, env, run: Path, task: str, seeds, workers: int
     try:
         while (s := _take(counter, seeds)) is not None:
             collect(block=False)
-            r = run_policy_episode(policy, env, s, ik_seed=kw["ik_seed"], max_decisions=kw["max_decisions"])
+            r = run_policy_episode(
+                policy, env, s, ik_seed=kw["ik_seed"], max_decisions=kw["max_decisions"], ik=kw["ik"]
+            )
             results.append(r)
             if on_episode is not None:
                 on_episode(r)
@@ -183,6 +202,7 @@ def evaluate(
     ik_seed: str = "predicted",
     max_decisions: int = MAX_DECISIONS,
     test_band: bool = False,
+    ik: str = "dls",
 ) -> dict:
     """Roll the run's policy out on ``episodes`` seeds from ``seed``; the summary (also written to RUN).
 
@@ -191,9 +211,9 @@ def evaluate(
 
     ``denoising_steps`` overrides the checkpoint's ``inference_steps``, ``ik_seed`` chooses what seeds
     the IK (:func:`run_policy_episode`), ``max_decisions`` the decision budget (RLBench2's 25; DP-J keeps
-    its own); the results file's name says when any differs from the default.
+    its own), ``ik`` the pose executor's IK; the results file's name says when any differs from the default.
     """
-    band = _check_request(task, seed, episodes, test_band, ik_seed, max_decisions)
+    band = _check_request(task, seed, episodes, test_band, ik_seed, max_decisions, ik)
     run = Path(run)
     _check(run, task)
     ensure_writable_dir(run, "checkpoint directory (the evaluation is written there)")
@@ -210,7 +230,9 @@ def evaluate(
             recorder = None
             if video_dir is not None and i < video_episodes:
                 recorder = VideoRecorder(env)
-            results.append(run_policy_episode(policy, env, s, recorder, max_decisions=max_decisions, ik_seed=ik_seed))
+            results.append(
+                run_policy_episode(policy, env, s, recorder, max_decisions=max_decisions, ik_seed=ik_seed, ik=ik)
+            )
             if recorder is not None and recorder.frames:
                 tag = "success" if results[-1].success else "failure"
                 videos.append(str(recorder.save(Path(video_dir) / f"{task}_seed{s}_{tag}.mp4")))
@@ -222,7 +244,7 @@ def evaluate(
         try:
             results = _evaluate_in_parallel(
                 policy, env, run, task, seeds, workers, on_episode,
-                denoising_steps=denoising_steps, ik_seed=ik_seed, max_decisions=max_decisions,
+                denoising_steps=denoising_steps, ik_seed=ik_seed, max_decisions=max_decisions, ik=ik,
             )  # fmt: skip
         finally:
             env.close()
@@ -233,11 +255,12 @@ def evaluate(
     summary["band"] = band
     summary["denoising_steps"] = policy.config.inference_steps
     summary["ik_seed"] = ik_seed
+    summary["ik"] = ik
     summary["max_decisions"] = max_decisions
     summary["commit"] = code_commit()
     summary["videos"] = videos
     summary["per_episode"] = [asdict(r) for r in results]
-    out = eval_file(run, task, seed, episodes, denoising_steps, ik_seed, max_decisions)
+    out = eval_file(run, task, seed, episodes, denoising_steps, ik_seed, max_decisions, ik)
     out.write_text(json.dumps(summary, indent=1))
     summary["results_file"] = str(out)
     return summary

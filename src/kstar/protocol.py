@@ -86,11 +86,13 @@ def eval_file(
     denoising_steps: int | None = None,
     ik_seed: str = "predicted",
     max_decisions: int = MAX_DECISIONS,
+    ik: str = "dls",
 ) -> Path:
     """Where ``kstar eval`` writes the results of ``episodes`` episodes of ``task`` from ``seed``."""
     tag = f"_k{denoising_steps}" if denoising_steps is not None else ""
     tag += f"_ik{ik_seed}" if ik_seed != "predicted" else ""
     tag += f"_d{max_decisions}" if max_decisions != MAX_DECISIONS else ""
+    tag += f"_{ik}" if ik != "dls" else ""
     return Path(run) / f"eval_{task}_seed{seed}_n{episodes}{tag}.json"
 
 
@@ -113,6 +115,9 @@ class EpisodeEval:
     furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
     phases_hit: list[int] = field(default_factory=list)
     sim_seconds: float = float("nan")  # simulated time of the episode
+    #: decisions where an arm's target was only reachable through the other arm (the mink executor refuses
+    #: them; they are IK failures too)
+    blocked_decisions: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -136,6 +141,7 @@ def summarize(task: str, episodes: list[EpisodeEval], seconds: float, workers: i
         "ik_failures_per_episode": sum(e.ik_failures for e in episodes) / len(episodes),
         "arm_contact_rate": sum(e.arm_contact_decisions for e in episodes) / max(decisions, 1),
         "arm_contact_episode_rate": float(np.mean([e.arm_contact_decisions > 0 for e in episodes])),
+        "blocked_decision_rate": sum(e.blocked_decisions for e in episodes) / max(decisions, 1),
         "invalid_decision_rate": sum(e.invalid_decisions for e in episodes) / max(decisions, 1),
         "min_joint_margin": float(min(margins)) if margins else float("nan"),
         "mean_min_joint_margin": float(np.mean(margins)) if margins else float("nan"),

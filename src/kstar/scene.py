@@ -40,6 +40,15 @@ PANDA_PAIR_BASES: tuple[tuple[tuple[float, float, float], tuple[float, float, fl
     ((PANDA_BASE_X, 0.0, PANDA_BASE_Z), (0.0, 0.0, 0.0, 1.0)),
 )
 
+#: Where a task's frame may be shifted on the table, metres: uniform in [-x, x] x [-y, y] about the task's
+#: nominal centre. RLBench2 samples each task base uniformly over a ``workspace`` plane of its scene file
+#: (``task_design_bimanual.ttt``, not public), shrunk by the task's rotated extent; kstar's box is the
+#: largest over which both Pandas reach every expert keyframe of every task (measured by ``kstar expert``,
+#: ``docs/tasks.md``): along the arm axis a pointing-down tool tip cannot come within about 0.35 m of its
+#: own base, so at +/-0.10 the ball of lift_ball, 5 cm toward the right arm, left the right arm's reach
+#: in 15 of 200 scenes (+/-0.07: 0 of 200). Tables v1 used +/-0.02.
+TASK_SHIFT = (0.07, 0.10)
+
 #: Workspace box [[xmin, ymin, zmin], [xmax, ymax, zmax]] in metres.
 PANDA_PAIR_BOUNDS = np.array([[-0.6, -0.6, TABLE_TOP_Z - 0.05], [0.6, 0.6, TABLE_TOP_Z + 0.95]])
 

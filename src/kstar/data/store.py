@@ -28,6 +28,10 @@ from kstar.exceptions import DatasetError
 
 SCHEMA_VERSION = 2  # 2: per-array digests and chunk counts, atomic episodes; 1 is still read
 META_KEY = "kstar_store"
+#: 2: the RLBench2-faithful Panda tasks (``docs/tasks.md``); stores without the key hold tables v1's scenes
+TASK_VERSION = 2
+#: the tasks whose scenes changed with task version 2 (their v1 scenes are now ``<task>_v1``)
+_CHANGED_IN_V2 = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
 STAGING = ".staging"
 REPAIR_HINT = "run `kstar collect --resume` with the same settings to recollect it"
 
@@ -98,6 +102,7 @@ def new_meta(task: str, robot: str, cameras, image_size: int, frame_stride: int)
         "frame_stride": int(frame_stride),
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "kstar_version": __version__,
+        "task_version": TASK_VERSION,
     }
 
 
@@ -155,6 +160,11 @@ class EpisodeStore:
             raise DatasetError(f"{path}: unknown schema version {version!r}; re-collect the store")
         if "episodes" not in root:
             raise DatasetError(f"{path}: the 'episodes' group is missing; the store is truncated, re-collect it")
+        if "task_version" not in meta and meta.get("task") in _CHANGED_IN_V2:
+            raise DatasetError(
+                f"{path} holds tables v1's {meta['task']!r} scenes (collected before the RLBench2-faithful tasks, "
+                f"now {meta['task']}_v1); re-collect it for {meta['task']!r}, or read it with kstar at tag tables-v1"
+            )
         store = cls(path, root, meta)
         if task is not None and meta.get("task") != task:
             raise DatasetError(

@@ -98,6 +98,7 @@ def run_keyframe_episode(
     max_decisions: int = MAX_DECISIONS,
     ik_seed: str = "predicted",
     decider=None,
+    ik: str = "dls",
 ) -> EpisodeEval:
     """One closed-loop episode of a keyframe-pose policy. ``ik_seed="predicted"``: the policy's
     predicted joints (KStar's regularizer) seed the IK first; ``"current"``: only the current joints
@@ -106,7 +107,7 @@ def run_keyframe_episode(
     :class:`kstar.serve.RemoteDecider` asks a policy server instead)."""
     start = time.perf_counter()
     env.reset(seed)
-    executor = PoseExecutor(env)
+    executor = PoseExecutor(env, ik=ik)
     if recorder is not None:
         executor.on_step = recorder.capture
     decide = decider if decider is not None else LocalDecider(policy, env.instruction, seed)
@@ -134,6 +135,7 @@ def run_keyframe_episode(
             ev.ik_failure_decisions += int(report.ik_failures > 0)
             ev.arm_contact_decisions += int(report.arm_contact)
             ev.arm_contact_steps += report.contact_steps
+            ev.blocked_decisions += int(report.blocked)
             ev.min_joint_margin = min(ev.min_joint_margin, report.min_joint_margin)
             if env.succeeded:
                 break

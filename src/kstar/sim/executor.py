@@ -54,6 +54,7 @@ class ArmReport:
     ik_failed: bool
     ik_pos_error: float
     ik_rot_error: float
+    blocked: bool = False  # infeasible because the collision limit held it back (the mink IK only)
     pos_error: float = float("nan")  # after the motion
     rot_error: float = float("nan")
 
@@ -78,6 +79,11 @@ class ExecutionReport:
     @property
     def ik_failures(self) -> int:
         return sum(a.ik_failed for a in self.arms)
+
+    @property
+    def blocked(self) -> bool:
+        """An arm's target was only reachable through the other arm (counted as an IK failure too)."""
+        return any(a.blocked for a in self.arms)
 
 
 def validate_command(cmd: ArmCommand, arm: int) -> None:
@@ -114,6 +120,9 @@ def _along(path: np.ndarray, s: float) -> np.ndarray:
     return path[i] + (x - i) * (path[i + 1] - path[i])
 
 
+#: the executor's IK: "dls" (damped least squares per arm, :mod:`kstar.sim.ik`) or "mink" (both arms in one
+#: QP with a collision-avoidance limit between them, :mod:`kstar.sim.mink_ik`)
+IK_SOLVERS = ("dls", "mink")
 RESTARTS, RESTART_SEED = 4, 0  # the IK's last-resort seeds per arm, uniform within the joint limits
 RAMP = 0.1  # fraction of a motion spent accelerating (and decelerating)
 GRIPPER_MIN_STEPS = 4  # a gripper phase lasts at least this many control steps ...
@@ -162,8 +171,12 @@ class PoseExecutor:
         max_tool_speed: float = 0.25,
         max_tool_acceleration: float = 0.75,
         stop_on_success: bool = True,
+        ik: str = "dls",
     ):
+        if ik not in IK_SOLVERS:
+            raise InvalidTarget(f"unknown IK {ik!r}; choose one of {', '.join(IK_SOLVERS)}")
         self.env = env
+        self.ik = ik
         self.max_joint_speed = max_joint_speed
         self.min_steps = min_steps
         self.settle_steps = settle_steps
@@ -194,6 +207,11 @@ class PoseExecutor:
             for a, (lo, hi) in enumerate(limits)
         ]
         self.on_step: Callable[[StepInfo], None] | None = None  # e.g. a demonstration recorder
+        self.mink = None
+        if ik == "mink":
+            from kstar.sim.mink_ik import BimanualMinkIK
+
+            self.mink = BimanualMinkIK(env)
         single_thread_blas()
 
     def _seeds(self, arm: int, current: np.ndarray, joint_seed: np.ndarray | None) -> list[np.ndarray]:
@@ -257,6 +275,35 @@ class PoseExecutor:
             path = [cur, cur]  # unreachable: this arm stays where it is (RLBench2)
         return np.asarray(path), cart is None and not (res is not None and res.success)
 
+    def _plan_mink(self, qpos: np.ndarray, q0: np.ndarray, commands: Sequence[ArmCommand], joint_seed=None):
+        """Both arms' paths by the mink QP (:mod:`kstar.sim.mink_ik`). An arm it cannot bring to its target
+        falls back to the damped-least-squares plan, kept only when the arms stay apart along it; an arm
+        that neither reaches, or only through the other arm, stays where it is (RLBench2)."""
+        env = self.env
+        targets = [(c.pos, c.quat) for c in commands]
+        plan = self.mink.plan(qpos, q0, targets)
+        paths = [np.asarray(p) for p in plan.paths]
+        failed, blocked = [not r for r in plan.reached], list(plan.blocked)
+        for arm in (a for a in range(2) if failed[a]):
+            start = q0[env.arm_slice(arm)]
+            paths[arm] = np.stack([start, start])
+            path, ik_failed = self.plan(arm, qpos, start, commands[arm], joint_seed)
+            if ik_failed:
+                continue
+            trial = [paths[0], paths[1]]
+            trial[arm] = path
+            if self.mink.clearance(qpos, trial) > 0.0:
+                paths[arm], failed[arm], blocked[arm] = path, False, False
+            else:
+                blocked[arm] = True  # reachable, but only through the other arm
+        if any(failed) and not all(failed):  # the other arm was planned beside a moving one: plan it again alone
+            keep = tuple(failed)
+            again = self.mink.plan(qpos, q0, targets, fixed=keep)
+            for arm in (a for a in range(2) if not failed[a]):
+                if again.reached[arm]:
+                    paths[arm] = np.asarray(again.paths[arm])
+        return paths, failed, [f and b for f, b in zip(failed, blocked, strict=True)]
+
     def execute(self, commands: Sequence[ArmCommand], joint_seed: np.ndarray | None = None) -> ExecutionReport:
         """Move both arms to their targets, then actuate changed grippers (see the module docstring)."""
         if len(commands) != 2:
@@ -267,12 +314,20 @@ class PoseExecutor:
         q0 = env.q_target.copy()  # plan from the commanded joints: an arm held against a contact stays so
         qpos = env.mj_data.qpos.copy()
         report = ExecutionReport(arms=[])
-        paths: list[np.ndarray] = []
+        if self.mink is not None:
+            paths, failed, blocked = self._plan_mink(qpos, q0, commands, joint_seed)
+        else:
+            planned = [
+                self.plan(arm, qpos, q0[env.arm_slice(arm)], cmd, joint_seed) for arm, cmd in enumerate(commands)
+            ]
+            paths, failed, blocked = [p for p, _ in planned], [f for _, f in planned], [False, False]
         for arm, cmd in enumerate(commands):
-            path, failed = self.plan(arm, qpos, q0[env.arm_slice(arm)], cmd, joint_seed)
-            e_pos, e_rot = self.iks[arm]._pose_error(path[-1], np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat))
-            report.arms.append(ArmReport(failed, float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot))))
-            paths.append(path)
+            e_pos, e_rot = self.iks[arm]._pose_error(
+                paths[arm][-1], np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat)
+            )
+            report.arms.append(
+                ArmReport(failed[arm], float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot)), blocked[arm])
+            )
         q1 = np.concatenate([p[-1] for p in paths])
         grip_now = env.gripper_cmd_open.copy()
         travel = max(float(np.abs(np.diff(p, axis=0)).sum(axis=0).max()) for p in paths)

@@ -25,15 +25,17 @@ def run_expert_episode(
     on_step: Callable[[StepInfo], None] | None = None,
     on_decision: Callable[[list, ExecutionReport], None] | None = None,
     on_reset: Callable[[], None] | None = None,
+    ik: str = "dls",
 ) -> EpisodeEval:
-    """Reset ``env`` to ``seed`` and run the task's expert; never raises on a physics blow-up."""
+    """Reset ``env`` to ``seed`` and run the task's expert through the executor's ``ik``
+    (:data:`kstar.sim.executor.IK_SOLVERS`); never raises on a physics blow-up."""
     start = time.perf_counter()
     env.reset(seed)
     if on_reset is not None:
         on_reset()
-    executor = PoseExecutor(env, stop_on_success=stop_on_success)
+    executor = PoseExecutor(env, stop_on_success=stop_on_success, ik=ik)
     executor.on_step = on_step
-    decisions = ik_failures = ik_decisions = contact_decisions = contact_steps = 0
+    decisions = ik_failures = ik_decisions = contact_decisions = contact_steps = blocked = 0
     margin = float("inf")
     reason = ""
     try:
@@ -44,6 +46,7 @@ def run_expert_episode(
             ik_decisions += int(report.ik_failures > 0)
             contact_decisions += int(report.arm_contact)
             contact_steps += report.contact_steps
+            blocked += int(report.blocked)
             margin = min(margin, report.min_joint_margin)
             if on_decision is not None:
                 on_decision(commands, report)
@@ -72,4 +75,5 @@ def run_expert_episode(
         furthest_phase=env.furthest_phase,
         phases_hit=sorted(env.phases_hit),
         sim_seconds=float(env.cur_time),
+        blocked_decisions=blocked,
     )

@@ -45,3 +45,38 @@ class TaskFrame:
 
     def vector(self, v) -> np.ndarray:
         return self.rot @ np.asarray(v, float)
+
+    @classmethod
+    def sample(cls, rng: np.random.Generator, max_yaw: float, shift=None) -> TaskFrame:
+        """A task frame as RLBench2 places a task: yaw uniform in ``+/-max_yaw``, shift uniform in ``+/-shift``.
+
+        ``shift`` defaults to :data:`kstar.scene.TASK_SHIFT`. Draws the yaw first, then x, then y.
+        """
+        from kstar import scene
+
+        sx, sy = scene.TASK_SHIFT if shift is None else shift
+        yaw = rng.uniform(-max_yaw, max_yaw)
+        return cls(yaw, (rng.uniform(-sx, sx), rng.uniform(-sy, sy)))
+
+
+def yaw_of(quat) -> float:
+    """The rotation about z of a ``wxyz`` quaternion (its heading), radians."""
+    w, x, y, z = np.asarray(quat, float)
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def rects_overlap(c1, half1, yaw1: float, c2, half2, yaw2: float) -> bool:
+    """Whether two rectangles on the table (centre ``[2]``, half sizes ``[2]``, yaw) share any area.
+
+    The separating-axis test over the four edge normals; exact for rectangles. RLBench2's proximity
+    sensors fire when any part of an object enters their volume; this is that test for boxes on a plane.
+    """
+    c1, c2 = np.asarray(c1, float)[:2], np.asarray(c2, float)[:2]
+    axes1, axes2 = rot_z(yaw1)[:2, :2], rot_z(yaw2)[:2, :2]
+    d = c2 - c1
+    for axis in (*axes1.T, *axes2.T):
+        r1 = np.abs(axes1.T @ axis) @ np.asarray(half1, float)
+        r2 = np.abs(axes2.T @ axis) @ np.asarray(half2, float)
+        if abs(d @ axis) > r1 + r2:
+            return False
+    return True

@@ -1,7 +1,8 @@
 """The task registry: ``make_env(task, ...)`` builds a task by name.
 
-The five RLBench2 tasks (two Pandas, robosuite) and the two gym-aloha tasks (ALOHA, 12 joints), one
-module each; a new task is a new module here whose class carries :func:`register_task`.
+The five RLBench2 tasks (two Pandas, robosuite), their tables-v1 versions (``v1/``, named
+``<task>_v1``) and the two gym-aloha tasks (ALOHA, 12 joints), one module each; a new task is a new
+module here whose class carries :func:`register_task`.
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ def register_task(cls: type) -> type:
 @functools.cache
 def _import_task_modules() -> None:
     """Import every module of this package once (robosuite and gym-aloha load here, not at import)."""
-    for module in pkgutil.iter_modules(__path__):
-        importlib.import_module(f"{__name__}.{module.name}")
+    for module in pkgutil.walk_packages(__path__, prefix=f"{__name__}."):
+        importlib.import_module(module.name)
 
 
 def _registry() -> dict[str, type]:
@@ -50,6 +51,8 @@ def _registry() -> dict[str, type]:
 
 
 RLBENCH2_TASKS = ("push_box", "lift_ball", "handover_item_easy", "pick_laptop", "sweep_dustpan")
+#: the same five tasks as tables v1 measured them (``tasks/v1``)
+RLBENCH2_TASKS_V1 = tuple(f"{t}_v1" for t in RLBENCH2_TASKS)
 ALOHA_TASKS = ("aloha_transfer_cube", "aloha_insertion")
 TASK_NAMES = RLBENCH2_TASKS + ALOHA_TASKS
 

@@ -1,17 +1,19 @@
 """``lift_ball``: "lift the ball" (RLBench2 ``bimanual_lift_ball``).
 
-A ball (diameter 0.30 m, 1.0 kg) rests on the table, placed at (0, 0.10) in the task frame; the
-variation is a yaw of +/-22.5 deg about the table centre (which moves the off-centre ball) plus a
-jitter of +/-2 cm. Both arms, grippers open and pointing down, press the ball from opposite sides
-along the arm axis (x) and lift it: pre-contact 0.15 m out from its surface, contact, press 0.03 m
-in, lift 0.25 m. No grasp: the ball is squeezed between the finger faces.
+RLBench2's scene (``bimanual_lift_ball.py`` and its ``.ttm``, ``docs/tasks.md``): a ball 0.30 m across,
+1 kg, rests 5 cm toward the right arm and 2.5 cm across from the task base; the task turns by a yaw of
++/-22.5 deg about its base and is placed anywhere in the workspace (:func:`TaskFrame.sample`). Both
+arms, grippers open and pointing down, press the ball from opposite sides along the arm axis and lift
+it: pre-contact 0.15 m out from its surface, contact, press 0.03 m in, lift 0.25 m. No grasp: the ball
+is squeezed between the finger faces.
 
-Success: the ball's centre at least 0.05 m above its resting height.
+Success (RLBench2): the ball's centre at least 0.05 m above its resting height.
 
 Phases: ``touched_by_both`` (the ball touches both grippers), ``lifted`` (success).
 
-Deviations from RLBench2: friction of ball and fingers raised to 1.5 so that the squeeze of
-robosuite's joint controller holds a 1 kg ball.
+Deviations from RLBench2: the tools point down (RLBench2's expert tilts them about 40 deg below the
+horizontal); the friction of ball and fingers is :data:`FRICTION` (MuJoCo's default is 1; RLBench2
+does not set one).
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ from kstar.sim.tasks import register_task
 
 RADIUS = 0.15
 MASS = 1.0
+FRICTION = 1.0
+BALL_AT = (0.05, -0.025, 0.0)  # task frame: 5 cm toward the right arm (+x), as RLBench2's (-0.025, -0.05)
+MAX_YAW = np.pi / 8
 DOWN_LEFT = tool_quat((0, 0, -1), (0, 1, 0))
 DOWN_RIGHT = tool_quat((0, 0, -1), (0, -1, 0))
 
@@ -44,13 +49,13 @@ class LiftBall(BimanualTaskEnv):
 
         density = MASS / (4 / 3 * np.pi * RADIUS**3)
         self.ball = BallObject(
-            name="ball", size=[RADIUS], density=density, friction=(1.5, 0.005, 0.0001), rgba=(0.85, 0.2, 0.2, 1)
+            name="ball", size=[RADIUS], density=density, friction=(FRICTION, 0.005, 0.0001), rgba=(0.85, 0.2, 0.2, 1)
         )
         return [self.ball]
 
     def _place_objects(self, rng):
-        frame = TaskFrame(rng.uniform(-np.pi / 8, np.pi / 8), rng.uniform(-0.02, 0.02, size=2))
-        self.rest_pos = frame.point((0.0, 0.10, 0.0)) + np.array([0, 0, scene.TABLE_TOP_Z + RADIUS])
+        self.frame = TaskFrame.sample(rng, MAX_YAW)
+        self.rest_pos = self.frame.point(BALL_AT) + np.array([0, 0, scene.TABLE_TOP_Z + RADIUS])
         self.set_free_pose(self.ball, self.rest_pos)
 
     def success(self) -> bool:

@@ -1,21 +1,25 @@
 """``pick_laptop``: "pick up the laptop" (RLBench2 ``bimanual_pick_laptop``; the paper says notebook).
 
-A fixed holder block 0.40 x 0.30 x 0.10 m stands at (-0.08, 0.05) in the task frame. On it lies a laptop:
-a base 0.347 x 0.253 x 0.015 m (1.35 kg) flush with the holder's edges but for 2.7 cm on each x side,
-and a lid 0.34 x 0.245 x 0.005 m on a passive hinge along the base's -y edge, open 104 deg. Variation:
-a yaw of +/-15 deg about the table centre and +/-2 cm. Expert: the left arm closes its gripper, drops
-beside the base's -x edge and pushes the laptop 0.06 m toward the right arm so its +x edge overhangs
-the holder; the right arm approaches horizontally (pointing -x, fingers closing vertically), pinches
-the overhanging edge and lifts it 0.27 m.
+A holder block 0.40 x 0.30 x 0.10 m (12 kg, free on the table, as RLBench2) stands at (-0.08, -0.05) in
+the task frame (where the right arm's tilted pinch holds across the whole shift: centred at y = 0.05 as
+in v1, 27 of 200 scenes failed, most of them shifted toward +y and turned clockwise). On it lies a
+laptop: a base 0.347 x 0.253 x 0.015 m (1.35 kg) 1.9 cm off the holder's centre toward the right arm,
+and a lid 0.34 x 0.245 x 0.005 m (0.083 kg) on a passive hinge along the base's -y edge, open 104 deg.
+Variation: a yaw of +/-15 deg and a shift over ``scene.TASK_SHIFT`` (:func:`TaskFrame.sample`). Expert:
+the left arm closes its gripper, drops beside the base's -x edge and pushes the laptop 0.05 m toward the
+right arm so its +x edge overhangs the holder; the right arm approaches from +x tilted 60 deg below the
+horizontal (fingers closing across the edge), pinches the overhanging edge and lifts it 0.27 m.
 
-Success: the lid's centre at least 0.012 m above its starting height.
+Success (RLBench2): the lid's centre at least 0.012 m above its starting height.
 
 Phases: ``pushed`` (the laptop has moved 3 cm toward the right arm), ``pinched`` (both right fingers
 on the laptop), ``lifted`` (success).
 
 Deviations from RLBench2: the lid's hinge runs along the arm axis (the laptop is turned 90 deg), so
-the pushing arm does not have to reach past the open lid; the holder is fixed to the table (RLBench2:
-12 kg); yaw +/-15 deg (RLBench2 allows any) to stay where both arms reach.
+the pushing arm does not have to reach past the open lid; the lid is 5 mm thick (RLBench2: 1 mm, which
+tunnels in MuJoCo); yaw +/-15 deg where RLBench2 allows any: the arms' roles are fixed in the task
+frame, so near 180 deg the right arm would have to pinch an edge 0.9 m from its base, and beyond
++/-19 deg the expert's push already misses (20 scenes at +/-30 deg: 15 successes).
 """
 
 from __future__ import annotations
@@ -36,22 +40,26 @@ HOLDER = np.array([0.20, 0.15, 0.05])  # half sizes
 BASE = np.array([0.1735, 0.1265, 0.0075])
 LID = np.array([0.17, 0.1225, 0.0025])
 OPEN = np.deg2rad(104.0)
-PUSH = 0.06
+PUSH = 0.05  # RLBench2 pushes 0.038 from 4.5 mm of margin: 0.05 leaves the same overhang after the fingers slip
+BASE_OFFSET = 0.019  # the base's centre off the holder's, toward the right arm (RLBench2's .ttm)
+HOLDER_MASS = 12.0
+LID_MASS = 0.083
+MAX_YAW = np.pi / 12
 PINCH_TILT = 60.0  # degrees below horizontal of the right gripper's approach
-HOLDER_AT = (-0.08, 0.05, 0.0)  # task frame: nearer the left arm, so the right arm has room to pinch
+HOLDER_AT = (-0.08, -0.05, 0.0)  # task frame: nearer the left arm, so the right arm has room to pinch
 
 _LAPTOP = f"""<body name="object">
   <geom name="base" type="box" size="{BASE[0]} {BASE[1]} {BASE[2]}" mass="1.35" rgba="0.25 0.25 0.28 1"
         friction="0.4 0.005 0.0001" group="0"/>
   <body name="lid" pos="0 {-BASE[1]} {BASE[2]}" quat="{np.cos(OPEN / 2)} {np.sin(OPEN / 2)} 0 0">
     <joint name="hinge" type="hinge" axis="1 0 0" range="{-OPEN} 0" damping="0.05" limited="true"/>
-    <geom name="lid" type="box" pos="0 {LID[1]} {LID[2]}" size="{LID[0]} {LID[1]} {LID[2]}" mass="0.3"
+    <geom name="lid" type="box" pos="0 {LID[1]} {LID[2]}" size="{LID[0]} {LID[1]} {LID[2]}" mass="{LID_MASS}"
           rgba="0.35 0.35 0.4 1" group="0"/>
   </body>
 </body>"""
 
 _HOLDER = f"""<body name="object">
-  <geom name="block" type="box" size="{HOLDER[0]} {HOLDER[1]} {HOLDER[2]}" rgba="0.55 0.4 0.25 1"
+  <geom name="block" type="box" size="{HOLDER[0]} {HOLDER[1]} {HOLDER[2]}" rgba="0.55 0.4 0.25 1" mass="{HOLDER_MASS}"
         friction="0.4 0.005 0.0001" group="0"/>
 </body>"""
 
@@ -60,28 +68,27 @@ _HOLDER = f"""<body name="object">
 class PickLaptop(BimanualTaskEnv):
     task_name = "pick_laptop"
     instructions = ("pick up the laptop", "pick up the notebook")
-    object_names = ("laptop", "lid")
+    object_names = ("laptop", "lid", "holder")
     phases = ("pushed", "pinched", "lifted")
 
     def _make_objects(self):
         self.laptop = xml_object("laptop", _LAPTOP)
-        self.holder = xml_object("holder", _HOLDER, free=False)
+        self.holder = xml_object("holder", _HOLDER)
         return [self.laptop, self.holder]
 
     def _object_body(self, name: str) -> str:
-        return {"laptop": "laptop_main", "lid": "laptop_lid"}[name]
+        return {"laptop": "laptop_main", "lid": "laptop_lid", "holder": "holder_main"}[name]
 
     def _place_objects(self, rng):
-        self.frame = f = TaskFrame(rng.uniform(-np.pi / 12, np.pi / 12), rng.uniform(-0.02, 0.02, size=2))
+        self.frame = f = TaskFrame.sample(rng, MAX_YAW)
         top = scene.TABLE_TOP_Z + 2 * HOLDER[2]
         centre = f.point(HOLDER_AT)
-        body = self.mj_model.body("holder_main").id
-        self.mj_model.body_pos[body] = centre + np.array([0, 0, scene.TABLE_TOP_Z + HOLDER[2]])
-        self.mj_model.body_quat[body] = yaw_quat(f.yaw)
-        self.set_free_pose(self.laptop, centre + np.array([0, 0, top + BASE[2] + 0.0005]), yaw_quat(f.yaw))
+        self.set_free_pose(self.holder, centre + np.array([0, 0, scene.TABLE_TOP_Z + HOLDER[2]]), yaw_quat(f.yaw))
+        base = f.point((HOLDER_AT[0] + BASE_OFFSET, HOLDER_AT[1], 0))
+        self.set_free_pose(self.laptop, base + np.array([0, 0, top + BASE[2] + 0.0005]), yaw_quat(f.yaw))
         self.sim.data.set_joint_qpos(self.laptop.naming_prefix + "hinge", 0.0)
         self.holder_top = top
-        self.laptop_start = centre[:2].copy()
+        self.laptop_start = base[:2].copy()
         self._lid_geom = self.mj_model.geom("laptop_lid").id
 
         mujoco.mj_forward(self.mj_model, self.mj_data)

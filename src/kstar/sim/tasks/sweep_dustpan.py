@@ -1,27 +1,29 @@
 """``sweep_dustpan``: "sweep dirt to dustpan" (RLBench2 ``bimanual_sweep_to_dustpan``).
 
-A broom (handle 0.6 m, 0.011 m square; head 0.26 x 0.0375 x 0.0375 m; 0.1 kg) stands on its head in a
-fixed rack on the left half of the table; a fixed dustpan (walls 0.05 m high, open toward -y, a
-near-vertical 0.2 m handle post at its +x side) stands beside it; five dirt particles (1 cm cubes,
-5 g) are scattered at random, at least 2 cm apart, in a 0.19 x 0.27 m patch between them (the only
-randomness of the task: broom and pan stay put). The sweep runs along +y in front of the left arm.
+A broom (handle 0.6 m, 0.011 m square; head 0.2625 x 0.0375 x 0.0375 m; 0.445 kg, as RLBench2) stands
+on its head in a fixed rack on the left half of the table; a dustpan (walls 0.05 m high, open toward -y,
+a near-vertical 0.2 m handle post at its +x side) stands beside it. As RLBench2's, the pan does not
+collide: broom and dirt pass through its walls, only its handle is solid. Five dirt particles (1 cm
+cubes, 5 g) are scattered at random, at least 2 cm apart, in a 0.19 x 0.27 m patch between them (the
+only randomness of the task, as RLBench2's static workspace). The sweep runs along +y in front of the
+left arm.
 
 Expert: the left arm takes the top of the broom handle from above (fingers closing along y), lifts the
 broom clear of its rack, lowers the head behind the dirt onto the table and sweeps 0.44 m toward
 the pan; the right arm takes the top of the pan's handle and holds it.
 
-Success: all five particles inside the pan's region (0.29 x 0.15 m in plan, below 0.05 m).
+Success (RLBench2's box): all five particles inside the pan's region, 0.25 x 0.15 m in plan, below 0.05 m.
 
 Phases: ``broom_grasped`` (both left fingers on the broom), ``broom_lifted`` (held, 3 cm above its
 rack), ``pan_held`` (both right fingers on the pan), ``dirt_in_pan`` (a particle inside the pan's
 region), ``swept`` (success).
 
-Deviations from RLBench2: the handle's top 6 cm carry a 3 cm square grip sleeve (the Panda
-gripper's position servo squeezes a 1.1 cm handle with only a few newtons); the broom is lighter
-(0.1 kg, RLBench2 about 0.45) so the fingertip grip on the handle's top does not turn under the
-sweep; the pan's floor is the table itself (no lip to climb) and it is 0.29 m wide so the 0.26 m
-head fits between its side walls; the sweep runs along y (the left arm's lateral direction), where
-the left arm can reach the whole 0.45 m stroke.
+Deviations from RLBench2: the handle's top 6 cm carry a 3 cm square grip sleeve (the Panda gripper's
+position servo squeezes a 1.1 cm handle with only a few newtons, and MuJoCo grasps hold by friction
+where RLBench2 attaches a grasped broom); the dirt weighs 5 g (RLBench2: 4.9e-7 kg, unstable beside a
+0.4 kg broom in MuJoCo); the broom stands in a rack (RLBench2: leaning on a block); the sweep runs along
+y (the left arm's lateral direction), where the left arm reaches the whole 0.45 m stroke (RLBench2:
+along its arm-to-arm axis).
 """
 
 from __future__ import annotations
@@ -38,13 +40,14 @@ from kstar.sim.tasks import register_task
 from kstar.sim.xml_object import xml_object
 
 T = scene.TABLE_TOP_Z
-HEAD = np.array([0.13, 0.01875, 0.01875])  # half sizes
+HEAD = np.array([0.13125, 0.01875, 0.01875])  # half sizes (RLBench2's 0.2625 x 0.0375 x 0.0375)
+BROOM_MASSES = (0.30, 0.12, 0.025)  # head, handle, sleeve: 0.445 kg in all, as RLBench2
 HANDLE_HALF = np.array([0.0055, 0.0055, 0.30])
 GRIP_HALF = np.array([0.015, 0.015, 0.03])  # a 3 cm sleeve on the handle's top, where the hand takes it
 BROOM_AT = np.array([-0.20, -0.40])  # head centre, on the table
 PATCH_X = (-0.295, -0.105)  # 0.19 m across the head
 PATCH_Y = (-0.17, 0.10)  # 0.27 m along the sweep
-PAN_X = (-0.345, -0.055)
+PAN_X = (-0.325, -0.075)  # RLBench2's success box: 0.25 x 0.15 m
 PAN_Y = (0.13, 0.28)
 PAN_HANDLE = np.array([-0.03, 0.205])
 PAN_HANDLE_HEIGHT = 0.20
@@ -57,13 +60,13 @@ DOWN_LEFT = tool_quat((0, 0, -1), (0, 1, 0))
 DOWN_RIGHT = tool_quat((0, 0, -1), (0, -1, 0))
 
 _BROOM = f"""<body name="object">
-  <geom name="head" type="box" size="{HEAD[0]} {HEAD[1]} {HEAD[2]}" mass="0.06" rgba="0.7 0.5 0.2 1"
+  <geom name="head" type="box" size="{HEAD[0]} {HEAD[1]} {HEAD[2]}" mass="{BROOM_MASSES[0]}" rgba="0.7 0.5 0.2 1"
         friction="0.3 0.005 0.0001" group="0"/>
   <geom name="handle" type="box" pos="0 0 {HEAD[2] + HANDLE_HALF[2]}"
         size="{HANDLE_HALF[0]} {HANDLE_HALF[1]} {HANDLE_HALF[2]}"
-        mass="0.04" rgba="0.45 0.3 0.15 1" friction="1.2 0.005 0.0001" group="0"/>
+        mass="{BROOM_MASSES[1]}" rgba="0.45 0.3 0.15 1" friction="1.2 0.005 0.0001" group="0"/>
   <geom name="grip" type="box" pos="0 0 {HEAD[2] + 2 * HANDLE_HALF[2] - GRIP_HALF[2]}"
-        size="{GRIP_HALF[0]} {GRIP_HALF[1]} {GRIP_HALF[2]}" mass="0.01" rgba="0.2 0.2 0.2 1"
+        size="{GRIP_HALF[0]} {GRIP_HALF[1]} {GRIP_HALF[2]}" mass="{BROOM_MASSES[2]}" rgba="0.2 0.2 0.2 1"
         friction="1.2 0.005 0.0001" group="0"/>
 </body>"""
 
@@ -83,9 +86,10 @@ def _pan() -> str:
     cx, cy = np.mean(PAN_X), np.mean(PAN_Y)
     hx, hy, wall, h = (PAN_X[1] - PAN_X[0]) / 2, (PAN_Y[1] - PAN_Y[0]) / 2, 0.005, 0.025
     geoms = [
-        _box("back", (0, hy + wall, h), (hx + 2 * wall, wall, h), "0.2 0.3 0.7 1"),
-        _box("side_l", (-hx - wall, 0, h), (wall, hy, h), "0.2 0.3 0.7 1"),
-        _box("side_r", (hx + wall, 0, h), (wall, hy, h), "0.2 0.3 0.7 1"),
+        # RLBench2's pan does not collide (broom and dirt pass through it): only its handle does
+        _box("back", (0, hy + wall, h), (hx + 2 * wall, wall, h), "0.2 0.3 0.7 1", group=1),
+        _box("side_l", (-hx - wall, 0, h), (wall, hy, h), "0.2 0.3 0.7 1", group=1),
+        _box("side_r", (hx + wall, 0, h), (wall, hy, h), "0.2 0.3 0.7 1", group=1),
         _box("floor", (0, 0, 0.0005), (hx, hy, 0.0005), "0.3 0.4 0.8 1", group=1),
         _box(
             "handle",
