@@ -14,11 +14,11 @@ TASK=${KSTAR_SEARCH_TASK:-push_box}
 DEMOS=${KSTAR_SEARCH_DEMOS:-100}
 POLICY=${KSTAR_SEARCH_POLICY:-kstar}
 SEEDS=${KSTAR_SEARCH_SEEDS:-1}  # training seeds 0 .. SEEDS-1; a rerun with more seeds trains only the new ones
-STORE=$OUT/data/${TASK}_rgbd96
+STORE=$OUT/data/${TASK}_rgbd96_t2  # task version 2 (the RLBench2-faithful scenes; v1's stores are refused)
 
 store() {  # the shared robot-only store (collected once; lanes started together take turns by flock)
   mkdir -p "$OUT/data"
-  exec 9>"$OUT/data/.${TASK}_rgbd96.collect"
+  exec 9>"$OUT/data/.${TASK}_rgbd96_t2.collect"
   flock 9
   .venv/bin/kstar collect --task "$TASK" --demos "$DEMOS" --out "$STORE" --cameras front,wrist_left,wrist_right \
     --image-size 96 --robot-only --workers 1 --quiet $([ -e "$STORE/zarr.json" ] && echo --resume)
@@ -46,13 +46,16 @@ archive() {  # $1 recipe: its report, per-episode evaluation, validation record,
 case "${1:-}" in
   lane)
     name=$2; shift 2
+    if [ -f "$OUT/$name/command.txt" ] && ! grep -q KSTAR_TASK_VERSION=2 "$OUT/$name/command.txt"; then
+      echo "error: cell $name ran on the v1 tasks; give the v2 cell a new name" >&2; exit 2
+    fi
     export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1
     store
     mkdir -p "$OUT/$name"
     [ -e "$OUT/$name/data" ] || ln -s ../data "$OUT/$name/data"
     sets=()
     for s in "$@"; do sets+=("$s"); done
-    printf '%s\n' "KSTAR_SEARCH_TASK=$TASK KSTAR_SEARCH_POLICY=$POLICY KSTAR_SEARCH_DEMOS=$DEMOS KSTAR_SEARCH_SEEDS=$SEEDS \
+    printf '%s\n' "KSTAR_TASK_VERSION=2 KSTAR_SEARCH_TASK=$TASK KSTAR_SEARCH_POLICY=$POLICY KSTAR_SEARCH_DEMOS=$DEMOS KSTAR_SEARCH_SEEDS=$SEEDS \
 benchmarks/search.sh lane $name ${sets[*]:-}" \
       >"$OUT/$name/command.txt"
     .venv/bin/kstar benchmark --tasks "$TASK" --demos "$DEMOS" --policies "$POLICY" --seeds "$SEEDS" --config cpu \

@@ -61,7 +61,8 @@ def cells(folder: Path = SEARCH) -> list[dict]:
             rows.append(
                 {
                     "recipe": name,
-                    "task": ev["task"],
+                    # cells run before the RLBench2-faithful tasks ran on v1's scenes (their command has no version)
+                    "task": ev["task"] + (" (v2)" if "KSTAR_TASK_VERSION=2" in command else " (v1)"),
                     "policy": ev["policy"],
                     "changes": recipe_fields(config),
                     "training_seed": run.get("seed"),
