@@ -289,10 +289,10 @@ def test_an_evaluation_worker_takes_seeds_until_none_are_left_and_reports_its_fa
     from kstar.evaluate import _worker
 
     counter, out, seeds = mp.get_context("spawn").Value("i", 1), queue.Queue(), [100000, 100001, 100002]
-    _worker(str(trained), "lift_ball", None, "predicted", 25, seeds, counter, out)  # seed 100000 was taken
+    _worker(str(trained), "lift_ball", None, "predicted", 25, "dls", seeds, counter, out)  # seed 100000 was taken
     done = [out.get_nowait() for _ in range(out.qsize())]
     assert [r.seed for r in done] == [100001, 100002] and counter.value > len(seeds)
-    _worker(str(trained / "missing"), "lift_ball", None, "predicted", 25, seeds, counter, out)
+    _worker(str(trained / "missing"), "lift_ball", None, "predicted", 25, "dls", seeds, counter, out)
     assert "evaluation worker failed" in out.get_nowait()
 
 

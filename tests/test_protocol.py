@@ -65,9 +65,12 @@ def test_the_search_index_reads_development_cells_and_refuses_any_other_band(tmp
     (cell / "eval_push_box_seed150000_n8_ikcurrent.json").write_text(json.dumps(ev))
     (row,) = report.cells(tmp_path)
     assert (row["success_rate"], row["episodes"], row["changes"]) == (0.75, 8, {"aux_target_keypoints": 1.0})
-    assert "| target_kp | push_box | kstar | aux_target_keypoints=1.0 | 0 | 75% [41%, 93%] | 1500 (90%) |" in (
+    assert "| target_kp | push_box (v1) | kstar | aux_target_keypoints=1.0 | 0 | 75% [41%, 93%] | 1500 (90%) |" in (
         report.write([row], tmp_path)
     )
+    # a cell search.sh ran on the v2 tasks says so in its command
+    (cell / "command.txt").write_text("KSTAR_TASK_VERSION=2 benchmarks/search.sh lane target_kp\n")
+    assert report.cells(tmp_path)[0]["task"] == "push_box (v2)"
     seed1 = cell / "seed1"  # a further training seed of the same recipe (KSTAR_SEARCH_SEEDS=2)
     seed1.mkdir()
     (seed1 / "config.json").write_text((cell / "config.json").read_text())

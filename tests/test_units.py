@@ -227,6 +227,7 @@ def test_summarize_gives_every_figure_and_survives_empty_cases():
         "ik_failures_per_episode": 0.0,
         "arm_contact_rate": 1.0,  # one contact decision of one decision
         "arm_contact_episode_rate": 0.5,
+        "blocked_decision_rate": 0.0,
         "invalid_decision_rate": 0.0,
         "min_joint_margin": pytest.approx(float("nan"), nan_ok=True),  # no finite margin anywhere
         "mean_min_joint_margin": pytest.approx(float("nan"), nan_ok=True),
