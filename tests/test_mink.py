@@ -57,3 +57,16 @@ def test_unknown_ik_is_one_line():
     with pytest.raises(InvalidTarget, match="unknown IK 'trac'; choose one of dls, mink"):
         PoseExecutor(env, ik="trac")
     env.close()
+
+
+def test_the_ik_is_part_of_a_results_name_and_of_a_benchmark_plan(tmp_path):
+    from kstar.benchmark import BenchmarkPlan, _eval_file, check_plan
+    from kstar.exceptions import KStarError
+    from kstar.protocol import eval_file
+
+    assert eval_file(tmp_path, "push_box", 150000, 100).name == "eval_push_box_seed150000_n100.json"
+    assert eval_file(tmp_path, "push_box", 150000, 100, ik="mink").name == "eval_push_box_seed150000_n100_mink.json"
+    plan = BenchmarkPlan(tasks=("push_box",), ik="mink")
+    assert _eval_file(tmp_path, plan, "push_box").name == "eval_push_box_seed150000_n100_mink.json"
+    with pytest.raises(KStarError, match="unknown --ik 'trac'; choose one of dls, mink"):
+        check_plan(BenchmarkPlan(tasks=("push_box",), ik="trac"))

@@ -37,6 +37,7 @@ from kstar.policy.config import PRESETS
 from kstar.policy.registry import BUILTIN_ORDER, policy_names
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, band_of, check_band, eval_file
 from kstar.provenance import config_hash
+from kstar.sim.executor import IK_SOLVERS
 from kstar.sim.tasks import task_class, task_robot
 from kstar.stats import bootstrap_difference, seed_paired_test, sign_test, wilson_interval
 from kstar.train import train
@@ -95,6 +96,7 @@ class BenchmarkPlan:
     workers: int = 2
     denoising_steps: int | None = None  # evaluate with this many DDIM steps instead of each checkpoint's own
     ik_seed: str = "predicted"  # "current": the IK is not seeded by KStar's predicted joints (kstar.evaluate)
+    ik: str = "dls"  # the pose executor's IK, in validation and evaluation ("mink": kstar.sim.mink_ik)
     test_band: bool = False  # evaluate on the sealed test band (kstar.protocol.check_band): the final tables only
     overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
 
@@ -115,6 +117,8 @@ def check_plan(plan: BenchmarkPlan) -> None:
         raise KStarError(f"unknown config {plan.config!r}; configs: {', '.join(PRESETS)}")
     if not plan.demos or min(plan.demos) < 1 or plan.seeds < 1 or plan.episodes < 1:
         raise KStarError("--demos, --seeds and --episodes must be positive")
+    if plan.ik not in IK_SOLVERS:
+        raise KStarError(f"unknown --ik {plan.ik!r}; choose one of {', '.join(IK_SOLVERS)}")
     check_band(plan.eval_seed, plan.episodes, plan.test_band)
 
 
@@ -128,7 +132,7 @@ def cell_dir(out: Path, task: str, demos: int, policy: str, seed: int) -> Path:
 
 
 def _eval_file(run: Path, plan: BenchmarkPlan, task: str) -> Path:
-    return eval_file(run, task, plan.eval_seed, plan.episodes, plan.denoising_steps, plan.ik_seed)
+    return eval_file(run, task, plan.eval_seed, plan.episodes, plan.denoising_steps, plan.ik_seed, ik=plan.ik)
 
 
 def run_benchmark(
@@ -206,6 +210,7 @@ def _run_cell(plan, out: Path, cfg, run: Path, task: str, demos: int, seed: int,
             progress=progress,
             validate=plan.validate,
             validate_ik_seed=plan.ik_seed,
+            validate_ik=plan.ik,
         )
     if not _eval_file(run, plan, task).exists():
         log(f"{tag}: evaluating {plan.episodes} episodes")
@@ -218,6 +223,7 @@ def _run_cell(plan, out: Path, cfg, run: Path, task: str, demos: int, seed: int,
             denoising_steps=plan.denoising_steps,
             ik_seed=plan.ik_seed,
             test_band=plan.test_band,
+            ik=plan.ik,
         )
         log(f"{tag}: {s['success_rate']:.0%} success")
 

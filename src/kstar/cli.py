@@ -454,6 +454,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         denoising_steps=args.denoising_steps,
         overrides=parse_overrides(args.set),
         ik_seed=args.ik_seed,
+        ik=args.ik,
         test_band=args.test_band,
     )
     summary = run_benchmark(plan, args.out, progress=not args.quiet, log=(lambda m: None) if args.json else print)
@@ -830,6 +831,7 @@ def _add_benchmark(sub) -> None:
         "--denoising-steps", type=int, metavar="K", help="DDIM steps per decision in evaluation (default: each run's)"
     )
     bm.add_argument("--ik-seed", choices=("predicted", "current"), default="predicted", help="as for kstar eval")
+    _add_ik(bm)
     bm.add_argument(
         "--set", action="append", metavar="FIELD=VALUE", help="override a config field in every cell (repeatable)"
     )

@@ -326,14 +326,21 @@ class Validator:
     100% to 36% while its loss kept falling), so, as diffusion_policy does with its rollout score, a run
     validated this way exports the checkpoint with the highest validation success at its top level
     (ties: fewer decisions per episode, then the later step). Records go to ``validation.jsonl``.
-    ``ik_seed`` executes the rollouts as the evaluation will (``kstar benchmark --ik-seed current``
+    ``ik_seed`` and ``ik`` execute the rollouts as the evaluation will (``kstar benchmark --ik-seed current``
     validates with ``current`` too: a handover checkpoint validated at 100% with predicted seeding).
     """
 
     def __init__(
-        self, out: Path, tasks: Sequence[str], episodes: int, seed: int = VALIDATION_SEED, ik_seed: str = "predicted"
+        self,
+        out: Path,
+        tasks: Sequence[str],
+        episodes: int,
+        seed: int = VALIDATION_SEED,
+        ik_seed: str = "predicted",
+        ik: str = "dls",
     ):
         check_ik_seed(ik_seed)
+        self.ik = ik
         if episodes > 0 and check_band(seed, episodes) != "validation":
             raise KStarError(f"validation seeds must lie in the validation band ({VALIDATION_SEED} upward), not {seed}")
         self.out, self.tasks, self.episodes, self.seed, self.ik_seed = out, list(tasks), episodes, seed, ik_seed
@@ -357,7 +364,7 @@ class Validator:
                 self._envs[task] = make_env(task, image_size=policy.config.image_size)
             env = self._envs[task]
             seeds = range(self.seed, self.seed + self.episodes)
-            results += [run_policy_episode(policy, env, s, ik_seed=self.ik_seed) for s in seeds]
+            results += [run_policy_episode(policy, env, s, ik_seed=self.ik_seed, ik=self.ik) for s in seeds]
         record = {
             "step": step,
             "success_rate": float(np.mean([r.success for r in results])),

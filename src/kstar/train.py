@@ -451,11 +451,13 @@ def train(
     validate_seed: int = VALIDATION_SEED,
     threads: int | None = None,
     validate_ik_seed: str = "predicted",
+    validate_ik: str = "dls",
     state_every: int = STATE_EVERY,
 ) -> TrainReport:
     """Train ``config`` on the stores ``data`` into ``out`` (see the module docstring).
 
-    ``validate_ik_seed``: how the validation rollouts seed the IK (as ``kstar eval --ik-seed``).
+    ``validate_ik_seed``: how the validation rollouts seed the IK (as ``kstar eval --ik-seed``);
+    ``validate_ik``: the executor's IK they use (as ``kstar eval --ik``).
     ``state_every``: steps between saves of the resumable training state besides the checkpoints.
     ``threads``: torch's intra-op threads (default: torch's own choice, i.e. ``OMP_NUM_THREADS`` or
     every core); batches are built in this process, so no loader worker competes for the cores.
@@ -492,7 +494,9 @@ def train(
     log = RunLog(out, main, optim.start_step)
     bar = tqdm(total=steps, initial=optim.start_step, desc=f"train {config.policy}", unit="step",
                disable=not (progress and main))  # fmt: skip
-    validator = Validator(out, dataset.tasks, validate, validate_seed, validate_ik_seed) if validate > 0 else None
+    validator = (
+        Validator(out, dataset.tasks, validate, validate_seed, validate_ik_seed, validate_ik) if validate > 0 else None
+    )
     info = _run_info(dataset, paths, seed, dataset.robot, text, episodes, accel)
     checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write)
     meter = ThroughputMeter(config.batch_size * accel.num_processes)
