@@ -15,6 +15,10 @@ most ``gripper_steps``; a decision that only changes a gripper skips the motion 
 (fewer still frames, so fewer spurious "stopped" keyframes). An arm whose target the IK cannot reach
 stays where it is and is reported as an IK failure. The report also counts arm-arm contacts and the
 smallest joint-limit margin along the path. Execution stops as soon as the task succeeds.
+
+That is the default IK (``ik="dls"``). ``ik="mink"`` plans both arms in one QP with a collision-avoidance limit
+between them instead (:mod:`kstar.sim.mink_ik`), falling back to the plan above per arm only where the arms stay
+apart along it; a target reachable only through the other arm is refused and reported as ``blocked``.
 """
 
 from __future__ import annotations
