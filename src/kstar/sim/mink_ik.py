@@ -43,7 +43,6 @@ class MinkPlan:
     paths: list[np.ndarray]
     reached: list[bool]
     blocked: list[bool]  # not reached, and the collision limit was active at the end
-    min_distance: float  # closest the two arms came along the paths, m (inf if never within detection)
 
 
 #: where the integration stops: the damped-least-squares IK's own convergence (m, rad)
@@ -149,10 +148,8 @@ class BimanualMinkIK:
             rot = self.mink.SO3(np.asarray(quat, float) / np.linalg.norm(quat))
             task.set_target(self.mink.SE3.from_rotation_and_translation(rot, np.asarray(pos, float)))
 
-    def _converge(self, tasks, frozen: np.ndarray, fixed, tol: tuple[float, float], iterations: int) -> float:
-        """Integrate the QP until every moving tool is within ``tol`` of its target (or it stalls); returns
-        the closest the arms came."""
-        closest = np.inf
+    def _converge(self, tasks, frozen: np.ndarray, fixed, tol: tuple[float, float], iterations: int) -> None:
+        """Integrate the QP until every moving tool is within ``tol`` of its target (or it stalls)."""
         for _ in range(iterations):
             if all(f or (p <= tol[0] and r <= tol[1]) for f, (p, r) in zip(fixed, self._errors(), strict=True)):
                 break
@@ -164,8 +161,6 @@ class BimanualMinkIK:
             if np.max(np.abs(v)) * self.dt < 1e-5:  # held by a limit or at a local minimum
                 break
             self.config.integrate_inplace(v, self.dt)
-            closest = min(closest, self.closest_distance())
-        return closest
 
     def plan(
         self, qpos: np.ndarray, q_start: np.ndarray, targets, fixed: tuple[bool, bool] = (False, False)
@@ -200,7 +195,6 @@ class BimanualMinkIK:
         tasks = [self.posture] + [t for t, f in zip(self.tools, fixed, strict=True) if not f]
         frozen = np.concatenate([self._frozen, *[self.arm_dofs[a] for a in range(2) if fixed[a]]]).astype(int)
         paths = [[q[idx].copy()] for idx in env.arm_qpos]
-        closest = self.closest_distance()
         for i in range(1, k + 1):
             u = i / k
             self._set_targets(
@@ -211,7 +205,7 @@ class BimanualMinkIK:
             )
             self.posture.set_target(self.config.data.qpos.copy())  # the least joint motion from here
             tol = CONVERGED if i == k else WAYPOINT_TOL
-            closest = min(closest, self._converge(tasks, frozen, fixed, tol, self.iterations if i == k else 40))
+            self._converge(tasks, frozen, fixed, tol, self.iterations if i == k else 40)
             for a, idx in enumerate(env.arm_qpos):
                 paths[a].append(self.config.data.qpos[idx].copy())
         errors = self._errors()
@@ -221,7 +215,6 @@ class BimanualMinkIK:
             paths=[np.asarray(p) for p in paths],
             reached=reached,
             blocked=[not ok and near for ok in reached],
-            min_distance=closest,
         )
 
 
