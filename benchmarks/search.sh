@@ -14,11 +14,12 @@ TASK=${KSTAR_SEARCH_TASK:-push_box}
 DEMOS=${KSTAR_SEARCH_DEMOS:-100}
 POLICY=${KSTAR_SEARCH_POLICY:-kstar}
 SEEDS=${KSTAR_SEARCH_SEEDS:-1}  # training seeds 0 .. SEEDS-1; a rerun with more seeds trains only the new ones
-STORE=$OUT/data/${TASK}_rgbd96_t2  # task version 2 (the RLBench2-faithful scenes; v1's stores are refused)
+DATA=$OUT/data_t2  # task version 2 (the RLBench2-faithful scenes); tables v1's stores stay in $OUT/data
+STORE=$DATA/${TASK}_rgbd96
 
 store() {  # the shared robot-only store (collected once; lanes started together take turns by flock)
-  mkdir -p "$OUT/data"
-  exec 9>"$OUT/data/.${TASK}_rgbd96_t2.collect"
+  mkdir -p "$DATA"
+  exec 9>"$DATA/.${TASK}_rgbd96.collect"
   flock 9
   .venv/bin/kstar collect --task "$TASK" --demos "$DEMOS" --out "$STORE" --cameras front,wrist_left,wrist_right \
     --image-size 96 --robot-only --workers 1 --quiet $([ -e "$STORE/zarr.json" ] && echo --resume)
@@ -52,7 +53,7 @@ case "${1:-}" in
     export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1
     store
     mkdir -p "$OUT/$name"
-    [ -e "$OUT/$name/data" ] || ln -s ../data "$OUT/$name/data"
+    [ -e "$OUT/$name/data" ] || ln -s ../data_t2 "$OUT/$name/data"
     sets=()
     for s in "$@"; do sets+=("$s"); done
     printf '%s\n' "KSTAR_TASK_VERSION=2 KSTAR_SEARCH_TASK=$TASK KSTAR_SEARCH_POLICY=$POLICY KSTAR_SEARCH_DEMOS=$DEMOS KSTAR_SEARCH_SEEDS=$SEEDS \

@@ -288,6 +288,7 @@ class PoseExecutor:
         plan = self.mink.plan(qpos, q0, targets)
         paths = [np.asarray(p) for p in plan.paths]
         failed, blocked = [not r for r in plan.reached], list(plan.blocked)
+        apart = self.mink.min_distance
         for arm in (a for a in range(2) if failed[a]):
             start = q0[env.arm_slice(arm)]
             paths[arm] = np.stack([start, start])
@@ -296,7 +297,7 @@ class PoseExecutor:
                 continue
             trial = [paths[0], paths[1]]
             trial[arm] = path
-            if self.mink.clearance(qpos, trial) > 0.0:
+            if self.mink.clearance(qpos, trial) >= apart:
                 paths[arm], failed[arm], blocked[arm] = path, False, False
             else:
                 blocked[arm] = True  # reachable, but only through the other arm
@@ -306,7 +307,31 @@ class PoseExecutor:
             for arm in (a for a in range(2) if not failed[a]):
                 if again.reached[arm]:
                     paths[arm] = np.asarray(again.paths[arm])
+        paths = self._polish(qpos, paths, commands, failed)
         return paths, failed, [f and b for f, b in zip(failed, blocked, strict=True)]
+
+    def _polish(self, qpos: np.ndarray, paths: list[np.ndarray], commands: Sequence[ArmCommand], failed) -> list:
+        """The QP's end points refined by damped least squares to the IK's 0.1 mm / 1 mrad, arm by arm,
+        each kept only when it stays within 0.1 rad of the QP's and the arms stay as far apart as the
+        collision limit keeps them (or as they already were, when the QP ended closer)."""
+        paths = [np.array(p, float) for p in paths]
+        state = np.asarray(qpos, float).copy()
+        for a, idx in enumerate(self.env.arm_qpos):
+            state[idx] = paths[a][-1]
+        for arm, cmd in enumerate(commands):
+            if failed[arm]:
+                continue
+            end = paths[arm][-1]
+            res = self.iks[arm].solve(state, np.asarray(cmd.pos, float), quat_to_matrix(cmd.quat), [end], iterations=60)
+            if not res.success or np.max(np.abs(res.q - end)) > 0.1:
+                continue
+            before = self.mink.distance_at(state)
+            trial = state.copy()
+            trial[self.env.arm_qpos[arm]] = res.q
+            if self.mink.distance_at(trial) >= min(self.mink.min_distance, before):
+                paths[arm][-1] = res.q
+                state = trial
+        return paths
 
     def execute(self, commands: Sequence[ArmCommand], joint_seed: np.ndarray | None = None) -> ExecutionReport:
         """Move both arms to their targets, then actuate changed grippers (see the module docstring)."""

@@ -13,6 +13,13 @@ two tool targets:
 - :class:`mink.CollisionAvoidanceLimit` between every collision geom of one arm (links, hand, fingers)
   and every one of the other: no step brings two of them closer than ``min_distance``.
 
+The distances come from a private copy of the model with MuJoCo's legacy convex collision (libccd):
+MuJoCo 3's native convex distance returns a spurious 0 for some mesh pairs well apart (the ALOHA
+fingers), which would hold the QP back from targets 6 cm clear. The QP can stop short of a target
+(inside the IK's 1 cm feasibility bar, not at its 0.1 mm convergence); the executor then polishes each
+end point by damped least squares (:meth:`~kstar.sim.executor.PoseExecutor._polish`: the millimetres an
+insertion's peg needs), kept only where the arms stay apart.
+
 The result is a joint path per arm whose every point keeps the arms apart, not only its end. A
 differential IK can run into a joint limit where another branch of the arm reaches the target (a
 pointing-down tool turned to point sideways); the executor then falls back to the damped-least-squares
@@ -26,6 +33,7 @@ through the other arm counts against the decision, not as a contact.
 
 from __future__ import annotations
 
+import copy
 import logging
 from dataclasses import dataclass
 
@@ -79,7 +87,8 @@ class BimanualMinkIK:
         if not any(isinstance(f, _OwnLimitsFilter) for f in logging.getLogger().filters):
             logging.getLogger().addFilter(_OwnLimitsFilter())
         self.env = env
-        m = env.mj_model
+        m = copy.deepcopy(env.mj_model)  # distances only: the simulation keeps its own collision settings
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)  # see the module docstring
         self.model = m
         self.dt = dt
         self.iterations = iterations
@@ -121,6 +130,11 @@ class BimanualMinkIK:
         c = self.collision
         d = [c._compute_contact_with_minimum_distance(self.config.data, a, b).dist for a, b in c.geom_id_pairs]
         return float(min(d, default=np.inf))
+
+    def distance_at(self, qpos: np.ndarray) -> float:
+        """:meth:`closest_distance` with the whole state ``qpos``."""
+        self.config.update(np.asarray(qpos, float))
+        return self.closest_distance()
 
     def clearance(self, qpos: np.ndarray, paths, samples: int = 24) -> float:
         """The closest the two arms come when both follow ``paths`` (``[K+1, J_arm]`` each) in step, as the
