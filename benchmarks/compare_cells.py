@@ -8,8 +8,9 @@ whose IK failed and how many failed episodes had an IK failure or ran every deci
 both ran, how many only the first solved, how many only the second, and the two-sided sign test
 (:func:`kstar.stats.sign_test`).
 
-    python benchmarks/compare_cells.py docs/results/tables/cells/panda20/runs/pick_laptop/kstar/d20_s1 \\
-        docs/results/tables/cells/panda100/runs/pick_laptop/kstar/d100_s1 [--ik-seed current] [--json]
+    python benchmarks/tables.py restore  # the archived cells of the tables as folders in outputs/tables
+    python benchmarks/compare_cells.py outputs/tables/panda20/runs/pick_laptop/kstar/d20_s1 \\
+        outputs/tables/panda100/runs/pick_laptop/kstar/d100_s1 [--ik-seed current] [--json]
 
 A cell is a run folder (its ``eval_*_ik<SEED>.json``) or an evaluation file itself.
 """

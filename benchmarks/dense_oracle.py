@@ -7,8 +7,8 @@ For every episode of ``STORE`` (its seed, so the scene is the demonstration's), 
 executes the demonstration's commanded joint positions and gripper commands at the control rate, one
 :meth:`kstar.sim.mujoco_task.MujocoTask.step_joints` per step: the targets DP-J is trained to predict
 (:class:`kstar.data.dense.DenseJointDataset`, ``target_joints``) through the executor its rollout uses
-(:func:`kstar.policy.dp_joint.run_joint_trajectory_episode`). After the last command it holds the last
-target, up to DP-J's budget of 1.5 times the demonstration. Exact, this is the success a perfect DP-J
+(:class:`kstar.sim.joint_executor.JointChunkExecutor`). After the last command it holds the last target, up to
+DP-J's budget of 1.5 times the demonstration. Exact, this is the success a perfect DP-J
 gets (the expert replayed). Perturbed:
 
 - ``--noise S``: every arm joint target moved by Gaussian noise of ``S`` rad, one draw per ``--chunk``

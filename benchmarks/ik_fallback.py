@@ -6,7 +6,7 @@
 pose a few cm out of reach, the executor keeps the arm where it is (RLBench2's rule, which
 :class:`kstar.sim.executor.PoseExecutor` follows), the next observation is the same, and so is the next
 decision, until the 25 decisions are spent. This replays the closed loop of
-``kstar.policy.rollout.run_keyframe_episode`` (same observation, sampler generator, executor and IK seed
+``kstar.rollout.rollout`` (same observation, sampler generator, executor and IK seed
 ``current``) under one of three rules for a decision whose IK fails for some arm:
 
 - ``stay``: the evaluation's rule (the arm stays; a check that the replay matches the evaluation);
@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from kstar.policy import load_policy
-from kstar.policy.rollout import observation
+from kstar.policy.agent import observation
 from kstar.protocol import MAX_DECISIONS
 from kstar.robots.transforms import quat_to_matrix
 from kstar.sim.executor import ArmCommand, PoseExecutor

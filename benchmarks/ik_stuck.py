@@ -2,7 +2,7 @@
 
     python benchmarks/ik_stuck.py RUN TASK --seeds 100008,100011 [--ik-seed current] [--json]
 
-Replays the closed loop of ``kstar.policy.rollout.run_keyframe_episode`` (same observation, sampler
+Replays the closed loop of ``kstar.rollout.rollout`` (same observation, sampler
 generator and executor, so the episodes are those of the evaluation) and, for every decision where an
 arm's IK fails, reports in cm / rad:
 
@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from kstar.policy import load_policy
-from kstar.policy.rollout import observation
+from kstar.policy.agent import observation
 from kstar.robots.transforms import quat_to_matrix
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.ik import rotation_error

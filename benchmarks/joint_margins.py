@@ -9,7 +9,8 @@ and the others, with their success and arm-arm contacts; and measures the same m
 the cells were trained on, with the joint that comes nearest its limit: a policy that copies an expert which
 drives a wrist to its stop sits there too.
 
-    python benchmarks/joint_margins.py [--cells docs/results/tables/cells] [--data outputs/tables] [--json]
+    python benchmarks/tables.py restore  # the archived cells as folders in outputs/tables
+    python benchmarks/joint_margins.py [--cells outputs/tables] [--data outputs/tables] [--json]
 
 The demonstration stores are read from ``DATA/*/data/TASK_*`` (one a task) where the machine still has them
 (``outputs/`` does not always outlive a session); a task without one is reported from its cells only.
@@ -113,7 +114,7 @@ def demo_margins(store: Path) -> dict | None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cells", type=Path, default=Path("docs/results/tables/cells"))
+    ap.add_argument("--cells", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--data", type=Path, default=Path("outputs/tables"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()

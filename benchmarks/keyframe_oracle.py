@@ -43,8 +43,8 @@ import torch
 from kstar.data.keyframes import drop_start_keyframes, merge_close_keyframes
 from kstar.data.store import Episode, EpisodeStore
 from kstar.exceptions import KStarError
+from kstar.policy.agent import observation
 from kstar.policy.config import PolicyConfig
-from kstar.policy.rollout import observation
 from kstar.sim.executor import ArmCommand, PoseExecutor
 from kstar.sim.mujoco_task import MujocoTask
 from kstar.sim.tasks import make_env

@@ -2,7 +2,7 @@
 
     python benchmarks/push_offset.py RUN --seeds 100000,100010 [--ik-seed current] [--json]
 
-Replays evaluation episodes (``kstar.policy.rollout.run_keyframe_episode``: the same scenes, sampler
+Replays evaluation episodes (``kstar.rollout.rollout``: the same scenes, sampler
 generator and executor as ``kstar eval``) and reports, in the task frame (x along the box's long side and
 the arms' axis, y the push direction), the box centre minus the target centre in cm. Success needs both
 within 5 cm (``kstar.sim.tasks.push_box``). About 20-40 s an episode on one core.
@@ -20,8 +20,8 @@ from pathlib import Path
 
 import torch
 
+from kstar.evaluate import run_policy_episode
 from kstar.policy import load_policy
-from kstar.policy.rollout import run_keyframe_episode
 from kstar.sim.poses import rot_z
 from kstar.sim.tasks import make_env
 
@@ -29,7 +29,7 @@ from kstar.sim.tasks import make_env
 def offset(policy, env, seed: int, ik_seed: str) -> dict:
     """One episode: its outcome and the box's final offset from the target (task frame, cm)."""
     with torch.no_grad():
-        ev = run_keyframe_episode(policy, env, seed, ik_seed=ik_seed)
+        ev = run_policy_episode(policy, env, seed, ik_seed=ik_seed)
     box = env.object_poses()["box"][:3]
     d = rot_z(-env.frame.yaw) @ (box - env.target)
     return {"seed": seed, "success": bool(ev.success), "decisions": ev.decisions,

@@ -1,12 +1,13 @@
-"""Rebuild the image reports of sessions 9 and 10 over every cell done; copy them to docs/results/benchmark_rgbd/,
-and write ``summary.md`` / ``summary.json`` there: every image cell of every recipe, task by task.
+"""Rebuild the image reports of the ``rgbd_keypoints`` and ``rgbd_keypoint_readout`` experiments over every cell
+done; copy them to docs/results/benchmark_rgbd/, and write ``summary.md`` / ``summary.json`` there: every image
+cell of every recipe, task by task.
 
 Run from the repository root: python benchmarks/rgbd_reports.py
 
-Each benchmark directory's settings come from its own ``plan.json`` (the last ``rgbd_session9.sh`` or
-``rgbd_session10.sh`` cell run there), widened to every task and policy of the report; ``write_report`` skips
-the cells not done. The summary reads only the committed ``report.json`` files, so it can be rebuilt from a
-clone without ``outputs/``.
+Each benchmark directory's settings come from its own ``plan.json`` (the last cell of
+``experiments/rgbd_keypoints.toml`` or ``experiments/rgbd_keypoint_readout.toml`` run there), widened to every
+task and policy of the report; ``write_report`` skips the cells not done. The summary reads only the committed
+``report.json`` files, so it can be rebuilt from a clone without ``outputs/``.
 """
 
 import json

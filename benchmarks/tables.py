@@ -1,7 +1,7 @@
 """Issue 17's tables, from whatever cells ``benchmarks/tables.sh`` has finished (``docs/results/tables/``).
 
 A cell counts once all its evaluations are done: the build archives those cells to
-``docs/results/tables/cells/`` and builds from that archive, so the committed tables always rebuild from the
+``docs/results/tables/cells/DIR.tar.xz`` and builds from that archive, so the committed tables always rebuild from the
 committed cells (``tests/test_tables.py``).
 
 For each of the three benchmark directories it rebuilds ``kstar benchmark``'s report for the *whole*
@@ -14,7 +14,7 @@ put cells of two commits in one table. It also rewrites the marked blocks of ``d
 (``<!-- tables:NAME -->`` ... ``<!-- /tables:NAME -->``, :data:`CLAIM_BLOCKS`) and the results table of the
 project's README from the same cells, so the claims and the README quote the tables' figures without typing them.
 
-Which cells the tables need, which are finished, their archive in ``docs/results/tables/cells/`` (a machine's
+Which cells the tables need, which are finished, their archive in ``docs/results/tables/cells/*.tar.xz`` (a machine's
 ``outputs/`` does not always outlive a session) and the lanes' bookkeeping are ``benchmarks/tables_cells.py``;
 this file is their command line.
 

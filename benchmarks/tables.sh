@@ -21,7 +21,7 @@
 # checkpoints chosen by 10 validation episodes from seed 50000. The demonstration stores are collected
 # where missing (the experts are deterministic: the same stores as docs/results/benchmark_rgbd, which
 # link_stores hard-links when they are on this machine). After each command the lane archives the finished
-# cells' small files to docs/results/tables/cells/ (commit them), and a lane starting on a machine without
+# cells' small files to docs/results/tables/cells/*.tar.xz (commit them), and a lane starting on a machine without
 # outputs/ restores them first (benchmarks/tables.py), so no finished cell is trained twice. A lane skips a
 # command whose cells are all finished (it would only collect their store; the queue is filtered once, in one
 # process, and each command checked again before it runs), and before the queue each lane

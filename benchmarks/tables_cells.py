@@ -4,8 +4,11 @@
 every plan that holds it has its evaluation (KStar's 100-demo cells: both IK seeds). A machine's
 ``outputs/`` does not always outlive a session, so the lanes keep every finished cell's small files
 (``CELL_FILES``: configuration, normalisation statistics, metrics, validation, evaluations and the training
-state's step counter; no weights) in ``docs/results/tables/cells/`` (:func:`archive`, committed) and put them
-back before they start (:func:`restore`): ``kstar benchmark`` then counts those cells as done. Before its
+state's step counter; no weights) in ``docs/results/tables/cells/``, one ``DIR.tar.xz`` per benchmark directory
+(:func:`archive`, committed; written deterministically, so an unchanged cell leaves the file as it was) and put
+them back before they start (:func:`restore`): ``kstar benchmark`` then counts those cells as done.
+``python benchmarks/tables.py restore`` unpacks every archived cell into ``outputs/tables`` for the analyses
+of ``benchmarks/`` that read cell folders. Before its
 queue a lane collects one of the stores the queue needs first (:func:`collect_stores`), and it skips a queue
 command whose cells are all finished (:func:`pending`). :func:`status` says where the tables stand.
 ``benchmarks/tables.py`` builds the tables from the finished cells and is the command line of all this.
@@ -14,8 +17,9 @@ command whose cells are all finished (:func:`pending`). :func:`status` says wher
 from __future__ import annotations
 
 import argparse
+import io
 import json
-import shutil
+import tarfile
 import time
 from pathlib import Path
 
@@ -68,28 +72,64 @@ def finished_cells(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> 
     return {run: evals for run, evals in _cells_needed(out, plans).items() if all(f.is_file() for f in evals)}
 
 
+def _tar(cells: Path, bench: str) -> Path:
+    return cells / f"{bench}.tar.xz"
+
+
+def read_archive(path: Path) -> dict[str, bytes]:
+    """Every file of one archive, by its path inside ``cells`` (``panda100/runs/...``)."""
+    if not path.is_file():
+        return {}
+    with tarfile.open(path, "r:xz") as tar:
+        return {m.name: tar.extractfile(m).read() for m in tar.getmembers() if m.isfile()}
+
+
+def write_archive(path: Path, files: dict[str, bytes]) -> None:
+    """``files`` as a tar.xz whose bytes depend only on the files (sorted, no times or owners), written atomically."""
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:xz", format=tarfile.PAX_FORMAT) as tar:
+        for name in sorted(files):
+            info = tarfile.TarInfo(name)
+            info.size, info.mode, info.mtime = len(files[name]), 0o644, 0
+            tar.addfile(info, io.BytesIO(files[name]))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(buf.getvalue())
+    tmp.replace(path)
+
+
 def archive(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[str]:
-    """Copy the small files of every finished cell under ``out`` to ``cells`` (kept in git)."""
-    done = []
+    """Add the small files of every finished cell under ``out`` to ``cells / DIR.tar.xz`` (kept in git)."""
+    done, grouped = [], {}
     for run, evals in finished_cells(out, plans).items():
         rel = run.relative_to(out)
+        files = grouped.setdefault(rel.parts[0], {})
         for f in [run / c for c in CELL_FILES] + evals:
-            dest = cells / rel / f.relative_to(run)
-            if f.is_file() and not (dest.is_file() and dest.read_bytes() == f.read_bytes()):
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy(f, dest)
+            if f.is_file():
+                files[str(rel / f.relative_to(run))] = f.read_bytes()
         done.append(str(rel))
+    for bench, files in grouped.items():
+        old = read_archive(_tar(cells, bench))
+        if {**old, **files} != old:
+            write_archive(_tar(cells, bench), {**old, **files})
     return done
 
 
 def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[str]:
     """Put the archived cells back under ``out`` where their run directory is missing."""
-    done = []
+    done, archives = [], {}
     for run in _cells_needed(out, plans):
-        src = cells / run.relative_to(out)
-        if (src / "train_state" / "trainer.json").is_file() and not run.exists():
-            shutil.copytree(src, run)
-            done.append(str(src.relative_to(cells)))
+        rel = run.relative_to(out)
+        bench = rel.parts[0]
+        if bench not in archives:
+            archives[bench] = read_archive(_tar(cells, bench))
+        files = {n: b for n, b in archives[bench].items() if Path(n).is_relative_to(rel)}
+        if str(rel / "train_state" / "trainer.json") in files and not run.exists():
+            for name, data in files.items():
+                dest = out / name
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                dest.write_bytes(data)
+            done.append(str(rel))
     return done
 
 

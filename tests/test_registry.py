@@ -21,7 +21,7 @@ from kstar.policy import (
     preset,
     register_policy,
 )
-from kstar.policy.rollout import run_keyframe_episode
+from kstar.policy.agent import KeyframeAgent
 from kstar.protocol import EpisodeEval
 from kstar.sim.expert import run_expert_episode
 from kstar.sim.tasks import make_env, register_task, task_class, task_robot
@@ -35,7 +35,7 @@ REG_ONLY = register_policy(
         name="reg-only",
         model=KStarPolicy,
         dataset=KeyframeDataset,
-        rollout=run_keyframe_episode,
+        agent=KeyframeAgent,
         switches={"use_graph": False, "use_regularizer": True, "action_space": "keyframe_pose"},
         description="the kinematics regularizer without the spatial-temporal graph",
     )
@@ -75,7 +75,7 @@ def test_a_registered_policy_is_configured_trained_and_evaluated_by_name(tmp_pat
     with pytest.raises(KStarError, match="unknown policy 'nope'.*reg-only"):
         preset("lowdim", "nope")
     with pytest.raises(KStarError, match="registered twice"):
-        register_policy(PolicySpec("reg-only", model=KStarPolicy, dataset=KeyframeDataset, rollout=print))
+        register_policy(PolicySpec("reg-only", model=KStarPolicy, dataset=KeyframeDataset, agent=print))
 
 
 def test_a_registered_task_is_built_run_and_judged_by_name():

@@ -173,16 +173,24 @@ def test_a_success_once_reached_stays_reached():
         env.close()
 
 
-class OracleDecider:
-    """The demonstration's next keyframe as the decision: what a perfect keyframe policy would predict."""
+class OracleAgent:
+    """The demonstration's next keyframe as the action: what a perfect keyframe policy would answer."""
 
-    def __init__(self, episode, swap_arms: bool = False):
-        self.ep, self.i, self.swap = episode, 0, swap_arms
+    action_space = "keyframe_pose"
+
+    def __init__(self, episode, env, swap_arms: bool = False):
+        self.ep, self.env, self.i, self.swap = episode, env, 0, swap_arms
         self.targets: list[np.ndarray] = []
         self.reached: list[np.ndarray] = []  # each arm's tool pose when asked: where the last decision ended
 
-    def __call__(self, env):
-        self.reached.append(env.tool_poses().copy())
+    def reset(self, instruction, seed):
+        self.i = 0
+
+    def decision_budget(self, max_decisions):
+        return max_decisions
+
+    def select_action(self, obs):
+        self.reached.append(np.asarray(obs.state["tool_poses"]).copy())
         keyframes = self.ep.keyframes
         k = int(keyframes[min(self.i, len(keyframes) - 1)])
         self.i += 1
@@ -191,12 +199,7 @@ class OracleDecider:
         if self.swap:
             tool, grip = tool[::-1].copy(), grip[::-1].copy()
         self.targets.append(tool)
-        return {
-            "pos": torch.as_tensor(tool[None, None, :, :3]),
-            "quat": torch.as_tensor(tool[None, None, :, 3:]),
-            "gripper_open": torch.as_tensor(grip[None, None]),
-            "joints": None,
-        }
+        return {"pos": tool[:, :3], "quat": tool[:, 3:], "gripper_open": grip, "joints": None}
 
 
 @pytest.mark.parametrize("task", ["lift_ball", "aloha_transfer_cube"])
@@ -206,7 +209,7 @@ def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstr
     free space leaves each arm's tool at its own target (later ones press on objects, where the measured
     pose stops short); the same oracle with the arms swapped fails. Panda pair (7 joints an arm), ALOHA (6)."""
     from kstar.data.store import EpisodeStore
-    from kstar.policy.rollout import run_keyframe_episode
+    from kstar.rollout import rollout
     from kstar.sim.tasks import make_env
 
     store = _demo_store(task, store, tmp_path)
@@ -214,8 +217,8 @@ def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstr
     ep = st.read(st.episode_names()[0], cameras=False)
     env = make_env(task, seed=ep.seed, image_size=32)
     try:
-        oracle = OracleDecider(ep)
-        ev = run_keyframe_episode(None, env, ep.seed, decider=oracle, ik_seed="current")
+        oracle = OracleAgent(ep, env)
+        ev = rollout(oracle, env, ep.seed, ik_seed="current")
         assert ev.success and ev.ik_failures == 0 and ev.decisions <= len(ep.keyframes)
         # the first decision that moves the tools (the approach, in free space; the demo's first keyframe is
         # the arms settling 1 mm from the start) ends with each arm's tool at its own target
@@ -227,8 +230,8 @@ def test_the_demonstrations_next_keyframes_through_the_rollout_redo_the_demonstr
         for arm in range(2):
             assert np.linalg.norm(reached[arm, :3] - target[arm, :3]) < 0.01, arm
             assert abs(np.dot(reached[arm, 3:], target[arm, 3:])) > np.cos(0.05 / 2), arm  # within 0.05 rad
-        swapped = OracleDecider(ep, swap_arms=True)
-        ev = run_keyframe_episode(None, env, ep.seed, decider=swapped, ik_seed="current")
+        swapped = OracleAgent(ep, env, swap_arms=True)
+        ev = rollout(swapped, env, ep.seed, ik_seed="current")
         assert not ev.success
     finally:
         env.close()
@@ -250,7 +253,8 @@ def test_a_policy_overfit_on_one_demo_predicts_its_next_keyframes_in_world_coord
     convention are off by tenths of a metre or a radian."""
     from kstar.data.store import EpisodeStore
     from kstar.policy import load_policy
-    from kstar.policy.rollout import LocalDecider, run_keyframe_episode
+    from kstar.policy.agent import KeyframeAgent
+    from kstar.rollout import rollout
     from kstar.sim.tasks import make_env
     from kstar.train import train
 
@@ -279,18 +283,20 @@ def test_a_policy_overfit_on_one_demo_predicts_its_next_keyframes_in_world_coord
 
     env = make_env(task, seed=ep.seed, image_size=32)
     try:  # the first decision in closed loop, executed: each arm's tool ends where the policy put it
-        decider = LocalDecider(policy, env.instruction, ep.seed)
+        agent = KeyframeAgent(policy)
         first = {}
+        select = agent.select_action
 
-        def record(e):
-            first["pred"] = decider(e)
-            return first["pred"]
+        def record(obs):
+            first["action"] = select(obs)
+            return first["action"]
 
-        run_keyframe_episode(policy, env, ep.seed, decider=record, ik_seed="current", max_decisions=1)
+        agent.select_action = record
+        rollout(agent, env, ep.seed, ik_seed="current", max_decisions=1)
         reached = env.tool_poses()
-        target = first["pred"]
+        target = first["action"]
         for arm in range(2):
-            assert np.linalg.norm(reached[arm, :3] - target["pos"][0, 0, arm].numpy()) < 0.01, arm
+            assert np.linalg.norm(reached[arm, :3] - target["pos"][arm]) < 0.01, arm
     finally:
         env.close()
 
@@ -387,8 +393,8 @@ def test_an_unstable_episode_is_no_success_even_after_reaching_it():
     success was reached before."""
     import time
 
-    from kstar.policy.rollout import finish_episode
     from kstar.protocol import EpisodeEval
+    from kstar.rollout import finish_episode
     from kstar.sim.tasks import make_env
 
     env = make_env("lift_ball", seed=150000, image_size=32)
@@ -398,9 +404,9 @@ def test_an_unstable_episode_is_no_success_even_after_reaching_it():
         env.set_free_pose(env.ball, env.object_poses()["ball"][:3] + np.array([0, 0, 0.2]))
         env.step_joints(q, grip)
         assert env.succeeded
-        ok = finish_episode(EpisodeEval(150000, False, 1, 0, 0, 0, 0, 0, 1.0, 0, 0), env, 0.0, time.perf_counter())
+        ok = finish_episode(EpisodeEval(150000, decisions=1), env, 0.0, time.perf_counter())
         assert ok.success
-        bad = EpisodeEval(150000, False, 1, 0, 0, 0, 0, 0, 1.0, 0, 0)
+        bad = EpisodeEval(150000, decisions=1)
         bad.reason = "simulation unstable: NaN in qacc"
         assert not finish_episode(bad, env, 0.0, time.perf_counter()).success
     finally:
@@ -438,7 +444,8 @@ def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_i
     0%), and its rollout executes the first decision's rows 0..7, in order, as the joint targets."""
     from kstar.data.store import EpisodeStore
     from kstar.policy import load_policy
-    from kstar.policy.dp_joint import dense_observation, run_joint_trajectory_episode
+    from kstar.policy.dp_joint import JointChunkAgent, dense_observation
+    from kstar.rollout import rollout
     from kstar.sim.tasks import make_env, task_robot
     from kstar.train import train
 
@@ -465,7 +472,7 @@ def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_i
     try:
         env.reset(ep.seed)
         first = policy.model.predict_action(
-            dense_observation(policy, env, []), policy.text.encode([env.instruction]),
+            dense_observation(policy, env.observation(), []), policy.text.encode([env.instruction]),
             generator=torch.Generator().manual_seed(ep.seed),
         )["joints"][0].double().numpy()  # fmt: skip
 
@@ -476,7 +483,7 @@ def test_dpj_overfit_on_one_demo_predicts_its_joint_trajectory_and_executes_it_i
                 self.executed.append(env.q_target.copy())
 
         targets = Targets()
-        run_joint_trajectory_episode(policy, env, ep.seed, recorder=targets)
+        rollout(JointChunkAgent(policy), env, ep.seed, recorder=targets)
         n = policy.config.action_horizon
         assert np.allclose(np.stack(targets.executed[:n]), first[:n], atol=1e-6)
     finally:
@@ -488,7 +495,7 @@ def test_the_closed_loop_observation_is_the_training_sample_at_the_same_state(st
     previous decisions (oldest first, as the rollout keeps them) equals the training sample's: the same
     state vector and the same joint history, in the same order."""
     from kstar.data.store import EpisodeStore
-    from kstar.policy.rollout import snapshot_observation
+    from kstar.policy.agent import snapshot_observation
 
     cfg = preset("lowdim", "kstar", **TINY)
     ds = KeyframeDataset(store, cfg.data_spec(), panda_pair, episodes=[0])

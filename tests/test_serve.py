@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from kstar.policy import load_policy, preset
-from kstar.policy.rollout import LocalDecider, run_keyframe_episode
-from kstar.serve import BackgroundServer, PolicyServer, RemoteDecider, connect, snapshot_request
+from kstar.policy.agent import KeyframeAgent
+from kstar.rollout import rollout
+from kstar.serve import BackgroundServer, PolicyServer, RemoteAgent, connect, snapshot_request
 from kstar.sim.tasks import make_env
 from kstar.train import train
 from tiny import TINY, TINY_VIT
@@ -36,15 +37,15 @@ def served(tmp_path_factory, robot_only_store):
     return load_policy(root / "run"), root / "run"
 
 
-class RecordingDecider(LocalDecider):
-    def __call__(self, env):
-        pred = super().__call__(env)
+class RecordingAgent(KeyframeAgent):
+    def predict(self, obs):
+        pred = super().predict(obs)
         self.preds = [*getattr(self, "preds", []), pred]
         return pred
 
 
 def _request(env, meta, seed=None):
-    return snapshot_request(env, meta, reset=seed is not None, seed=seed)
+    return snapshot_request(env.observation(), meta, reset=seed is not None, seed=seed)
 
 
 def test_an_episode_over_openpi_client_is_the_in_process_episode(served):
@@ -54,14 +55,13 @@ def test_an_episode_over_openpi_client_is_the_in_process_episode(served):
         seeds = (150000, 150001)
         local = []
         for s in seeds:
-            env.reset(s)
-            decider = RecordingDecider(policy, env.instruction, s)
-            local.append((run_keyframe_episode(policy, env, s, max_decisions=4, decider=decider), decider.preds))
+            agent = RecordingAgent(policy)
+            local.append((rollout(agent, env, s, max_decisions=4), agent.preds))
         with BackgroundServer(PolicyServer(policy, run)) as server:
             client = connect(server.uri)
             for s, (ev_local, preds) in zip(seeds, local, strict=True):
-                remote = RemoteDecider(client, s)
-                ev = run_keyframe_episode(None, env, s, max_decisions=4, decider=remote)
+                remote = RemoteAgent(client)
+                ev = rollout(remote, env, s, max_decisions=4)
                 assert len(remote.replies) == len(preds) == ev.decisions == 4
                 for reply, pred in zip(remote.replies, preds, strict=True):
                     a = np.asarray(reply["actions"]).reshape(2, 2, 8)  # [m, arm, xyz quat gripper]

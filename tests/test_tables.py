@@ -22,7 +22,7 @@ def test_committed_tables_rebuild_from_the_archived_cells(tmp_path, benchmark_sc
     tables = benchmark_script("tables")
     out, docs = tmp_path / "outputs", tmp_path / "docs"
     restored = tables.restore_view(out, DOCS / "cells")
-    assert restored, "no archived cells in docs/results/tables/cells"
+    assert restored, "no archived cells in docs/results/tables/cells/*.tar.xz"
     claims = tmp_path / "claims.md"
     committed_claims = (ROOT / "docs" / "results" / "claims.md").read_text()
     claims.write_text(committed_claims)
@@ -154,8 +154,15 @@ def test_a_partly_evaluated_cell_stays_out_of_the_archive_and_the_tables(tmp_pat
     evals[1].unlink()  # the `predicted` row's evaluation, which the lanes run after the `current` one
     archived = tables.table_cells.archive(out, cells)
     assert str(run.relative_to(out)) not in archived
-    assert not (cells / run.relative_to(out)).exists()
+    inside = tables.table_cells.read_archive(cells / f"{run.relative_to(out).parts[0]}.tar.xz")
+    assert not any(n.startswith(f"{run.relative_to(out)}/") for n in inside)
     assert len(archived) == len(before) - 1
+    # the archive's bytes depend only on the cells: archiving the same cells again leaves every file as it was
+    packed = {p.name: p.read_bytes() for p in sorted(cells.glob("*.tar.xz"))}
+    assert sorted(packed) == ["aloha.tar.xz", "panda100.tar.xz", "panda20.tar.xz"]
+    tables.table_cells.write_archive(cells / "aloha.tar.xz", tables.table_cells.read_archive(cells / "aloha.tar.xz"))
+    tables.table_cells.archive(out, cells)
+    assert {p.name: p.read_bytes() for p in sorted(cells.glob("*.tar.xz"))} == packed
     view, docs = tmp_path / "view", tmp_path / "docs"
     tables.restore_view(view, cells)
     summary = tables.build(view, docs)
@@ -214,7 +221,9 @@ def test_two_cells_compare_on_their_shared_episodes_and_bad_cells_are_refused(tm
     """compare_cells pairs two archived evaluations episode by episode (its net count is the difference of their
     successes); a folder with no evaluation, or two evaluations of different episodes, get one line, exit 2."""
     cc = benchmark_script("compare_cells")
-    runs = DOCS / "cells" / "panda20" / "runs" / "pick_laptop"
+    view = tmp_path / "outputs"
+    benchmark_script("tables").restore_view(view, DOCS / "cells")  # the archived cells, unpacked as folders
+    runs = view / "panda20" / "runs" / "pick_laptop"
     a, b = (cc.summary(cc.eval_file(runs / p / "d20_s0")) for p in ("kstar", "dp-ee"))
     c = cc.compare(a, b)
     assert c["pairs"] == a["episodes"] == b["episodes"] == 100

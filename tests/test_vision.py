@@ -17,8 +17,8 @@ from kstar.data.dataset import DataSpec, KeyframeDataset, proprio_dim
 from kstar.data.frames import CACHE_DIR, points_from_depth
 from kstar.exceptions import KStarError
 from kstar.policy import PolicyConfig, preset
+from kstar.policy.agent import observation
 from kstar.policy.augment import random_shift
-from kstar.policy.rollout import observation
 from kstar.sim.cameras import depth_to_points
 from kstar.sim.tasks import make_env
 from kstar.train import build_policy, train

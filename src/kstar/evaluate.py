@@ -10,8 +10,8 @@ policy's predicted joints when the kinematics regularizer is on). Per decision w
 and the policy's own time. A prediction with NaN is an invalid decision (the
 arms stay), not a crash. W worker processes (this one and W - 1 spawned ones, taking episodes from a shared
 counter) evaluate the same seeds to the same results as one.
-Each policy runs its episodes with the rollout it registered: :mod:`kstar.policy.rollout` for the
-keyframe-pose policies, :mod:`kstar.policy.dp_joint` for DP-J.
+Every episode is :func:`kstar.rollout.rollout` (the one episode loop) with the agent the policy
+registered: the policy answers ``select_action``, the loop executes it with its action space's executor.
 
 DP-J (joint trajectories) decides in receding horizon instead: each decision predicts ``pred_horizon``
 joint targets and executes the first ``action_horizon`` at the control rate. Its budget is in control
@@ -51,6 +51,7 @@ from kstar.protocol import (
     summarize,
 )
 from kstar.provenance import code_commit
+from kstar.rollout import rollout
 from kstar.scene import IMAGE_SIZE
 from kstar.sim.executor import IK_SOLVERS
 from kstar.sim.mujoco_task import MujocoTask
@@ -67,10 +68,10 @@ def run_policy_episode(
     ik_seed: str = "predicted",
     ik: str = "dls",
 ) -> EpisodeEval:
-    """One closed-loop episode with the rollout the policy registered (:mod:`kstar.policy.registry`);
-    ``ik`` is the pose executor's IK (:data:`kstar.sim.executor.IK_SOLVERS`)."""
-    rollout = spec_for(policy.config).rollout
-    return rollout(policy, env, seed, recorder=recorder, max_decisions=max_decisions, ik_seed=ik_seed, ik=ik)
+    """One closed-loop episode (:func:`kstar.rollout.rollout`) of the agent the policy registered
+    (:mod:`kstar.policy.registry`); ``ik`` is the pose executor's IK (:data:`kstar.sim.executor.IK_SOLVERS`)."""
+    agent = spec_for(policy.config).agent(policy)
+    return rollout(agent, env, seed, recorder=recorder, max_decisions=max_decisions, ik_seed=ik_seed, ik=ik)
 
 
 def _check(run: Path, task: str) -> None:
@@ -279,8 +280,7 @@ def evaluate_remote(
 ) -> dict:
     """:func:`evaluate` with the decisions asked of a policy server (``kstar serve``) through openpi's
     client, the simulator here; the summary is written to ``out`` when given."""
-    from kstar.policy.rollout import run_keyframe_episode
-    from kstar.serve import RemoteDecider, connect
+    from kstar.serve import RemoteAgent, connect
 
     band = _check_request(task, seed, episodes, test_band, ik_seed, max_decisions)
     client = connect(uri)
@@ -296,10 +296,8 @@ def evaluate_remote(
     results: list[EpisodeEval] = []
     try:
         for s in range(seed, seed + episodes):
-            decider = RemoteDecider(client, s)
-            results.append(
-                run_keyframe_episode(None, env, s, max_decisions=max_decisions, ik_seed=ik_seed, decider=decider)
-            )
+            agent = RemoteAgent(client)
+            results.append(rollout(agent, env, s, max_decisions=max_decisions, ik_seed=ik_seed))
             if on_episode is not None:
                 on_episode(results[-1])
     finally:

@@ -101,16 +101,16 @@ class EpisodeEval:
     """One closed-loop episode as `kstar eval` (a policy) and `kstar expert` (the scripted expert) record it."""
 
     seed: int
-    success: bool
-    decisions: int
-    invalid_decisions: int
-    ik_failure_decisions: int
-    ik_failures: int
-    arm_contact_decisions: int
-    arm_contact_steps: int
-    min_joint_margin: float
-    policy_ms: float
-    wall_seconds: float
+    success: bool = False
+    decisions: int = 0
+    invalid_decisions: int = 0
+    ik_failure_decisions: int = 0
+    ik_failures: int = 0
+    arm_contact_decisions: int = 0
+    arm_contact_steps: int = 0
+    min_joint_margin: float = float("inf")
+    policy_ms: float = 0.0
+    wall_seconds: float = 0.0
     reason: str = ""
     furthest_phase: int = -1  # index into the task's ``phases`` (-1: none reached)
     phases_hit: list[int] = field(default_factory=list)

@@ -23,6 +23,8 @@ import numpy as np
 TABLE_TOP_Z = 0.8
 #: camera resolution when none is asked for: RLBench2's 128 x 128 (PerAct2's conf/config.yaml)
 IMAGE_SIZE = 128
+#: the benchmark's six RGB-D cameras (RLBench2's), in the order configs and stores list them
+CAMERA_NAMES = ("front", "overhead", "over_shoulder_left", "over_shoulder_right", "wrist_left", "wrist_right")
 PANDA_BASE_X = 0.65
 PANDA_BASE_Z = TABLE_TOP_Z + 0.112
 

@@ -22,8 +22,9 @@ openpi's ``openpi_client.websocket_client_policy.WebsocketClientPolicy``:
   connection stays open, its history untouched; other connections are not affected. Inference runs in
   a worker thread, one request at a time, so the event loop keeps answering pings and health checks.
 
-:class:`RemoteDecider` is the other side: the simulator's snapshot sent to a server through openpi's
-client, the reply turned back into the rollout's prediction (``kstar eval --remote ws://...``).
+:class:`RemoteAgent` is the other side: a policy of the episode loop (:func:`kstar.rollout.rollout`) whose
+``select_action`` sends the robot's observation to a server through openpi's client and turns the reply
+back into the pose executor's action (``kstar eval --remote ws://...``).
 """
 
 from __future__ import annotations
@@ -101,10 +102,7 @@ class PolicyServer:
     """A loaded policy answering observation dicts (:meth:`infer`), served over websockets (:meth:`serve`)."""
 
     def __init__(self, policy, checkpoint: str | Path = ""):
-        from kstar.policy.registry import spec_for
-        from kstar.policy.rollout import run_keyframe_episode
-
-        if spec_for(policy.config).rollout is not run_keyframe_episode:
+        if policy.config.action_space != "keyframe_pose":
             raise KStarError(
                 f"kstar serve serves the keyframe-pose policies (kstar, st-only, dp-ee); {policy.config.policy} "
                 "decides joint trajectories at the control rate"
@@ -218,7 +216,7 @@ class PolicyServer:
 
     def infer(self, obs, session: Session) -> dict:
         """The reply to one request (raises :class:`RequestError` for a bad one, leaving ``session`` as it was)."""
-        from kstar.policy.rollout import snapshot_observation
+        from kstar.policy.agent import snapshot_observation
 
         snap, now, prompt = self.parse(obs)
         if obs.get("reset"):
@@ -354,41 +352,53 @@ def connect(uri: str):
     return WebsocketClientPolicy(host=host, port=int(port))
 
 
-def snapshot_request(env, metadata: dict, reset: bool = False, seed: int | None = None) -> dict:
-    """The observation dict of the simulator's current state, as the server's metadata asks for it."""
-    s = env.lowdim_state()
-    obs = {
+def snapshot_request(obs, metadata: dict, reset: bool = False, seed: int | None = None) -> dict:
+    """The observation dict of a :class:`~kstar.data.observation.RobotObservation` (the simulator's:
+    ``env.observation()``), as the server's metadata asks for it."""
+    s = obs.state
+    req = {
         "observation/joint_positions": np.asarray(s["joint_positions"], dtype=np.float64),
         "observation/gripper_open": np.asarray(s["gripper_open"], dtype=np.float64),
         "observation/tool_poses": np.asarray(s["tool_poses"], dtype=np.float64),
-        "prompt": env.instruction,
+        "prompt": obs.instruction,
     }
     if "observation/object_state" in metadata["observation_spec"]:
-        obs["observation/object_state"] = np.asarray(s["object_state"], dtype=np.float64)
+        req["observation/object_state"] = np.asarray(s["object_state"], dtype=np.float64)
     if metadata["cameras"]:
-        frames = env.render(metadata["cameras"], size=metadata["image_size"])
+        frames = obs.frames(metadata["cameras"], metadata["image_size"])
         for cam in metadata["cameras"]:
             f = frames[cam]
             for name, value in zip(IMAGE_FIELDS, (f.rgb, f.depth, f.intrinsics, f.extrinsics), strict=True):
-                obs[f"observation/images/{cam}/{name}"] = np.ascontiguousarray(value)
+                req[f"observation/images/{cam}/{name}"] = np.ascontiguousarray(value)
     if reset:
-        obs["reset"] = True
+        req["reset"] = True
         if seed is not None:
-            obs["seed"] = int(seed)
-    return obs
+            req["seed"] = int(seed)
+    return req
 
 
-class RemoteDecider:
-    """The rollout's decisions from a policy server (:func:`kstar.policy.rollout.run_keyframe_episode`'s
-    ``decider``): the first request of an episode resets the connection's history with the episode's seed."""
+class RemoteAgent:
+    """A policy server as a keyframe-pose policy of the episode loop: the first request of an episode
+    resets the connection's history with the episode's seed (so the server samples as ``kstar eval``
+    would in process); ``replies`` keeps the episode's raw replies."""
 
-    def __init__(self, client, seed: int):
-        self.client, self.seed, self.first = client, seed, True
+    action_space = "keyframe_pose"
+
+    def __init__(self, client):
+        self.client = client
         self.metadata = client.get_server_metadata()
+        self.seed, self.first = 0, True
         self.replies: list[dict] = []
 
-    def __call__(self, env) -> dict:
-        reply = self.client.infer(snapshot_request(env, self.metadata, reset=self.first, seed=self.seed))
+    def reset(self, instruction: str, seed: int) -> None:
+        self.seed, self.first, self.replies = int(seed), True, []
+
+    def decision_budget(self, max_decisions: int) -> int:
+        return max_decisions
+
+    def predict(self, obs) -> dict:
+        """The server's whole chunk as ``KStarPolicy.predict_action``'s dict (B = 1, torch)."""
+        reply = self.client.infer(snapshot_request(obs, self.metadata, reset=self.first, seed=self.seed))
         self.first = False
         self.replies.append(reply)
         a = torch.as_tensor(np.array(reply["actions"], dtype=np.float32)).reshape(1, -1, 2, len(ACTION_PER_ARM))
@@ -399,3 +409,8 @@ class RemoteDecider:
             "gripper_open": a[..., 7] > 0.5,
             "joints": torch.as_tensor(np.array(joints, dtype=np.float32))[None] if joints is not None else None,
         }
+
+    def select_action(self, obs) -> dict:
+        from kstar.policy.agent import first_keyframe
+
+        return first_keyframe(self.predict(obs))

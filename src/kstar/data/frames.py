@@ -34,9 +34,26 @@ import torch
 
 from kstar.data.store import EpisodeStore
 from kstar.exceptions import DatasetError
-from kstar.sim.cameras import depth_to_points
 
 CACHE_DIR = "frame_cache"
+
+
+def depth_to_points(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """World coordinates ``[..., H, W, 3]`` of every pixel of depth images ``[..., H, W]``.
+
+    ``extrinsics`` is one ``[4, 4]`` for every image or ``[..., 4, 4]``, one per image.
+    """
+    h, w = depth.shape[-2:]
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    pix = np.stack([u, v, np.ones_like(u)], axis=-1).astype(np.float64)
+    rays = pix @ np.linalg.inv(intrinsics).T  # [H, W, 3], z = 1
+    cam = rays * depth[..., None]
+    ext = np.asarray(extrinsics)
+    if ext.ndim == 2:
+        world = cam @ ext[:3, :3].T + ext[:3, 3]
+    else:
+        world = np.einsum("...hwj,...ij->...hwi", cam, ext[..., :3, :3]) + ext[..., None, None, :3, 3]
+    return world.astype(dtype)
 
 
 def points_from_depth(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> np.ndarray:

@@ -2,8 +2,8 @@
 
 Training and closed loop build the same *raw* observation with :func:`raw_observation` (the stored demo
 step in :class:`~kstar.data.dataset.KeyframeDataset` and :class:`~kstar.data.dense.DenseJointDataset`;
-the simulator in :func:`kstar.policy.rollout.observation` and :func:`kstar.policy.dp_joint.dense_observation`,
-which the validator's rollouts use too), and every policy normalises it *inside* its forward pass with
+the closed loop in each policy's ``select_action`` from a :class:`RobotObservation`, which the validator's
+rollouts use too), and every policy normalises it *inside* its forward pass with
 its own :class:`ObservationProcessor` and the checkpoint's statistics: the state standardised (its std
 floored, :data:`~kstar.data.episodes.STATE_STD_FLOOR`), RGB to [0, 1], point maps from the workspace box
 to [-1, 1]. Outputs are un-normalised inside the policy too, so a checkpoint holds everything between a
@@ -20,12 +20,41 @@ its demonstrations (with keyframe samples only, 100 sweep demos are 900 states, 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
 import numpy as np
 import torch
 
 from kstar.data.frames import image_input
 from kstar.data.normalize import Normalizer
 from kstar.data.rotations import matrix_to_rot6d, quat_to_matrix
+
+
+@dataclass
+class RobotObservation:
+    """What the robot reports when a policy is asked for its next action (the one argument of every
+    policy's ``select_action``, built by :func:`kstar.rollout.rollout` from the simulator, by a client of
+    :mod:`kstar.serve` from a real robot).
+
+    ``state``: ``joint_positions [J]``, ``gripper_open [2]`` (1 open), ``tool_poses [2, 7]`` (m, wxyz) and,
+    from the simulator only, ``object_state [K]`` (read only by a config with ``object_state=True``).
+    ``trajectory``: the states the executor recorded since the previous decision, the last one ``state``
+    (one entry at the first decision): every control step of a joint chunk, the end of a pose decision. A
+    policy with a control-rate history (DP-J) reads it, the others ignore it.
+    ``render(cameras, size)``: this moment's ``{camera: CameraFrame}`` (RGB, depth, intrinsics, extrinsics),
+    asked only by a policy that reads images (rendering costs more than a decision of the low-dim policies).
+    """
+
+    state: dict
+    instruction: str
+    render: Callable[[Sequence[str], int], dict] | None = None
+    trajectory: list[dict] = field(default_factory=list)
+
+    def frames(self, cameras: Sequence[str], size: int) -> dict:
+        if self.render is None:
+            raise ValueError("this observation carries no camera frames (the robot reports its state only)")
+        return self.render(cameras, size)
 
 
 def state_vector(joints, gripper_open, tool_poses, object_state=None) -> np.ndarray:

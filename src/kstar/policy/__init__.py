@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import pkgutil
 from pathlib import Path
 
 from kstar.exceptions import CheckpointError
@@ -29,6 +31,12 @@ __all__ = [
     "preset",
     "register_policy",
 ]
+
+
+# every module of this package, so that each registers its policies (kstar.policy.registry): a new policy
+# is a new module here, and importing any part of kstar.policy makes every policy known
+for _module in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_module.name}")
 
 
 def build_model(config: PolicyConfig, robot, normalizer, state_dim: int, text_dim: int):

@@ -27,8 +27,7 @@ from pathlib import Path
 from kstar.data.spec import DataSpec
 from kstar.exceptions import KStarError
 from kstar.policy.registry import policy_spec
-from kstar.scene import IMAGE_SIZE
-from kstar.sim.cameras import CAMERA_NAMES
+from kstar.scene import CAMERA_NAMES, IMAGE_SIZE
 
 #: config keys of earlier versions that no longer change anything (``workers``: image batches now come
 #: from the in-process frame cache, not DataLoader workers); dropped when an old config.json is read

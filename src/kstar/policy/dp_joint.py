@@ -20,26 +20,29 @@ trajectory, not their 1-D temporal U-Net; observation features are the ``To`` st
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
 from torch import nn
 
 from kstar.data.dense import DenseJointDataset
 from kstar.data.normalize import Normalizer
-from kstar.data.observation import ObservationProcessor, batched, proprio_dim, raw_observation, step_state
+from kstar.data.observation import (
+    ObservationProcessor,
+    RobotObservation,
+    batched,
+    proprio_dim,
+    raw_observation,
+    step_state,
+)
 from kstar.exceptions import KStarError
+from kstar.policy.agent import robot_observation
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
 from kstar.policy.diffusion import Denoiser, make_head
 from kstar.policy.registry import PolicySpec, register_policy
-from kstar.policy.rollout import finish_episode, observation
-from kstar.protocol import MAX_DECISIONS, EpisodeEval
+from kstar.protocol import MAX_DECISIONS
 from kstar.robots import BimanualRobot
-from kstar.robots.limits import min_joint_limit_margin
-from kstar.sim.mujoco_task import MujocoTask, SimulationUnstable
 
 
 class JointTrajectoryPolicy(nn.Module):
@@ -108,19 +111,16 @@ class JointTrajectoryPolicy(nn.Module):
         return {"joints": self.normalizer.unjoints(a[..., :j]), "gripper_open": a[..., j:] > 0}
 
 
-def dense_observation(policy, env: MujocoTask, states: list[np.ndarray], render: bool = True) -> dict:
-    """DP-J's raw input batch (B = 1): the last ``obs_horizon`` control-step states (start-padded).
-
-    ``render=False`` only records the state (between decisions, where no camera frame is used).
-    """
+def dense_observation(policy, obs: RobotObservation, states: list[np.ndarray]) -> dict:
+    """DP-J's raw input batch (B = 1): ``obs.trajectory`` appended to ``states`` (the episode's control-step
+    states so far), the last ``obs_horizon`` of them (start-padded), and the current cameras (``rgbd``)."""
     cfg = policy.config
-    s = env.lowdim_state()
-    states.append(step_state(s, object_state=cfg.object_state))
+    states.extend(step_state(s, object_state=cfg.object_state) for s in (obs.trajectory or [obs.state]))
     hist = states[-cfg.obs_horizon :]
     hist = [hist[0]] * (cfg.obs_horizon - len(hist)) + hist
     batch = batched(raw_observation(state_history=np.stack(hist)))
-    if cfg.obs_mode == "rgbd" and render:
-        batch.update({k: v for k, v in observation(policy, env, []).items() if k in ("rgb", "points")})
+    if cfg.obs_mode == "rgbd":
+        batch.update({k: v for k, v in robot_observation(cfg, obs, []).items() if k in ("rgb", "points")})
     return batch
 
 
@@ -130,51 +130,32 @@ def dense_budget(policy) -> int:
     return int(np.ceil(1.5 * steps / policy.config.action_horizon))
 
 
-def run_joint_trajectory_episode(policy, env: MujocoTask, seed: int, recorder=None, **_) -> EpisodeEval:
-    """One receding-horizon episode: decide ``pred_horizon`` joint targets, execute ``action_horizon``.
+class JointChunkAgent:
+    """DP-J in the closed loop, receding horizon: each decision predicts ``pred_horizon`` joint targets and
+    answers the first ``action_horizon`` of them, ``{"joints" [H, J] rad, "gripper_open" [H, 2] bool}``, for
+    :class:`~kstar.sim.joint_executor.JointChunkExecutor`. Its budget is :func:`dense_budget` chunks (not the
+    25 keyframe decisions) and it has no IK, so the loop's ``max_decisions`` and ``ik_seed`` do not apply."""
 
-    Its budget is :func:`dense_budget` control-step chunks (not the 25 keyframe decisions) and it has no
-    IK, so the keyframe rollout's ``max_decisions`` and ``ik_seed`` do not apply.
-    """
-    start = time.perf_counter()
-    env.reset(seed)
-    text = policy.text.encode([env.instruction])
-    gen = torch.Generator().manual_seed(seed)
-    lo, hi = np.asarray(policy.robot.lower), np.asarray(policy.robot.upper)
-    states: list[np.ndarray] = []
-    ev = EpisodeEval(seed, False, 0, 0, 0, 0, 0, 0, float("inf"), 0.0, 0.0)
-    policy_seconds = 0.0
-    try:
-        for _ in range(dense_budget(policy)):
-            t0 = time.perf_counter()
-            pred = policy.model.predict_action(dense_observation(policy, env, states), text, generator=gen)
-            policy_seconds += time.perf_counter() - t0
-            ev.decisions += 1
-            joints = pred["joints"][0].double().numpy()
-            grip = pred["gripper_open"][0].numpy()
-            if not np.all(np.isfinite(joints)):
-                ev.invalid_decisions += 1
-                env.step_joints(env.q_target, env.gripper_cmd_open)
-                continue
-            contact = 0
-            for k in range(policy.config.action_horizon):
-                info = env.step_joints(joints[k], grip[k])
-                if recorder is not None:
-                    recorder.capture(info)
-                contact += int(info.arm_contact)
-                q = env.joint_positions()
-                ev.min_joint_margin = min(ev.min_joint_margin, min_joint_limit_margin(q, lo, hi))
-                if k < policy.config.action_horizon - 1:
-                    dense_observation(policy, env, states, render=False)  # the control-rate state history
-                if env.succeeded:
-                    break
-            ev.arm_contact_decisions += int(contact > 0)
-            ev.arm_contact_steps += contact
-            if env.succeeded:
-                break
-    except SimulationUnstable as exc:
-        ev.reason = str(exc)
-    return finish_episode(ev, env, policy_seconds, start)
+    action_space = "joint_trajectory"
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.text, self.gen = None, None  # set by reset() at the start of each episode
+        self.states: list[np.ndarray] = []
+
+    def reset(self, instruction: str, seed: int) -> None:
+        self.text = self.policy.text.encode([instruction])
+        self.gen = torch.Generator().manual_seed(int(seed))
+        self.states = []
+
+    def decision_budget(self, max_decisions: int) -> int:
+        return dense_budget(self.policy)
+
+    def select_action(self, obs: RobotObservation) -> dict:
+        batch = dense_observation(self.policy, obs, self.states)
+        pred = self.policy.model.predict_action(batch, self.text, generator=self.gen)
+        h = self.policy.config.action_horizon
+        return {"joints": pred["joints"][0, :h].double().numpy(), "gripper_open": pred["gripper_open"][0, :h].numpy()}
 
 
 register_policy(
@@ -182,7 +163,7 @@ register_policy(
         name="dp-j",
         model=JointTrajectoryPolicy,
         dataset=DenseJointDataset,
-        rollout=run_joint_trajectory_episode,
+        agent=JointChunkAgent,
         # the 2-step default was measured for next-best-pose policies; a dense joint trajectory keeps the
         # 10 DDIM steps Diffusion Policy samples with (Chi et al. 2023)
         switches={

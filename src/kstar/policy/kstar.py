@@ -28,6 +28,7 @@ from kstar.data.observation import ObservationProcessor, proprio_dim
 from kstar.data.rotations import matrix_to_quat, matrix_to_rot6d, rot6d_to_matrix
 from kstar.exceptions import KStarError
 from kstar.graph import RobotGraphEncoder, SpatialTemporalGraph
+from kstar.policy.agent import KeyframeAgent
 from kstar.policy.augment import random_shift
 from kstar.policy.backbone import LowdimBackbone, VisionBackbone
 from kstar.policy.config import PolicyConfig
@@ -35,7 +36,6 @@ from kstar.policy.diffusion import Denoiser, make_head
 from kstar.policy.foreground import foreground_mask
 from kstar.policy.kinematics import KinematicsRegularizer
 from kstar.policy.registry import PolicySpec, register_policy
-from kstar.policy.rollout import run_keyframe_episode
 from kstar.robots import BimanualRobot
 
 ACTION_PER_ARM = 10  # position 3 + rotation 6 + gripper 1
@@ -234,7 +234,7 @@ for _name, _graph, _regularizer, _what in (
             name=_name,
             model=KStarPolicy,
             dataset=KeyframeDataset,
-            rollout=run_keyframe_episode,
+            agent=KeyframeAgent,
             switches={"use_graph": _graph, "use_regularizer": _regularizer, "action_space": "keyframe_pose"},
             description=_what,
         )

@@ -2,17 +2,16 @@
 
 A policy module registers a :class:`PolicySpec` at import: the :class:`~kstar.policy.config.PolicyConfig`
 fields it sets (the paper's switches: graph, regularizer, action space), the model class, the dataset
-class that serves its training samples, and the function that runs one closed-loop episode with it.
-``kstar train``, ``kstar eval`` and ``kstar benchmark`` look policies up here by name, so a new policy
-is one new module in this package (see `docs/extending.md`). The built-in ones:
+class that serves its training samples, and its agent: what answers ``select_action`` for a loaded
+checkpoint in the one episode loop (:func:`kstar.rollout.rollout`; the loop, not the policy, executes
+the action with its action space's executor). ``kstar train``, ``kstar eval`` and ``kstar benchmark``
+look policies up here by name; :mod:`kstar.policy` imports every module of its package when it is
+imported, so a new policy is one new module there (see `docs/extending.md`). The built-in ones:
 ``kstar``, ``st-only`` and ``dp-ee`` (:mod:`kstar.policy.kstar`) and ``dp-j`` (:mod:`kstar.policy.dp_joint`).
 """
 
 from __future__ import annotations
 
-import functools
-import importlib
-import pkgutil
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -27,7 +26,7 @@ class PolicySpec:
     name: str
     model: Callable  # (config, robot, normalizer, state_dim, text_dim) -> nn.Module with loss / predict_action
     dataset: Callable  # (stores, data_spec, robot, episodes=, normalizer=) -> a dataset serving its samples
-    rollout: Callable  # (loaded_policy, env, seed, recorder=None, max_decisions=, ik_seed=) -> EpisodeEval
+    agent: Callable  # (loaded_policy) -> an agent of kstar.rollout: action_space, reset, select_action
     switches: Mapping[str, object] = field(default_factory=dict)  # PolicyConfig fields this policy sets
     description: str = ""
 
@@ -45,26 +44,16 @@ def register_policy(spec: PolicySpec) -> PolicySpec:
 
 
 def _origin(spec: PolicySpec) -> tuple:
-    parts = (spec.model, spec.dataset, spec.rollout)
+    parts = (spec.model, spec.dataset, spec.agent)
     return tuple(f"{getattr(p, '__module__', '')}.{getattr(p, '__qualname__', p)}" for p in parts), dict(spec.switches)
-
-
-@functools.cache
-def _import_policy_modules() -> None:
-    """Import every module of :mod:`kstar.policy` once, so that each registers its policies."""
-    package = importlib.import_module("kstar.policy")
-    for module in pkgutil.iter_modules(package.__path__):
-        importlib.import_module(f"kstar.policy.{module.name}")
 
 
 def policy_names() -> tuple[str, ...]:
     """Every registered policy: the built-in ones in their usual order, then any others."""
-    _import_policy_modules()
     return tuple(n for n in BUILTIN_ORDER if n in _POLICIES) + tuple(sorted(set(_POLICIES) - set(BUILTIN_ORDER)))
 
 
 def policy_spec(name: str) -> PolicySpec:
-    _import_policy_modules()
     if name not in _POLICIES:
         raise KStarError(f"unknown policy {name!r}; policies: {', '.join(policy_names())}")
     return _POLICIES[name]

@@ -22,8 +22,9 @@ import mujoco
 import numpy as np
 
 from kstar import scene
+from kstar.data.frames import depth_to_points
 
-CAMERA_NAMES = ("front", "overhead", "over_shoulder_left", "over_shoulder_right", "wrist_left", "wrist_right")
+CAMERA_NAMES = scene.CAMERA_NAMES
 
 #: kstar camera -> MuJoCo camera of the Panda scene (the wrist cameras are robosuite's ``eye_in_hand``).
 PANDA_CAMERAS = {
@@ -81,24 +82,6 @@ def camera_extrinsics(model: mujoco.MjModel, data: mujoco.MjData, cam_id: int) -
     out[:3, :3] = data.cam_xmat[cam_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
     out[:3, 3] = data.cam_xpos[cam_id]
     return out
-
-
-def depth_to_points(depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, dtype=np.float32) -> np.ndarray:
-    """World coordinates ``[..., H, W, 3]`` of every pixel of depth images ``[..., H, W]``.
-
-    ``extrinsics`` is one ``[4, 4]`` for every image or ``[..., 4, 4]``, one per image.
-    """
-    h, w = depth.shape[-2:]
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    pix = np.stack([u, v, np.ones_like(u)], axis=-1).astype(np.float64)
-    rays = pix @ np.linalg.inv(intrinsics).T  # [H, W, 3], z = 1
-    cam = rays * depth[..., None]
-    ext = np.asarray(extrinsics)
-    if ext.ndim == 2:
-        world = cam @ ext[:3, :3].T + ext[:3, 3]
-    else:
-        world = np.einsum("...hwj,...ij->...hwi", cam, ext[..., :3, :3]) + ext[..., None, None, :3, 3]
-    return world.astype(dtype)
 
 
 class CameraRig:

@@ -75,6 +75,11 @@ class ExecutionReport:
     min_joint_margin: float = float("inf")
     success: bool = False
     contacts: list[tuple[str, str]] = field(default_factory=list)
+    #: the decision was not executed: its action had a NaN or an infinite value
+    invalid: bool = False
+    #: the robot's state (:meth:`MujocoTask.lowdim_state`) after the decision (:meth:`PoseExecutor.act`) or
+    #: after each control step (:class:`~kstar.sim.joint_executor.JointChunkExecutor`)
+    states: list[dict] = field(default_factory=list)
 
     @property
     def arm_contact(self) -> bool:
@@ -332,6 +337,25 @@ class PoseExecutor:
                 paths[arm][-1] = res.q
                 state = trial
         return paths
+
+    action_space = "keyframe_pose"
+
+    def act(self, action: dict, ik_seed: str = "predicted") -> ExecutionReport:
+        """One decision of a keyframe-pose policy: ``{"pos" [2, 3], "quat" [2, 4] wxyz, "gripper_open" [2],
+        "joints" [J] or None}`` (the predicted joints seed the IK first when ``ik_seed="predicted"``). An
+        action with a NaN or an infinite value is not executed (``report.invalid``)."""
+        pos, quat = np.asarray(action["pos"], float), np.asarray(action["quat"], float)
+        joints = action.get("joints")
+        joints = None if joints is None else np.asarray(joints, float)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))) or (
+            joints is not None and not np.all(np.isfinite(joints))
+        ):
+            return ExecutionReport(arms=[], invalid=True, states=[self.env.lowdim_state()])
+        grip = np.asarray(action["gripper_open"], bool)
+        commands = [ArmCommand(pos[a], quat[a] / np.linalg.norm(quat[a]), bool(grip[a])) for a in range(2)]
+        report = self.execute(commands, joint_seed=joints if ik_seed == "predicted" else None)
+        report.states = [self.env.lowdim_state()]
+        return report
 
     def execute(self, commands: Sequence[ArmCommand], joint_seed: np.ndarray | None = None) -> ExecutionReport:
         """Move both arms to their targets, then actuate changed grippers (see the module docstring)."""

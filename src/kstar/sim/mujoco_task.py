@@ -29,6 +29,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
+from kstar.data.observation import RobotObservation
 from kstar.exceptions import SimulationUnstable
 from kstar.sim.cameras import CAMERA_NAMES, CameraFrame, CameraRig
 
@@ -210,6 +211,12 @@ class MujocoTask:
     def set_sim_state(self, state: np.ndarray) -> None:
         mujoco.mj_setState(self.mj_model, self.mj_data, np.asarray(state, np.float64), mujoco.mjtState.mjSTATE_PHYSICS)
         mujoco.mj_forward(self.mj_model, self.mj_data)
+
+    def observation(self) -> RobotObservation:
+        """What a robot would report now (:class:`~kstar.data.observation.RobotObservation`: the low-dim
+        state, the instruction, the cameras on demand), as a policy's ``select_action`` reads it."""
+        state = self.lowdim_state()
+        return RobotObservation(state, self.instruction, self.render, [state])
 
     def render(self, cameras=None, size: int | None = None) -> dict[str, CameraFrame]:
         """Render cameras (default all six) at ``size`` (default ``image_size``) px: RGB-D + calibration."""
