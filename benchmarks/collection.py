@@ -18,6 +18,7 @@ import torch
 
 from kstar.data.collect import collect
 from kstar.data.dataset import DataSpec, KeyframeDataset
+from kstar.data.spec import PERACT2_KEYFRAMES
 from kstar.data.store import EpisodeStore
 from kstar.robots import load_robot
 from kstar.sim.cameras import CAMERA_NAMES
@@ -52,7 +53,8 @@ def main() -> None:
             store = EpisodeStore.open(out)
             eps = [store.read(n, cameras=False) for n in store.episode_names()]
             kf = [len(e.keyframes) for e in eps]
-            ds = KeyframeDataset(out, DataSpec(obs_mode="rgbd", cameras=CAMERA_NAMES, image_size=args.size), robot)
+            spec = DataSpec(**PERACT2_KEYFRAMES, obs_mode="rgbd", cameras=CAMERA_NAMES, image_size=args.size)
+            ds = KeyframeDataset(out, spec, robot)
             loader = torch.utils.data.DataLoader(ds, batch_size=16, shuffle=True, num_workers=2)
             t0, n = time.perf_counter(), 0
             for batch in loader:

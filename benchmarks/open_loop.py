@@ -105,7 +105,7 @@ def main() -> None:
         "data": [str(d) for d in stores],
         "held_out_demos": 0 if args.trained else len(held),
         "trained_demos": len(held) if args.trained else 0,
-        "denoising_steps": args.steps or policy.config.inference_steps,
+        "denoising_steps": args.steps or policy.config.denoising_steps,
         "samples_per_state": args.samples,
         "states": int(len(e)) // args.samples,
         "samples": int(len(e)),  # states x samples_per_state

@@ -101,7 +101,8 @@ def student_rows(args, task: str, head: str, keep: tuple[str, ...]) -> list[dict
     values = {**summary, "demos": demos_for(task), "selected_step": info.get("step")}
     return [
         {"task": task, "policy": args.policy, "config": args.config, "head": f"{head}-distilled",
-         "steps": config["inference_steps"], "teacher_steps": config["distill_teacher_steps"],
+         "steps": config.get("denoising_steps", config.get("inference_steps")),
+         "teacher_steps": config["distill_teacher_steps"],
          "ik_seed": args.ik_seed, **{key: values[key] for key in keep}}
     ]  # fmt: skip
 

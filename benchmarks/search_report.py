@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from kstar.policy import preset
+from kstar.policy import PolicyConfig, preset
 from kstar.stats import wilson_interval
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,6 +25,7 @@ SEARCH = ROOT / "docs" / "results" / "search"
 def recipe_fields(config: dict) -> dict:
     """The fields of a saved config that differ from the `cpu` preset of the same policy (the recipe)."""
     base = preset("cpu", config["policy"]).to_dict()
+    config = PolicyConfig.from_dict(config).to_dict()  # a config of an earlier version by today's names
 
     def same(a, b) -> bool:
         return (tuple(a) if isinstance(a, list | tuple) else a) == (tuple(b) if isinstance(b, list | tuple) else b)

@@ -184,7 +184,8 @@ def _trained(run: Path) -> bool:
     state, config = run / "train_state" / "trainer.json", run / "config.json"
     if not (state.is_file() and config.is_file()):
         return False
-    return json.loads(state.read_text())["step"] >= json.loads(config.read_text())["steps"]
+    saved = json.loads(config.read_text())
+    return json.loads(state.read_text())["step"] >= saved.get("train_steps", saved.get("steps", 0))
 
 
 def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict:
@@ -207,7 +208,7 @@ def status(out: Path, plans: dict[str, BenchmarkPlan] | None = None) -> dict:
         logged = [json.loads(line) for line in metrics.read_text().splitlines()[-10:] if line.strip()]
         step = logged[-1]["step"] if logged else 0
         config = json.loads((run / "config.json").read_text())
-        total = config["steps"]
+        total = config.get("train_steps", config.get("steps"))  # tables v1's cells name it "steps"
         sps = [m["samples_per_second"] for m in logged if m.get("samples_per_second")]
         rate = sum(sps) / len(sps) * 60 / config["batch_size"] if sps else None
         busy.append({

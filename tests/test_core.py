@@ -513,3 +513,35 @@ def test_ik_of_some_joints_reads_the_others_from_the_state(toy_ik):
     np.testing.assert_allclose(mat, full_mat, atol=1e-12)
     r = ik5.solve(state, full_pos, full_mat, seeds=[q[1:] + 0.1])
     assert r.success and r.q.shape == (5,)
+
+
+def test_the_config_is_five_parts_of_flat_fields_and_reads_old_keys(tmp_path):
+    """Every part of a PolicyConfig holds at most 25 fields, each reachable by its flat name; a config.json of
+    an earlier version (``inference_steps``, ``steps``, the retired ``workers``) loads under today's names,
+    and ``--set`` takes the old names too. The keyframe recipe's defaults are the data spec's."""
+    import dataclasses
+    import json
+
+    from kstar.data.spec import DataSpec
+    from kstar.policy.config import GROUPS, PolicyConfig, field_defaults, parse_overrides
+
+    cfg = preset("cpu", "dp-ee")
+    assert all(len(dataclasses.fields(cls)) <= 25 for cls in GROUPS.values())
+    assert sum(len(dataclasses.fields(cls)) for cls in GROUPS.values()) + 4 == len(field_defaults()) == 65
+    assert (cfg.vit_layers, cfg.vision.vit_layers, cfg.denoising_steps, cfg.train_steps) == (4, 4, 10, 2000)
+    assert (cfg.use_graph, cfg.graph.use_graph, cfg.action_head.head) == (False, False, "ddpm")
+    old = {**cfg.to_dict(), "workers": 2}
+    old["inference_steps"], old["steps"] = old.pop("denoising_steps"), old.pop("train_steps")
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    back = PolicyConfig.load(tmp_path / "config.json")
+    assert back == cfg and back.to_dict() == cfg.to_dict() and "inference_steps" not in back.to_dict()
+    assert parse_overrides(["inference_steps=3", "steps=50", "vit_layers=2"]) == {
+        "denoising_steps": 3, "train_steps": 50, "vit_layers": 2}  # fmt: skip
+    assert cfg.replace(vit_layers=2).vit_layers == 2 and cfg.vit_layers == 4
+    with pytest.raises(AttributeError, match="immutable"):
+        cfg.lr = 1.0
+    with pytest.raises(KStarError, match="unknown policy config keys: vit_layer"):
+        cfg.replace(vit_layer=2)
+    spec = DataSpec()
+    assert (spec.keyframe_merge, spec.keyframe_samples, spec.keyframe_merge_start) == (
+        cfg.keyframe_merge, cfg.keyframe_samples, cfg.keyframe_merge_start) == (0.01, True, True)  # fmt: skip

@@ -16,12 +16,13 @@ from torch.utils.data import DataLoader
 
 from kstar import scene
 from kstar.data.collect import collect
-from kstar.data.dataset import DataSpec, KeyframeDataset, history_indices, next_keyframes
+from kstar.data.dataset import KeyframeDataset, history_indices, next_keyframes
 from kstar.data.keyframes import keyframe_discovery
 from kstar.data.normalize import Normalizer
 from kstar.data.store import EpisodeStore
 from kstar.exceptions import DatasetError
 from kstar.sim.cameras import depth_to_points
+from tiny import plain_spec
 
 CAMS = ("overhead", "wrist_left")
 
@@ -189,7 +190,7 @@ def test_history_and_next_keyframes():
 def test_nearly_constant_state_features_are_not_blown_up(store_dir, panda_pair):
     from kstar.data.dataset import STATE_STD_FLOOR
 
-    ds = KeyframeDataset(store_dir, DataSpec(history=2, chunk=2), panda_pair)
+    ds = KeyframeDataset(store_dir, plain_spec(history=2, chunk=2), panda_pair)
     std = np.asarray(ds.normalizer.state_std)
     raw = np.concatenate(ds._states).std(axis=0)
     assert np.all(std >= STATE_STD_FLOOR) and np.any(raw < STATE_STD_FLOOR)  # the experts keep orientations
@@ -199,7 +200,7 @@ def test_nearly_constant_state_features_are_not_blown_up(store_dir, panda_pair):
 
 
 def test_dataset_serves_what_the_spec_asks(store_dir, panda_pair, tmp_path):
-    spec = DataSpec(history=2, chunk=3, obs_mode="rgbd", cameras=CAMS, image_size=32)
+    spec = plain_spec(history=2, chunk=3, obs_mode="rgbd", cameras=CAMS, image_size=32)
     ds = KeyframeDataset(store_dir, spec, panda_pair, task="lift_ball")
     sample = ds[len(ds) // 2]
     assert sample["joint_history"].shape == (3, 14)
@@ -218,7 +219,7 @@ def test_dataset_serves_what_the_spec_asks(store_dir, panda_pair, tmp_path):
     loader = DataLoader(ds, batch_size=8, shuffle=True, num_workers=2)
     batch = next(iter(loader))
     assert batch["state"].shape[0] == 8 and torch.isfinite(batch["state"]).all()
-    lowdim = KeyframeDataset(store_dir, DataSpec(history=2, chunk=2), panda_pair)
+    lowdim = KeyframeDataset(store_dir, plain_spec(history=2, chunk=2), panda_pair)
     assert len(lowdim) > len(ds) and "rgb" not in lowdim[0]
     ds.normalizer.save(tmp_path / "stats.json")
     assert Normalizer.load(tmp_path / "stats.json") == ds.normalizer
@@ -232,7 +233,7 @@ def test_the_dataset_serves_raw_observations_that_the_processor_normalises(store
     from kstar.data.dataset import state_vector
     from kstar.data.observation import ObservationProcessor
 
-    spec = DataSpec(history=2, chunk=2, obs_mode="rgbd", cameras=CAMS, image_size=32)
+    spec = plain_spec(history=2, chunk=2, obs_mode="rgbd", cameras=CAMS, image_size=32)
     ds = KeyframeDataset(store_dir, spec, panda_pair, task="lift_ball")
     sample = ds[3]
     ep, step = ds.episodes[sample["episode"]], sample["step"]
@@ -272,8 +273,8 @@ def test_point_clip_clamps_only_the_points_far_outside_the_workspace(panda_pair)
 
 
 def test_keyframe_merge_serves_a_subset_of_the_heuristic_keyframes(store_dir, panda_pair):
-    exact = KeyframeDataset(store_dir, DataSpec(), panda_pair, task="lift_ball")
-    merged = KeyframeDataset(store_dir, DataSpec(keyframe_merge=0.05), panda_pair, task="lift_ball")
+    exact = KeyframeDataset(store_dir, plain_spec(), panda_pair, task="lift_ball")
+    merged = KeyframeDataset(store_dir, plain_spec(keyframe_merge=0.05), panda_pair, task="lift_ball")
     for a, b in zip(exact.episodes, merged.episodes, strict=True):
         assert set(b.keyframes) <= set(a.keyframes) and b.keyframes[-1] == a.keyframes[-1]
         moves = np.linalg.norm(np.diff(b.steps["tool_poses"][b.keyframes, :, :3], axis=0), axis=-1).max(-1)
@@ -284,8 +285,8 @@ def test_keyframe_merge_serves_a_subset_of_the_heuristic_keyframes(store_dir, pa
 
 
 def test_keyframe_samples_are_the_states_where_the_closed_loop_decides(store_dir, panda_pair):
-    every = KeyframeDataset(store_dir, DataSpec(), panda_pair, task="lift_ball")
-    at_keys = KeyframeDataset(store_dir, DataSpec(keyframe_samples=True), panda_pair, task="lift_ball")
+    every = KeyframeDataset(store_dir, plain_spec(), panda_pair, task="lift_ball")
+    at_keys = KeyframeDataset(store_dir, plain_spec(keyframe_samples=True), panda_pair, task="lift_ball")
     for e, ep in enumerate(at_keys.episodes):
         steps = [s for i, s in at_keys.index if i == e]
         assert steps == [0, *[int(k) for k in ep.keyframes[:-1]]]

@@ -39,7 +39,7 @@ def test_an_experiment_with_its_chain_is_the_old_scripts_cell():
     # rgbd_session10.sh -> rgbd_session9.sh -> rgbd_session8.sh, each later --set winning, then the caller's
     assert {k: float(v) if k in ("lr", "vit_keypoint_temperature") else v for k, v in sets.items()} == {
         "vit_keypoints": "32", "vit_keypoint_pixels": "true", "vit_keypoint_norm": "true",
-        "vit_keypoint_temperature": 0.1, "aux_keypoints": "1.0", "aux_object_state": "0.5", "inference_steps": "10",
+        "vit_keypoint_temperature": 0.1, "aux_keypoints": "1.0", "aux_object_state": "0.5", "denoising_steps": "10",
         "lr": 5e-4, "vit_attention_dropout": "0.1", "keyframe_merge": "0.01", "keyframe_samples": "true",
         "keyframe_merge_start": "true",
     }  # fmt: skip

@@ -85,7 +85,7 @@ def test_distilled_student_reproduces_its_teacher_in_one_step(store, tmp_path, t
     record = lambda s, m: losses.append(m["loss_ee"])  # noqa: E731
     train(config, data, student_run, episodes=episodes, progress=False, on_step=record)
     saved = json.loads((student_run / "config.json").read_text())
-    assert saved["inference_steps"] == 1 and saved["distill_teacher_steps"] == 10
+    assert saved["denoising_steps"] == 1 and saved["distill_teacher_steps"] == 10
     assert saved["distill_teacher"] == str(teacher_run.resolve())
     assert (student_run / "stats.json").read_text() == (teacher_run / "stats.json").read_text()
     assert np.mean(losses[-20:]) < np.mean(losses[:10])
@@ -326,8 +326,8 @@ def test_eval_denoising_steps_override(trained):
 
     s = evaluate(trained, "lift_ball", episodes=1, denoising_steps=3)
     assert s["denoising_steps"] == 3 and s["results_file"].endswith("_n1_k3.json")
-    own = preset("lowdim", "kstar").inference_steps
-    assert load_policy(trained).config.inference_steps == own  # the run's own config is untouched
+    own = preset("lowdim", "kstar").denoising_steps
+    assert load_policy(trained).config.denoising_steps == own  # the run's own config is untouched
     with pytest.raises(CheckpointError, match="denoising steps must be within 1..100"):
         load_policy(trained, denoising_steps=0)
 

@@ -16,10 +16,11 @@ import pytest
 import torch
 
 from kstar.data.collect import collect
-from kstar.data.dataset import DataSpec, KeyframeDataset
+from kstar.data.dataset import KeyframeDataset
 from kstar.data.store import STAGING, EpisodeStore
 from kstar.exceptions import DatasetError, RobotDescriptionError
 from kstar.robots import load_robot
+from tiny import plain_spec
 
 CLI = [sys.executable, "-m", "kstar.cli"]
 ROBOSUITE = Path(__import__("robosuite").__file__).parent / "models" / "assets"
@@ -74,7 +75,7 @@ def test_a_missing_chunk_is_refused_not_read_as_zeros(copy, panda_pair):
     chunk.unlink()
     _one_line_error(_cli("dataset", "info", str(copy)), "episode 000001", "'tool_poses'", "kstar collect --resume")
     with pytest.raises(DatasetError, match="episode 000001: array 'tool_poses' has 0 of its 1 chunk files"):
-        KeyframeDataset(copy, DataSpec(), panda_pair)
+        KeyframeDataset(copy, plain_spec(), panda_pair)
     proc = _cli("train", "--task", "lift_ball", "--data", str(copy), "--out", str(copy.parent / "run"), "--steps", "1")
     _one_line_error(proc, "'tool_poses'")
     assert not (copy.parent / "run" / "model.safetensors").exists()
@@ -93,7 +94,7 @@ def test_a_truncated_chunk_is_refused_in_one_line(copy, store, panda_pair):
     rgb.write_bytes(bytes(data))
     assert _cli("dataset", "info", str(copy)).returncode == 0
     _one_line_error(_cli("dataset", "info", str(copy), "--verify"), "episode 000001", "'cameras/wrist_left/rgb'")
-    spec = DataSpec(obs_mode="rgbd", cameras=CAMS, image_size=16)
+    spec = plain_spec(obs_mode="rgbd", cameras=CAMS, image_size=16)
     with pytest.raises(DatasetError, match="episode 000001 array 'cameras/wrist_left/rgb'"):
         KeyframeDataset(copy, spec, panda_pair)
 
@@ -264,7 +265,7 @@ def test_one_verdict_on_foreign_duplicate_and_copied_episodes_and_resume_quarant
         f"fault: {f.message}" for f in faults
     ]
     with pytest.raises(DatasetError, match="episode 000002 repeats seed 0 of episode 000000"):
-        KeyframeDataset(copy, DataSpec(history=2, chunk=2), load_robot("panda_pair"))
+        KeyframeDataset(copy, plain_spec(history=2, chunk=2), load_robot("panda_pair"))
     report = collect("lift_ball", 2, copy, image_size=16, cameras=CAMS, frame_stride=20, resume=True)
     assert report.new_demos == 0 and [q["kind"] for q in report.quarantined] == [f.kind for f in faults]
     s = EpisodeStore.open(copy)

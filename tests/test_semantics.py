@@ -118,7 +118,7 @@ def test_the_noise_schedule_is_the_squared_cosine_of_improved_ddpm():
 def test_sampling_calls_the_denoiser_exactly_k_times(store, panda_pair, text, policy):
     for k in (1, 3, 7):
         torch.manual_seed(0)
-        cfg = preset("lowdim", policy, **TINY, inference_steps=k)
+        cfg = preset("lowdim", policy, **TINY, denoising_steps=k)
         if policy == "dp-j":
             ds = DenseJointDataset(store, cfg.data_spec(), panda_pair)
         else:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -22,7 +21,7 @@ from kstar.policy.augment import random_shift
 from kstar.sim.cameras import depth_to_points
 from kstar.sim.tasks import make_env
 from kstar.train import build_policy, train
-from tiny import TINY, TINY_VIT
+from tiny import TINY, TINY_VIT, plain_spec
 
 CAMS = ("front", "wrist_left")
 SIZE = 32
@@ -48,7 +47,7 @@ def image_store(tmp_path_factory):
 
 
 def _spec(history: int = 0, object_state: bool = False) -> DataSpec:
-    return DataSpec(
+    return plain_spec(
         history=2, chunk=2, obs_mode="rgbd", cameras=CAMS, image_size=SIZE, image_history=history,
         object_state=object_state,
     )  # fmt: skip
@@ -97,7 +96,7 @@ def test_frame_cache_on_disk_is_written_once_and_rebuilt_when_half_written(image
     again = KeyframeDataset(image_store, _spec(), panda_pair, memory_limit=0)
     assert (key / "complete").exists() and torch.equal(again[3]["rgb"], memory[3]["rgb"])
     # the store still reads as before with a cache inside it
-    assert len(KeyframeDataset(image_store, DataSpec(), panda_pair)) > 0
+    assert len(KeyframeDataset(image_store, plain_spec(), panda_pair)) > 0
 
 
 def test_evaluation_builds_the_training_input_for_the_same_state(image_store, panda_pair):
@@ -122,7 +121,7 @@ def test_evaluation_builds_the_training_input_for_the_same_state(image_store, pa
     # the low-dim state too (stored as float32, hence the tolerance): the robot's own state only
     assert sample["state"].shape == (proprio_dim(panda_pair.n_joints),)
     torch.testing.assert_close(batch["state"][0], sample["state"], atol=1e-4, rtol=0)
-    lowdim = KeyframeDataset(image_store, DataSpec(history=2, chunk=2), panda_pair)
+    lowdim = KeyframeDataset(image_store, plain_spec(history=2, chunk=2), panda_pair)
     j = lowdim.index.index((1, step))
     torch.testing.assert_close(lowdim[j]["state"][: len(sample["state"])], sample["state"])
     torch.testing.assert_close(with_objects["state"][0], lowdim[j]["state"], atol=1e-4, rtol=0)
@@ -294,7 +293,7 @@ def test_the_cpu_presets_learn_only_from_what_a_robot_records_unless_named_privi
         assert not cfg.data_spec().object_state
     cpu, privileged = preset("cpu", "kstar"), preset("cpu-privileged", "kstar")
     assert (privileged.object_state, privileged.aux_keypoints, privileged.aux_object_state) == (True, 1.0, 0.5)
-    assert replace(privileged, object_state=False, aux_keypoints=0.0, aux_object_state=0.0) == cpu
+    assert privileged.replace(object_state=False, aux_keypoints=0.0, aux_object_state=0.0) == cpu
     assert preset("lowdim", "kstar").data_spec().object_state  # lowdim's input is the object state
     # a config saved before object_state existed held the object state in its state vector
     old = {k: v for k, v in cpu.to_dict().items() if k != "object_state"}
@@ -306,7 +305,7 @@ def test_the_privileged_cpu_preset_builds_and_learns_with_every_part(image_store
     object-state head, 10 DDIM steps), at the tests' sizes: every part is built and receives gradient."""
     text, ds, batch, feats = _four_samples(image_store, panda_pair, object_state=True)
     shipped = preset("cpu-privileged", "kstar")
-    assert (shipped.vit_keypoints, shipped.inference_steps, shipped.steps, shipped.lr) == (32, 10, 2000, 5e-4)
+    assert (shipped.vit_keypoints, shipped.denoising_steps, shipped.train_steps, shipped.lr) == (32, 10, 2000, 5e-4)
     cfg = preset("cpu-privileged", "kstar", **TINY, **TINY_VIT, cameras=CAMS, image_size=SIZE)
     model = build_policy(cfg, ds, text.dim)
     assert model.aux_head is not None and model.aux_keypoints == 1 and model.backbone.kp_norm is not None
@@ -481,7 +480,7 @@ def test_foreground_keypoints_find_the_ball_without_a_label(image_store, panda_p
     losses = model.loss(batch, feats)
     losses["loss"].backward()
     assert model.backbone.kp.weight.grad.abs().sum() > 0
-    lowdim = KeyframeDataset(image_store, DataSpec(history=2, chunk=2), panda_pair)
+    lowdim = KeyframeDataset(image_store, plain_spec(history=2, chunk=2), panda_pair)
     ball = torch.stack([lowdim[lowdim.index.index(ds.index[i])]["state"][-7:-4] for i in range(4)])  # world m
     front = model.normalizer.unpositions(model.backbone.last_keypoints[:, 0, -2:, :3])  # [4, 2, 3]
     # the attention-weighted mean of points on the ball's visible surface: within the ball (a few mm of
@@ -493,4 +492,4 @@ def test_foreground_keypoints_find_the_ball_without_a_label(image_store, panda_p
     with pytest.raises(KStarError, match="image_history <= history"):
         build_policy(_cpu("kstar", vit_keypoints=4, vit_keypoint_foreground=2, image_history=3), ds, text.dim)
     with pytest.raises(KStarError, match="vit_keypoint_foreground"):
-        build_policy(replace(_cpu("dp-j", vit_keypoints=4, vit_keypoint_foreground=2)), ds, text.dim)
+        build_policy(_cpu("dp-j", vit_keypoints=4, vit_keypoint_foreground=2), ds, text.dim)

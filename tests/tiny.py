@@ -23,3 +23,11 @@ def read_episodes(path):
 
     store = EpisodeStore.open(path)
     return [store.read(n) for n in store.episode_names()]
+
+
+def plain_spec(**fields):
+    """A :class:`~kstar.data.spec.DataSpec` with the paper's PerAct2 keyframes (no merge, every step a sample)
+    unless told otherwise: what the data tests below were written against."""
+    from kstar.data.spec import PERACT2_KEYFRAMES, DataSpec
+
+    return DataSpec(**{**PERACT2_KEYFRAMES, **fields})

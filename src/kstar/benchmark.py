@@ -152,7 +152,7 @@ def run_benchmark(
         if plan.checkpoint_every:
             overrides["checkpoint_every"] = plan.checkpoint_every
         cfg = preset(plan.config, policy, **overrides)
-        steps = plan.steps or cfg.steps
+        steps = plan.steps or cfg.train_steps
         run = cell_dir(out, task, demos, policy, seed)
         tag = f"[{i}/{len(cells)}] {task} {policy} {demos} demos seed {seed}"
         if trained_steps(run) >= steps and _eval_file(run, plan, task).exists():

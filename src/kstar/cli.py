@@ -355,7 +355,7 @@ def _distill(args: argparse.Namespace) -> int:
     from kstar.policy.distill import student_config, teacher_data
     from kstar.train import train
 
-    overrides = {k: v for k, v in (("steps", args.steps), ("lr", args.lr)) if v is not None}
+    overrides = {k: v for k, v in (("train_steps", args.steps), ("lr", args.lr)) if v is not None}
     config = student_config(args.teacher, args.student_steps, args.teacher_steps, **overrides)
     data, episodes = teacher_data(args.teacher)
     report = train(
@@ -698,7 +698,7 @@ def _add_distill(sub) -> None:
     di.add_argument("--out", required=True, help="the student's run directory")
     di.add_argument("--student-steps", type=int, default=1, help="the student's sampling steps (default 1)")
     di.add_argument("--teacher-steps", type=int, default=10, help="the teacher's sampling steps (default 10)")
-    di.add_argument("--steps", type=int, help=f"training steps (default {DISTILL_DEFAULTS['steps']})")
+    di.add_argument("--steps", type=int, help=f"training steps (default {DISTILL_DEFAULTS['train_steps']})")
     di.add_argument("--lr", type=float, help=f"peak learning rate (default {DISTILL_DEFAULTS['lr']})")
     di.add_argument("--seed", type=int, default=0)
     di.add_argument("--threads", type=int, help="torch threads (default: OMP_NUM_THREADS or every core)")

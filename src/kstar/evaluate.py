@@ -210,7 +210,7 @@ def evaluate(
     The seeds must lie in one band (:func:`~kstar.protocol.check_band`); the sealed test band only with
     ``test_band``. The summary records the band.
 
-    ``denoising_steps`` overrides the checkpoint's ``inference_steps``, ``ik_seed`` chooses what seeds
+    ``denoising_steps`` overrides the checkpoint's ``denoising_steps``, ``ik_seed`` chooses what seeds
     the IK (:func:`run_policy_episode`), ``max_decisions`` the decision budget (RLBench2's 25; DP-J keeps
     its own), ``ik`` the pose executor's IK; the results file's name says when any differs from the default.
     """
@@ -254,7 +254,7 @@ def evaluate(
     summary["policy"] = policy.config.policy
     summary["seed"] = seed
     summary["band"] = band
-    summary["denoising_steps"] = policy.config.inference_steps
+    summary["denoising_steps"] = policy.config.denoising_steps
     summary["ik_seed"] = ik_seed
     summary["ik"] = ik
     summary["max_decisions"] = max_decisions

@@ -16,7 +16,6 @@ runs data-parallel (DDP), each process on its shard of the data.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import math
 import random
@@ -188,7 +187,7 @@ def _resolve_config(config: PolicyConfig, dataset, out: Path, steps: int, resume
         raise DatasetError(
             f"the config is for task(s) {', '.join(config.tasks)}, the data holds {', '.join(dataset.tasks)}"
         )
-    config = dataclasses.replace(config, tasks=tuple(dataset.tasks), steps=steps)
+    config = config.replace(tasks=tuple(dataset.tasks), train_steps=steps)
     state = load_train_state(out) if resume else None
     if resume and state is None and (out / "config.json").exists():
         raise KStarError(f"{out} has no training state to resume; start a new run with another --out")
@@ -198,7 +197,7 @@ def _resolve_config(config: PolicyConfig, dataset, out: Path, steps: int, resume
         saved = PolicyConfig.load(out / "config.json")
         if saved.policy != config.policy or saved.obs_mode != config.obs_mode:
             raise KStarError(f"{out} was a {saved.policy}/{saved.obs_mode} run; resume it with the same config")
-        config = dataclasses.replace(saved, steps=steps)
+        config = saved.replace(train_steps=steps)
     return config, state
 
 
@@ -469,7 +468,7 @@ def train(
         raise KStarError(f"state_every must be a positive number of steps, not {state_every}")
     out = ensure_writable_dir(out, "run directory")
     paths = [data] if isinstance(data, str | Path) else list(data)
-    steps = int(steps or config.steps)
+    steps = int(steps or config.train_steps)
     accel = Accelerator(cpu=not torch.cuda.is_available())
     if threads:
         torch.set_num_threads(threads)

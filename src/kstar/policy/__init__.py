@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import pkgutil
 from pathlib import Path
@@ -67,13 +66,13 @@ class LoadedPolicy:
 
 
 def load_policy(run: str | Path, denoising_steps: int | None = None) -> LoadedPolicy:
-    """The exported policy of a run; ``denoising_steps`` overrides the config's ``inference_steps``."""
+    """The exported policy of a run; ``denoising_steps`` overrides the config's ``denoising_steps``."""
 
     weights, config, normalizer, info = load_export(run)
     if denoising_steps is not None:
         if not 1 <= denoising_steps <= config.train_timesteps:
             raise CheckpointError(f"denoising steps must be within 1..{config.train_timesteps}, got {denoising_steps}")
-        config = dataclasses.replace(config, inference_steps=int(denoising_steps))
+        config = config.replace(denoising_steps=int(denoising_steps))
     robot = load_robot(config.robot)
     text = TextEncoder(config.text_encoder)
     if text.dim != info.get("text_dim"):

@@ -14,7 +14,7 @@ Each batch draws fresh noise, so the student sees the teacher's map on every tra
 fixed set of pairs. With the kinematics regularizer on, the loss stays Eq. 9's
 ``lam * L_distill + (1 - lam) * L_joint`` (the joint targets come from the demos, as in the teacher's
 training). The student is an ordinary checkpoint: its config records the teacher and its steps
-(``distill_teacher``, ``distill_teacher_steps``) and sets ``inference_steps = S``; evaluating it needs
+(``distill_teacher``, ``distill_teacher_steps``) and sets ``denoising_steps = S``; evaluating it needs
 no teacher. ``kstar distill`` runs it (the teacher's stores, demos and normalisation statistics).
 
 Measured (``docs/results/sampling.md``): the students fit their teachers on the training states but
@@ -24,7 +24,6 @@ against the teacher's 55% at 10), so the defaults stay 10 DDIM steps.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from kstar.exceptions import CheckpointError, KStarError
 from kstar.policy.config import PolicyConfig
 
 #: the fine-tuning schedule of a student (the one measured on the two ALOHA tasks, docs/results/sampling.md)
-DISTILL_DEFAULTS = {"steps": 2000, "lr": 3e-4, "warmup_steps": 100, "checkpoint_every": 500}
+DISTILL_DEFAULTS = {"train_steps": 2000, "lr": 3e-4, "warmup_steps": 100, "checkpoint_every": 500}
 
 
 def student_config(teacher: str | Path, student_steps: int = 1, teacher_steps: int = 10, **overrides) -> PolicyConfig:
@@ -53,9 +52,8 @@ def student_config(teacher: str | Path, student_steps: int = 1, teacher_steps: i
             f"which must be at most {config.train_timesteps}"
         )
     changes = DISTILL_DEFAULTS | overrides
-    return dataclasses.replace(
-        config,
-        inference_steps=student_steps,
+    return config.replace(
+        denoising_steps=student_steps,
         distill_teacher=str(teacher.resolve()),
         distill_teacher_steps=teacher_steps,
         **changes,

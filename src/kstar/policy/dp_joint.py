@@ -102,7 +102,7 @@ class JointTrajectoryPolicy(nn.Module):
     def predict_action(
         self, batch: dict, text: torch.Tensor, steps: int | None = None, generator: torch.Generator | None = None
     ) -> dict:
-        steps = steps or self.config.inference_steps
+        steps = steps or self.config.denoising_steps
         cond = self.condition(batch, text)
         b = cond.shape[0]
         x = self.head.sample(self.denoiser, cond, self.action_dim, steps, generator)
@@ -170,7 +170,7 @@ register_policy(
             "use_graph": False,
             "use_regularizer": False,
             "action_space": "joint_trajectory",
-            "inference_steps": 10,
+            "denoising_steps": 10,
             # the auxiliary labels of the image presets supervise KStar's H_B (kstar.policy.kstar); this model
             # has no such heads, so its config says they are off rather than carrying weights it ignores
             "aux_object_state": 0.0,

@@ -147,7 +147,7 @@ class KStarPolicy(nn.Module):
         """``lam * L_EE + (1 - lam) * L_joint`` (paper Eq. 9); L_EE alone without the regularizer.
 
         ``distill = (noise, target)`` (from :class:`~kstar.policy.distill.Distiller`) replaces the
-        denoising loss by the distillation loss: the student's ``inference_steps``-step sample from
+        denoising loss by the distillation loss: the student's ``denoising_steps``-step sample from
         ``noise`` (unrolled, with gradients) regressed onto the teacher's sample from the same noise.
         """
         cond, joints_norm, _ = self.condition(batch, text)
@@ -157,7 +157,7 @@ class KStarPolicy(nn.Module):
             loss_ee = nn.functional.mse_loss(self.denoiser(noisy, t, cond), target)
         else:
             noise, target = distill
-            sampled = self.head.unrolled(self.denoiser, cond, noise, self.config.inference_steps)
+            sampled = self.head.unrolled(self.denoiser, cond, noise, self.config.denoising_steps)
             loss_ee = nn.functional.mse_loss(sampled, target)
         out = {"loss_ee": loss_ee}
         if joints_norm is not None:
@@ -202,7 +202,7 @@ class KStarPolicy(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The raw action vector ``[B, action_dim]`` (unclamped) and the regularizer's joints (or None)."""
         cond, _, joints = self.condition(batch, text)
-        steps = steps or self.config.inference_steps
+        steps = steps or self.config.denoising_steps
         x = self.head.sample(self.denoiser, cond, self.action_dim, steps, generator, noise)
         return x, joints
 
