@@ -79,7 +79,7 @@ def test_distilled_student_reproduces_its_teacher_in_one_step(store, tmp_path, t
 
     teacher_run, student_run = tmp_path / "teacher", tmp_path / "student"
     train(preset("lowdim", "kstar", **TINY), store, teacher_run, steps=50, progress=False)
-    config = student_config(teacher_run, student_steps=1, teacher_steps=10, steps=120, lr=1e-3, warmup_steps=10)
+    config = student_config(teacher_run, student_steps=1, teacher_steps=10, train_steps=120, lr=1e-3, warmup_steps=10)
     data, episodes = teacher_data(teacher_run)
     losses = []
     record = lambda s, m: losses.append(m["loss_ee"])  # noqa: E731

@@ -199,6 +199,8 @@ class PolicyConfig:
         return hash(json.dumps(self.to_dict(), sort_keys=True, default=str))
 
     def __repr__(self) -> str:
+        if "action_head" not in self.__dict__:  # a failed __init__ (shown in its traceback)
+            return "PolicyConfig(<not built>)"
         changed = {k: v for k, v in self.to_dict().items() if v != field_defaults()[k]}
         return f"PolicyConfig({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
 
