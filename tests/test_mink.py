@@ -70,3 +70,24 @@ def test_the_ik_is_part_of_a_results_name_and_of_a_benchmark_plan(tmp_path):
     assert _eval_file(tmp_path, plan, "push_box").name == "eval_push_box_seed150000_n100_mink.json"
     with pytest.raises(KStarError, match="unknown --ik 'trac'; choose one of dls, mink"):
         check_plan(BenchmarkPlan(tasks=("push_box",), ik="trac"))
+
+
+def test_demonstrations_collected_through_mink_say_so_and_resume_only_so(tmp_path):
+    """A store collected with ``ik="mink"`` records it; resuming it with the other IK is refused in one line
+    (its joint postures are the mink executor's); a benchmark with ``--ik mink`` keeps its own stores."""
+    from kstar.benchmark import _store
+    from kstar.data.collect import collect
+    from kstar.data.store import EpisodeStore
+    from kstar.exceptions import DatasetError, KStarError
+    from kstar.policy import preset
+
+    out = tmp_path / "ho_mink"
+    report = collect("handover_item_easy", 1, out, seed=100001, cameras=(), ik="mink")
+    assert report.demos == 1 and EpisodeStore.open(out).meta["ik"] == "mink"
+    with pytest.raises(DatasetError, match=r"collected with ik='mink', not 'dls'; resume with the same settings"):
+        collect("handover_item_easy", 2, out, cameras=(), resume=True)
+    with pytest.raises(KStarError, match="unknown --ik 'trac'; choose one of dls, mink"):
+        collect("handover_item_easy", 1, tmp_path / "x", cameras=(), ik="trac")
+    cfg = preset("lowdim")
+    assert _store(tmp_path, "push_box", cfg).name == "push_box_lowdim"
+    assert _store(tmp_path, "push_box", cfg, "mink").name == "push_box_lowdim_mink"

@@ -122,9 +122,11 @@ def check_plan(plan: BenchmarkPlan) -> None:
     check_band(plan.eval_seed, plan.episodes, plan.test_band)
 
 
-def _store(out: Path, task: str, config) -> Path:
+def _store(out: Path, task: str, config, ik: str = "dls") -> Path:
+    """The plan's store of ``task``: its demonstrations driven through the executor's ``ik``, as the
+    evaluation drives the policy (a mink plan's stores are ``..._mink``)."""
     obs = "lowdim" if config.obs_mode == "lowdim" else f"rgbd{config.image_size}"
-    return out / "data" / f"{task}_{obs}"
+    return out / "data" / (f"{task}_{obs}" + ("" if ik == "dls" else f"_{ik}"))
 
 
 def cell_dir(out: Path, task: str, demos: int, policy: str, seed: int) -> Path:
@@ -145,7 +147,7 @@ def run_benchmark(
     want = max(plan.demos)
     for task in plan.tasks:
         cfg = preset(plan.config, "kstar", **{**plan.overrides, "robot": task_robot(task)})
-        _collect_or_wait(task, want, _store(out, task, cfg), cfg, plan.workers, log)
+        _collect_or_wait(task, want, _store(out, task, cfg, plan.ik), cfg, plan.workers, log, plan.ik)
     cells = plan.cells()
     for i, (task, demos, policy, seed) in enumerate(cells, 1):
         overrides = {**plan.overrides, "tasks": (task,), "robot": task_robot(task)}
@@ -169,7 +171,9 @@ def run_benchmark(
     return write_report(out, plan)
 
 
-def _collect_or_wait(task: str, want: int, store: Path, cfg, workers: int, log: Callable[[str], None]) -> None:
+def _collect_or_wait(
+    task: str, want: int, store: Path, cfg, workers: int, log: Callable[[str], None], ik: str = "dls"
+) -> None:
     """Collect the store up to ``want`` demos, or wait while another process collects it."""
     lock = DirectoryLock(store, "episode store")
     while True:
@@ -187,7 +191,7 @@ def _collect_or_wait(task: str, want: int, store: Path, cfg, workers: int, log: 
             # a store collected --robot-only (by hand) is continued as one; the benchmark's own are complete
             robot_only = bool(EpisodeStore.open(store).meta.get("robot_only", False)) if exists else False
             collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=workers, resume=exists,
-                    robot_only=robot_only)  # fmt: skip
+                    robot_only=robot_only, ik=ik)  # fmt: skip
             return
         except BusyError as exc:
             log(f"collect {task}: waiting, {exc}")
@@ -201,7 +205,7 @@ def _run_cell(plan, out: Path, cfg, run: Path, task: str, demos: int, seed: int,
         log(f"{tag}: training {steps} steps in {run}")
         train(
             cfg,
-            _store(out, task, cfg),
+            _store(out, task, cfg, plan.ik),
             run,
             steps=steps,
             seed=seed,

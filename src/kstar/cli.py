@@ -133,6 +133,7 @@ def _collect(args: argparse.Namespace) -> int:
         resume=args.resume,
         on_progress=progress,
         robot_only=args.robot_only,
+        ik=args.ik,
     )
     bar.close()
     out = report.to_dict()
@@ -565,6 +566,7 @@ def _add_collect(sub) -> None:
         action="store_true",
         help="store only what a real robot records (no object state, no simulator state), as an import would",
     )
+    _add_ik(col)  # the expert drives the executor a policy will be evaluated with (recorded in the store)
     col.add_argument("--json", action="store_true")
     col.add_argument("--quiet", action="store_true")
     col.set_defaults(func=_collect)

@@ -35,6 +35,7 @@ from kstar.paths import ensure_writable_dir
 from kstar.protocol import EpisodeEval
 from kstar.scene import IMAGE_SIZE
 from kstar.sim.cameras import CAMERA_NAMES
+from kstar.sim.executor import IK_SOLVERS
 from kstar.sim.expert import run_expert_episode
 from kstar.sim.light_meshes import DEFAULT_RATIO
 from kstar.sim.mujoco_task import MujocoTask
@@ -91,11 +92,15 @@ def record_demo(
     image_size: int = IMAGE_SIZE,
     frame_stride: int = 10,
     robot_only: bool = False,
+    ik: str = "dls",
 ) -> tuple[Episode | None, EpisodeEval]:
     """Run the expert on ``seed``; the recorded episode when it succeeded, else None (``robot_only``:
-    without the simulator-only arrays)."""
+    without the simulator-only arrays; ``ik``: the pose executor's IK the expert drives, as a policy
+    evaluated with the same ``--ik`` will, so the demonstrations' joint postures are the executor's)."""
     recorder = EpisodeRecorder(env)
-    result = run_expert_episode(env, seed, stop_on_success=False, on_step=recorder.capture, on_reset=recorder.reset)
+    result = run_expert_episode(
+        env, seed, stop_on_success=False, on_step=recorder.capture, on_reset=recorder.reset, ik=ik
+    )
     if not result.success:
         return None, result
     steps = recorder.arrays()
@@ -127,11 +132,13 @@ _worker_env: MujocoTask | None = None  # one environment per worker process
 _worker_args: tuple = ()
 
 
-def _init_worker(task: str, image_size: int, cameras, frame_stride: int, mesh_ratio: float, robot_only: bool) -> None:
+def _init_worker(
+    task: str, image_size: int, cameras, frame_stride: int, mesh_ratio: float, robot_only: bool, ik: str
+) -> None:
     global _worker_env, _worker_args
 
     _worker_env = make_env(task, image_size=image_size, visual_mesh_ratio=mesh_ratio)
-    _worker_args = (tuple(cameras), image_size, frame_stride, robot_only)
+    _worker_args = (tuple(cameras), image_size, frame_stride, robot_only, ik)
 
 
 def _record_in_worker(seed: int):
@@ -178,7 +185,7 @@ class CollectReport:
 
 
 def _open_store(out: Path, task: str, robot: str, cameras, image_size: int, frame_stride: int, seed: int,
-                resume: bool, visual_mesh_ratio: float, robot_only: bool):  # fmt: skip
+                resume: bool, visual_mesh_ratio: float, robot_only: bool, ik: str = "dls"):  # fmt: skip
     """The store to fill, the next seed, and (on resume) what its repair removed and must be recollected,
     and the faulty episodes it moved aside (:mod:`kstar.data.audit`)."""
     rebuilt = False
@@ -187,15 +194,16 @@ def _open_store(out: Path, task: str, robot: str, cameras, image_size: int, fram
         rebuilt = True
     if not (resume and out.exists() and (out / "zarr.json").exists()):
         store = EpisodeStore.create(out, task, robot, cameras, image_size, frame_stride)
-        store.update_meta(visual_mesh_ratio=visual_mesh_ratio, robot_only=robot_only)
+        store.update_meta(visual_mesh_ratio=visual_mesh_ratio, robot_only=robot_only, ik=ik)
         return store, seed, {"incomplete": [], "damaged": [], "quarantined": [], "rebuilt": False}, []
     store = EpisodeStore.open(out, mode="a")
     if rebuilt:
         store.update_meta(visual_mesh_ratio=visual_mesh_ratio)
     expected = {"task": task, "robot": robot, "cameras": list(cameras), "image_size": image_size,
-                "frame_stride": frame_stride, "robot_only": robot_only}  # fmt: skip
+                "frame_stride": frame_stride, "robot_only": robot_only, "ik": ik}  # fmt: skip
+    before = {"robot_only": False, "ik": "dls"}  # stores from before these keys: every array, the default IK
     for key, value in expected.items():
-        had = store.meta.get(key, False if key == "robot_only" else None)  # stores before --robot-only had all
+        had = store.meta.get(key, before.get(key))
         if had != value:
             raise DatasetError(
                 f"{out} was collected with {key}={had!r}, not {value!r}; "
@@ -253,8 +261,10 @@ def collect(
     max_attempts_factor: int = 3,
     visual_mesh_ratio: float = DEFAULT_RATIO,
     robot_only: bool = False,
+    ik: str = "dls",
 ) -> CollectReport:
-    """Collect ``demos`` successful demonstrations of ``task`` into the store ``out``."""
+    """Collect ``demos`` successful demonstrations of ``task`` into the store ``out`` (the expert driving the
+    pose executor with ``ik``, recorded in the store's metadata)."""
 
     cls = task_class(task)
     if not cls.lightens_visual_meshes:
@@ -264,11 +274,13 @@ def collect(
         raise KStarError(f"unknown camera(s) {', '.join(unknown)}; cameras are {', '.join(CAMERA_NAMES)}")
     if demos < 1 or workers < 1 or frame_stride < 1 or image_size < 8:
         raise KStarError("--demos, --workers and the frame stride must be positive and --image-size at least 8")
+    if ik not in IK_SOLVERS:
+        raise KStarError(f"unknown --ik {ik!r}; choose one of {', '.join(IK_SOLVERS)}")
     out = Path(out)
     ensure_writable_dir(out.parent if not out.exists() else out, "store folder")
     cams = tuple(cameras)
     store, s, repaired, redo = _open_store(
-        out, task, cls.robot_name, cams, image_size, frame_stride, seed, resume, visual_mesh_ratio, robot_only
+        out, task, cls.robot_name, cams, image_size, frame_stride, seed, resume, visual_mesh_ratio, robot_only, ik
     )
     have = len(store)
     report = CollectReport(task=task, out=str(out), demos=have, new_demos=0, workers=workers)
@@ -282,14 +294,14 @@ def collect(
     env = make_env(task, image_size=image_size, visual_mesh_ratio=visual_mesh_ratio) if redo or workers == 1 else None
     for name, sd in redo:  # damaged episodes first, each under its own name and seed
         if not handle.done:
-            handle(*record_demo(env, sd, cams, image_size, frame_stride, robot_only), name=name)
+            handle(*record_demo(env, sd, cams, image_size, frame_stride, robot_only, ik), name=name)
     if workers == 1:
         while not handle.done and attempts_left > 0:
-            handle(*record_demo(env, s, cams, image_size, frame_stride, robot_only))
+            handle(*record_demo(env, s, cams, image_size, frame_stride, robot_only, ik))
             s, attempts_left = s + 1, attempts_left - 1
     else:
         ctx = mp.get_context("spawn")
-        args = (task, image_size, cams, frame_stride, visual_mesh_ratio, robot_only)
+        args = (task, image_size, cams, frame_stride, visual_mesh_ratio, robot_only, ik)
         with ctx.Pool(workers, initializer=_init_worker, initargs=args) as pool:
             pending = []
             while not handle.done and attempts_left > 0:
