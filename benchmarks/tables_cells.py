@@ -117,13 +117,15 @@ def archive(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = Non
 
 def restore(out: Path, cells: Path, plans: dict[str, BenchmarkPlan] | None = None) -> list[str]:
     """Put the archived cells back under ``out`` where their run directory is missing."""
-    done, archives = [], {}
+    done, by_run = [], {}  # per benchmark directory: its archive's files grouped by their cell's run directory
     for run in _cells_needed(out, plans):
         rel = run.relative_to(out)
         bench = rel.parts[0]
-        if bench not in archives:
-            archives[bench] = read_archive(_tar(cells, bench))
-        files = {n: b for n, b in archives[bench].items() if Path(n).is_relative_to(rel)}
+        if bench not in by_run:
+            by_run[bench] = {}
+            for name, data in read_archive(_tar(cells, bench)).items():
+                by_run[bench].setdefault(Path(*Path(name).parts[: len(rel.parts)]), {})[name] = data
+        files = by_run[bench].get(rel, {})
         if str(rel / "train_state" / "trainer.json") in files and not run.exists():
             for name, data in files.items():
                 dest = out / name

@@ -201,7 +201,8 @@ class PolicyConfig:
     def __repr__(self) -> str:
         if "action_head" not in self.__dict__:  # a failed __init__ (shown in its traceback)
             return "PolicyConfig(<not built>)"
-        changed = {k: v for k, v in self.to_dict().items() if v != field_defaults()[k]}
+        defaults = field_defaults()
+        changed = {k: v for k, v in self.to_dict().items() if v != defaults[k]}
         return f"PolicyConfig({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
 
     def __reduce__(self):
@@ -244,7 +245,7 @@ class PolicyConfig:
         """A config from ``config.json``'s flat object; keys of earlier versions are read (renamed ones under
         their new name, retired ones dropped)."""
         raw = {RENAMED.get(k, k): v for k, v in raw.items() if k not in RETIRED_KEYS}
-        unknown = set(raw) - set(field_defaults())
+        unknown = set(raw) - set(_DEFAULTS) - set(_GROUP_OF)
         if unknown:
             raise KStarError(f"unknown policy config keys: {', '.join(sorted(unknown))}")
         raw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
