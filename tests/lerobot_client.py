@@ -4,6 +4,8 @@ Python (``make lerobot-env``), never imported by the suite itself (kstar is not 
     python tests/lerobot_client.py read ROOT OUT.npz      LeRobotDataset(root=ROOT), hub offline: every frame
     python tests/lerobot_client.py convert BASE/ORG/NAME  lerobot's v2.1 -> v3.0 converter, in place, no hub
     python tests/lerobot_client.py write IN.npz ROOT      LeRobotDataset.create + add_frame + save_episode
+    python tests/lerobot_client.py act ROOT OUT           lerobot-train (ACT, a tiny one) on ROOT, then its
+                                                          ACTPolicy.from_pretrained + processors on frame 0
 """
 
 from __future__ import annotations
@@ -97,6 +99,46 @@ def write(source: str, root: str) -> None:
     print(json.dumps({"frames": ds.num_frames, "episodes": ds.num_episodes}))
 
 
+def act(root: str, out: str) -> None:
+    """LeRobot's own training script trains its ACT on ROOT (no pretrained backbone: no downloads), then its
+    own loader and processors answer frame 0; the losses it logged and that action are printed."""
+    import re
+    import subprocess
+
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
+    args = [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={root}", "--policy.type=act", "--policy.device=cpu",
+            "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null", "--policy.dim_model=32",
+            "--policy.dim_feedforward=64", "--policy.n_encoder_layers=1", "--policy.n_vae_encoder_layers=1",
+            "--policy.chunk_size=5", "--policy.n_action_steps=5", "--policy.optimizer_lr=1e-3", f"--output_dir={out}",
+            "--steps=8", "--batch_size=4", "--log_freq=1", "--save_freq=8", "--num_workers=0", "--wandb.enable=false",
+            "--seed=0"]  # fmt: skip
+    run = subprocess.run([sys.executable, "-m", "lerobot.scripts.lerobot_train", *args], capture_output=True, text=True)
+    if run.returncode:
+        raise SystemExit(run.stderr[-3000:])
+    losses = [float(x) for x in re.findall(r"step:\d+ .*?loss:([0-9.]+)", run.stdout + run.stderr)]
+    model_dir = Path(out) / "checkpoints" / "000008" / "pretrained_model"
+    policy = ACTPolicy.from_pretrained(model_dir).eval()
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(model_dir))
+    frame = LeRobotDataset(REPO_ID, root=root)[0]
+    batch = {k: (v.unsqueeze(0) if torch.is_tensor(v) else v) for k, v in frame.items()}
+    with torch.no_grad():
+        action = post(policy.select_action(pre(batch)))
+    print(
+        json.dumps(
+            {
+                "losses": losses,
+                "action": action.squeeze(0).tolist(),
+                "inputs": sorted(policy.config.input_features),
+                "files": sorted(os.listdir(model_dir)),
+            }
+        )
+    )
+
+
 if __name__ == "__main__":
     command, *args = sys.argv[1:]
-    {"read": read, "convert": convert, "write": write}[command](*args)
+    {"read": read, "convert": convert, "write": write, "act": act}[command](*args)

@@ -147,6 +147,22 @@ def test_a_dataset_lerobot_wrote_imports(store, tmp_path):
             assert err < RGB_MEAN_ERROR, (cam, err)
 
 
+def test_lerobots_own_trainer_trains_act_on_our_export(store, tmp_path):
+    """lerobot-train (its ACT) runs on our v3.0 export and its loader and processors then answer a frame: an
+    action in our export's units (joint targets in radians near the demonstration's, a gripper command)."""
+    export_store(store, tmp_path / "ds", "lerobot-v3")
+    got = client("act", tmp_path / "ds", tmp_path / "act")
+    assert len(got["losses"]) == 8 and got["losses"][-1] < got["losses"][0]
+    assert {"observation.state", "observation.gripper_open", "observation.images.front"} <= set(got["inputs"])
+    assert "model.safetensors" in got["files"] and "config.json" in got["files"]
+    action = np.asarray(got["action"])
+    first = read_episodes(store)[0].steps["commanded_joints"]
+    assert action.shape == (16,) and np.all(np.isfinite(action))
+    # unnormalised by our stats: within the demonstrations' joint range, not in standardised units
+    joints, _ = F.unpack(action[None], (7, 7))
+    assert np.abs(joints[0] - first.mean(0)).max() < 3 * first.std(0).max() + 0.5
+
+
 def test_the_client_is_lerobots_own():
     """The tests above run LeRobot's code, not a copy of ours: its package lives in the other environment."""
     out = subprocess.run([str(PYTHON), "-c", "import lerobot, sys; print(lerobot.__file__, sys.prefix)"],

@@ -38,6 +38,7 @@ from kstar.policy import build_model, make_dataset
 from kstar.policy.checkpoint import export_policy, load_export, load_train_state, save_train_state
 from kstar.policy.config import PolicyConfig
 from kstar.policy.distill import Distiller
+from kstar.policy.refit import refit_head
 from kstar.policy.text import TextEncoder
 from kstar.protocol import VALIDATION_SEED
 from kstar.provenance import code_commit
@@ -348,13 +349,29 @@ class Checkpointer:
     """Exports every checkpoint (``out/checkpoints/step_N``), validates it and keeps the best (or the
     latest) at the top level of ``out``."""
 
-    def __init__(self, out: Path, config, normalizer, info: dict, validator, log: RunLog, say: Callable):
+    def __init__(self, out: Path, config, normalizer, info: dict, validator, log: RunLog, say: Callable, refit=None):
+        """``refit = (dataset, text, seed)``: with ``config.head_refit_steps``, the data the head is refit on."""
         self.out, self.config, self.normalizer, self.info = out, config, normalizer, info
         self.validator, self.log, self.say = validator, log, say
+        self.refit = refit
         self.validation_seconds = 0.0
 
+    def weights(self, step: int, ema_model: torch.nn.Module) -> dict:
+        """The exported weights of ``step``: the EMA weights, the head refit on them when configured."""
+        if not (self.config.head_refit_steps and self.refit):
+            return ema_model.state_dict()
+        dataset, text, seed = self.refit
+        r0 = time.perf_counter()
+        weights = refit_head(ema_model, dataset, text, seed + step)
+        self.say(f"step {step}: head refit ({self.config.head_refit_steps} steps) in {time.perf_counter() - r0:.0f} s")
+        return weights
+
     def __call__(self, step: int, optim: Optimisation) -> None:
-        out, ema = self.out, optim.ema.state_dict()
+        self.export(step, optim.ema)
+
+    def export(self, step: int, ema_model: torch.nn.Module) -> None:
+        """Export ``step`` (from the EMA model's weights), validate it and keep the best at the top level."""
+        out, ema = self.out, self.weights(step, ema_model)
         step_dir = out / "checkpoints" / f"step_{step:07d}"
         export_policy(step_dir, ema, self.config, self.normalizer, {**self.info, "step": step})
         if self.validator is None:
@@ -497,7 +514,7 @@ def train(
         Validator(out, dataset.tasks, validate, validate_seed, validate_ik_seed, validate_ik) if validate > 0 else None
     )
     info = _run_info(dataset, paths, seed, dataset.robot, text, episodes, accel)
-    checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write)
+    checkpoint = Checkpointer(out, config, dataset.normalizer, info, validator, log, bar.write, (dataset, text, seed))
     meter = ThroughputMeter(config.batch_size * accel.num_processes)
     t0 = time.perf_counter()
     loop = TrainLoop(
@@ -515,3 +532,59 @@ def train(
         validation_seconds=checkpoint.validation_seconds, selected_step=best["step"] if best else None,
         validation_success=best["success_rate"] if best else None, **meter.total(),
     )  # fmt: skip
+
+
+@holds_lock("run", "run directory")
+def refit_run(
+    run: str | Path,
+    head_refit_steps: int,
+    head_refit_batch: int = 64,
+    data: Sequence[str | Path] | None = None,
+    validate: int = 0,
+    validate_seed: int = VALIDATION_SEED,
+    validate_ik_seed: str = "predicted",
+    validate_ik: str = "dls",
+    threads: int | None = None,
+    say: Callable[[str], None] = print,
+) -> dict | None:
+    """Refit the head (:mod:`kstar.policy.refit`) of every checkpoint of a trained run in place, as if it
+    had been trained with ``head_refit_steps``: its config gains the refit fields, every
+    ``checkpoints/step_N`` is re-exported with its denoiser refit, and the checkpoints are validated
+    afresh (``validation.jsonl`` is replaced) and the best exported at the top level. The encoder's
+    weights are those the run trained, so a second refit gives the same weights as the first.
+    ``data``: the stores (default: those the run trained on). Returns the selected validation record."""
+    run = Path(run)
+    if head_refit_steps < 1:
+        raise KStarError(f"head_refit_steps must be a positive number of steps, not {head_refit_steps}")
+    steps = sorted((run / "checkpoints").glob("step_*"))
+    if not (run / "config.json").is_file() or not steps:
+        raise KStarError(f"{run} holds no trained checkpoints; train it first (kstar train)")
+    if threads:
+        torch.set_num_threads(threads)
+    config = PolicyConfig.load(run / "config.json").replace(
+        head_refit_steps=head_refit_steps, head_refit_batch=head_refit_batch
+    )
+    _, _, normalizer, info = load_export(run)
+    info = {k: v for k, v in info.items() if k not in ("step", "selected_by")}
+    paths = list(data) if data is not None else list(info["data"])
+    dataset = make_dataset(
+        config, paths, load_robot(config.robot), episodes=info.get("train_episodes"), normalizer=normalizer
+    )
+    text = TextEncoder(config.text_encoder)
+    model = build_policy(config, dataset, text.dim)
+    config.save(run / "config.json")
+    (run / "validation.jsonl").unlink(missing_ok=True)
+    validator = (
+        Validator(run, dataset.tasks, validate, validate_seed, validate_ik_seed, validate_ik) if validate > 0 else None
+    )
+    checkpoint = Checkpointer(
+        run, config, normalizer, info, validator, RunLog(run, False), say, (dataset, text, int(info["seed"]))
+    )
+    for step_dir in steps:
+        weights, _, _, _ = load_export(step_dir)
+        model.load_state_dict(weights)
+        checkpoint.export(int(step_dir.name.removeprefix("step_")), model)
+    if validator is not None:
+        validator.close()
+        return validator.best()
+    return None

@@ -70,7 +70,7 @@ def episode_frames(ep, robot, cameras, gripper_range: float) -> tuple[dict[str, 
     }
     for array, (key, dtype, _) in F.EXTRA_STEP_FEATURES.items():
         cols[key] = np.asarray(s[array]).reshape(T, -1).astype(dtype)
-    cols[F.FRAME_RECORDED] = np.isin(np.arange(T), ep.frame_steps)
+    cols[F.FRAME_RECORDED] = np.isin(np.arange(T), ep.frame_steps).astype(np.float32)
     held = F.held_frames(ep.frame_steps, T)
     videos = {}
     for cam in cameras:
@@ -216,7 +216,7 @@ class _V3Writer(_Writer):
 
     def add(self, i: int, ep, cols: dict, videos: dict) -> None:
         T = ep.length
-        self._add_stats(self.stats, cols, videos, cols[F.FRAME_RECORDED])
+        self._add_stats(self.stats, cols, videos, cols[F.FRAME_RECORDED] > 0)
         row = self._episode_meta(i, ep, T)
         nbytes = sum(np.asarray(v).nbytes for v in cols.values())
         if self.data_tables and self.data_bytes + nbytes > DATA_FILE_MB * 2**20:
@@ -287,8 +287,8 @@ class _V21Writer(_Writer):
             with VideoWriter(path, self.fps, self.size, self.codec, self.crf) as w:
                 w.write(frames)
         own = {k: FeatureStats(feature_kind(f)) for k, f in self.features.items()}
-        self._add_stats(own, cols, videos, cols[F.FRAME_RECORDED])
-        self._add_stats(self.stats, cols, videos, cols[F.FRAME_RECORDED])
+        self._add_stats(own, cols, videos, cols[F.FRAME_RECORDED] > 0)
+        self._add_stats(self.stats, cols, videos, cols[F.FRAME_RECORDED] > 0)
         row = self._episode_meta(i, ep, ep.length)
         row["stats"] = {k: s.to_dict(quantiles=False) for k, s in own.items()}
         self.episodes.append(row)

@@ -34,7 +34,7 @@ FRAME_RECORDED = "observation.frame_recorded"
 EXTRA_STEP_FEATURES = {
     "joint_velocities": ("observation.velocity", "float32", "joint velocities, rad/s"),
     "gripper_opening": ("observation.gripper_opening", "float32", "finger opening per arm, m"),
-    "gripper_open": ("observation.gripper_open", "bool", "binary gripper state (opening above 95% of range)"),
+    "gripper_open": ("observation.gripper_open", "float32", "binary gripper state, 1 = open (opening > 95% of range)"),
     "tool_poses": ("observation.ee_pose", "float32", "tool-tip pose per arm: x, y, z, qw, qx, qy, qz"),
     "commanded_tool_poses": ("action.ee_pose", "float32", "tool-tip pose of the joint targets, per arm"),
 }
@@ -91,7 +91,9 @@ def step_features(robot, gripper_range: float) -> dict[str, dict]:
     }
     for array, (key, dtype, _) in EXTRA_STEP_FEATURES.items():
         feats[key] = {"dtype": dtype, "shape": [len(extra_names[array])], "names": extra_names[array]}
-    feats[FRAME_RECORDED] = {"dtype": "bool", "shape": [1], "names": None}
+    # 0/1 as float32, not bool: LeRobot's normaliser standardises every observation.* feature (lerobot-train
+    # on a bool one fails: "Subtraction ... with two bool tensors is not supported")
+    feats[FRAME_RECORDED] = {"dtype": "float32", "shape": [1], "names": None}
     feats["observation.state"]["info"] = {"gripper": f"opening / {gripper_range} m (1 = open)"}
     feats["action"]["info"] = {"gripper": "command, 1 = open, 0 = closed"}
     return feats

@@ -133,6 +133,9 @@ class TrainConfig:
     # onto object j's position (normalised as the point maps are); a label only, like aux_object_state
     aux_target_keypoints: float = 0.0  # rgbd with vit_keypoints: weight of a loss pulling keypoints 0 .. 2m-1
     # of every view onto the chunk's target tool positions, read from the recorded actions (a robot's label)
+    head_refit_steps: int = 0  # > 0: every checkpoint's denoiser is retrained from scratch for this many steps
+    # on the frozen encoder's conditioning of the training samples (kstar.policy.refit; not in the paper)
+    head_refit_batch: int = 64  # samples per head-refit step
 
 
 @dataclass(frozen=True)
