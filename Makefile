@@ -21,7 +21,8 @@ $(VENV)/.installed: pyproject.toml
 # lerobot 0.4.4 pins torch < 2.11, so it lives in its own environment beside kstar's, without its pins:
 # torch 2.14.1 + torchvision 0.29.1 (on x86_64 pip takes them from this machine's disk), torchcodec (its
 # video decoder; needs FFmpeg's libraries, from Debian's ffmpeg), the dataset code's own imports, and what
-# lerobot.policies imports on the way to ACT (diffusers for GR00T's module, pyserial for its motor buses).
+# lerobot.policies imports on the way to ACT (diffusers for GR00T's module, pyserial for its motor buses), and
+# msgpack + websockets for kstar.baselines.lerobot_server (a LeRobot policy on kstar's protocol).
 LEROBOT_VENV := .venv-lerobot
 lerobot-env: $(LEROBOT_VENV)/.installed
 
@@ -32,8 +33,8 @@ $(LEROBOT_VENV)/.installed:
 	$(LEROBOT_VENV)/bin/pip install -q --no-deps lerobot==0.4.4 torchcodec==0.14.0
 	$(LEROBOT_VENV)/bin/pip install -q "datasets<5" "huggingface-hub<0.36" draccus==0.10.0 av "pyarrow>=19,<21" \
 		jsonlines einops packaging termcolor "numpy<2" pandas safetensors deepdiff "imageio[ffmpeg]" gymnasium tqdm \
-		accelerate "diffusers>=0.33,<0.36" pyserial
-	$(LEROBOT_VENV)/bin/python -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec"
+		accelerate "diffusers>=0.33,<0.36" pyserial msgpack websockets
+	$(LEROBOT_VENV)/bin/python -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec, msgpack, websockets"
 	touch $@
 
 # the LeRobot environment is built first; where it cannot be, its tests skip and say why

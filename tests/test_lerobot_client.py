@@ -30,6 +30,8 @@ CLIENT = Path(__file__).with_name("lerobot_client.py")
 PYTHON = Path(os.environ.get("KSTAR_LEROBOT_PYTHON", ROOT / ".venv-lerobot" / "bin" / "python"))
 CAMS = ("front", "wrist_left")
 SIZE = 32
+#: what the tests import there: LeRobot's dataset class and video decoder, the wire of kstar.baselines.lerobot_server
+PROBE = "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec, msgpack, websockets"
 RGB_MEAN_ERROR = 3.0  # levels of 255: SVT-AV1 at crf 20 (our export) and LeRobot's crf 30 (its writer)
 
 
@@ -38,7 +40,7 @@ def _missing() -> str | None:
     if not PYTHON.exists():
         return f"the LeRobot environment is not built ({PYTHON} is missing): run `make lerobot-env`"
     probe = subprocess.run(
-        [str(PYTHON), "-c", "from lerobot.datasets.lerobot_dataset import LeRobotDataset; import torchcodec"],
+        [str(PYTHON), "-c", PROBE],
         capture_output=True,
         text=True,
     )
@@ -147,11 +149,20 @@ def test_a_dataset_lerobot_wrote_imports(store, tmp_path):
             assert err < RGB_MEAN_ERROR, (cam, err)
 
 
-def test_lerobots_own_trainer_trains_act_on_our_export(store, tmp_path):
+@pytest.fixture(scope="module")
+def act_run(robot_only_store, tmp_path_factory):
+    """LeRobot's own trainer's tiny ACT on our v3.0 export of the two lift_ball demos: (client reply, run)."""
+    if _missing():
+        pytest.skip(_missing())
+    tmp = tmp_path_factory.mktemp("act")
+    export_store(robot_only_store, tmp / "ds", "lerobot-v3")
+    return client("act", tmp / "ds", tmp / "act"), tmp / "act"
+
+
+def test_lerobots_own_trainer_trains_act_on_our_export(act_run, store):
     """lerobot-train (its ACT) runs on our v3.0 export and its loader and processors then answer a frame: an
     action in our export's units (joint targets in radians near the demonstration's, a gripper command)."""
-    export_store(store, tmp_path / "ds", "lerobot-v3")
-    got = client("act", tmp_path / "ds", tmp_path / "act")
+    got, _ = act_run
     assert len(got["losses"]) == 8 and got["losses"][-1] < got["losses"][0]
     assert {"observation.state", "observation.gripper_open", "observation.images.front"} <= set(got["inputs"])
     assert "model.safetensors" in got["files"] and "config.json" in got["files"]
@@ -161,6 +172,54 @@ def test_lerobots_own_trainer_trains_act_on_our_export(store, tmp_path):
     # unnormalised by our stats: within the demonstrations' joint range, not in standardised units
     joints, _ = F.unpack(action[None], (7, 7))
     assert np.abs(joints[0] - first.mean(0)).max() < 3 * first.std(0).max() + 0.5
+
+
+def test_our_evaluator_runs_lerobots_act_through_the_lerobot_server(act_run, store):
+    """kstar.baselines.lerobot_server (in LeRobot's environment) serves that ACT on our protocol; kstar's
+    evaluator runs it in the simulator one control step per request for 1.5x the longest demonstration, the
+    executed targets are the served ones, and a bad request gets an error while the server keeps serving."""
+    import socket
+
+    from kstar.evaluate import evaluate_remote
+    from kstar.rollout import rollout
+    from kstar.serve import RemoteAgent, connect, snapshot_request
+    from kstar.sim.tasks import make_env
+
+    _, run = act_run
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "VIRTUAL_ENV"))}
+    env["PYTHONPATH"] = str(ROOT / "src")
+    model = run / "checkpoints" / "000008" / "pretrained_model"
+    cmd = [str(PYTHON), "-m", "kstar.baselines.lerobot_server", "--checkpoint", str(model), "--port", str(port)]
+    server = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        uri = f"ws://127.0.0.1:{port}"
+        longest = max(e.length for e in read_episodes(store))
+        summary = evaluate_remote(uri, "lift_ball", episodes=1, seed=150_000)
+        assert summary["policy"] == "act" and summary["episodes"] == 1
+        assert summary["decisions_per_episode"] == -(-3 * longest // 2)
+        c = connect(uri)
+        meta = c.get_server_metadata()
+        assert (meta["action_space"], meta["dof"], meta["gripper_range"]) == ("joint_trajectory", [7, 7], 0.08)
+        agent = RemoteAgent(c)
+        sim = make_env("lift_ball", image_size=meta["image_size"])
+        sent = []
+        sim_step = sim.step_joints
+        sim.step_joints = lambda q, g: (sent.append(np.array(q)), sim_step(q, g))[1]
+        rollout(agent, sim, 150_000, max_decisions=25)
+        served, _ = F.unpack(np.concatenate([np.asarray(r["actions"]) for r in agent.replies]), (7, 7))
+        assert len(sent) == len(agent.replies) and np.allclose(np.asarray(sent), served, atol=1e-6)
+        bad = snapshot_request(sim.observation(), meta)
+        bad["observation/state"] = np.zeros(3, np.float32)
+        with pytest.raises(RuntimeError, match="observation/state has shape"):
+            c.infer(bad)
+        assert np.asarray(c.infer(snapshot_request(sim.observation(), meta))["actions"]).shape == (1, 16)
+        sim.close()
+    finally:
+        server.kill()
+        server.wait()
 
 
 def test_the_client_is_lerobots_own():

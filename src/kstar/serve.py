@@ -36,7 +36,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import torch
 
@@ -44,6 +43,7 @@ from kstar import __version__
 from kstar.data.frames import stack_views
 from kstar.data.observation import proprio_dim
 from kstar.exceptions import KStarError
+from kstar.wire import packb, unpackb
 
 ACTION_PER_ARM = ("x", "y", "z", "qw", "qx", "qy", "qz", "gripper_open")
 #: the observation's keys: the robot's own state, each camera's RGB-D with calibration, the instruction
@@ -53,34 +53,6 @@ IMAGE_FIELDS = ("rgb", "depth", "intrinsics", "extrinsics")
 
 class RequestError(KStarError):
     """A request the server refuses (answered with an error frame; the connection stays open)."""
-
-
-# ---------------------------------------------------------------------------------------------- msgpack
-def _pack_array(obj):
-    """openpi's encoding of numpy arrays and scalars inside msgpack."""
-    if isinstance(obj, np.ndarray | np.generic) and obj.dtype.kind in ("V", "O", "c"):
-        raise TypeError(f"unsupported dtype {obj.dtype}")
-    if isinstance(obj, np.ndarray):
-        return {b"__ndarray__": True, b"data": obj.tobytes(), b"dtype": obj.dtype.str, b"shape": obj.shape}
-    if isinstance(obj, np.generic):
-        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
-    return obj
-
-
-def _unpack_array(obj: dict):
-    if b"__ndarray__" in obj:
-        return np.ndarray(buffer=obj[b"data"], dtype=np.dtype(obj[b"dtype"]), shape=obj[b"shape"])
-    if b"__npgeneric__" in obj:
-        return np.dtype(obj[b"dtype"]).type(obj[b"data"])
-    return obj
-
-
-def packb(obj) -> bytes:
-    return msgpack.packb(obj, default=_pack_array)
-
-
-def unpackb(data: bytes):
-    return msgpack.unpackb(data, object_hook=_unpack_array)
 
 
 # ---------------------------------------------------------------------------------------------- server
@@ -354,22 +326,27 @@ def connect(uri: str):
 
 def snapshot_request(obs, metadata: dict, reset: bool = False, seed: int | None = None) -> dict:
     """The observation dict of a :class:`~kstar.data.observation.RobotObservation` (the simulator's:
-    ``env.observation()``), as the server's metadata asks for it."""
-    s = obs.state
-    req = {
-        "observation/joint_positions": np.asarray(s["joint_positions"], dtype=np.float64),
-        "observation/gripper_open": np.asarray(s["gripper_open"], dtype=np.float64),
-        "observation/tool_poses": np.asarray(s["tool_poses"], dtype=np.float64),
-        "prompt": obs.instruction,
-    }
-    if "observation/object_state" in metadata["observation_spec"]:
-        req["observation/object_state"] = np.asarray(s["object_state"], dtype=np.float64)
+    ``env.observation()``), as the server's metadata asks for it: only the keys its ``observation_spec``
+    lists (a LeRobot server, :mod:`kstar.baselines.lerobot_server`, asks for ``observation/state`` in
+    LeRobot's layout and RGB only)."""
+    from kstar.interop import features as F
+
+    s, spec = obs.state, metadata["observation_spec"]
+    req = {"prompt": obs.instruction}
+    for name in ("joint_positions", "gripper_open", "tool_poses", "object_state"):
+        if f"observation/{name}" in spec:
+            req[f"observation/{name}"] = np.asarray(s[name], dtype=np.float64)
+    if "observation/state" in spec:  # LeRobot's observation.state, as kstar export writes it
+        joints = np.asarray(s["joint_positions"], dtype=np.float32)[None]
+        opening = np.asarray(s["gripper_opening"], dtype=np.float32)[None] / np.float32(metadata["gripper_range"])
+        req["observation/state"] = F.pack(joints, opening, metadata["dof"])[0]
     if metadata["cameras"]:
         frames = obs.frames(metadata["cameras"], metadata["image_size"])
         for cam in metadata["cameras"]:
             f = frames[cam]
             for name, value in zip(IMAGE_FIELDS, (f.rgb, f.depth, f.intrinsics, f.extrinsics), strict=True):
-                req[f"observation/images/{cam}/{name}"] = np.ascontiguousarray(value)
+                if f"observation/images/{cam}/{name}" in spec:
+                    req[f"observation/images/{cam}/{name}"] = np.ascontiguousarray(value)
     if reset:
         req["reset"] = True
         if seed is not None:
@@ -378,15 +355,17 @@ def snapshot_request(obs, metadata: dict, reset: bool = False, seed: int | None 
 
 
 class RemoteAgent:
-    """A policy server as a keyframe-pose policy of the episode loop: the first request of an episode
-    resets the connection's history with the episode's seed (so the server samples as ``kstar eval``
-    would in process); ``replies`` keeps the episode's raw replies."""
-
-    action_space = "keyframe_pose"
+    """A policy server as a policy of the episode loop: the first request of an episode resets the
+    connection's history with the episode's seed (so the server samples as ``kstar eval`` would in
+    process); ``replies`` keeps the episode's raw replies. Its action space is the server's: keyframe
+    poses (``kstar serve``) or, where the metadata says ``joint_trajectory`` (a LeRobot policy,
+    :mod:`kstar.baselines.lerobot_server`), the next control steps' joint targets in LeRobot's layout, run
+    for ``max_episode_steps`` control steps."""
 
     def __init__(self, client):
         self.client = client
         self.metadata = client.get_server_metadata()
+        self.action_space = self.metadata.get("action_space", "keyframe_pose")
         self.seed, self.first = 0, True
         self.replies: list[dict] = []
 
@@ -394,13 +373,20 @@ class RemoteAgent:
         self.seed, self.first, self.replies = int(seed), True, []
 
     def decision_budget(self, max_decisions: int) -> int:
+        if self.action_space == "joint_trajectory":
+            steps = self.metadata["action_spec"]["actions"]["shape"][0]
+            return -(-int(self.metadata["max_episode_steps"]) // steps)
         return max_decisions
 
-    def predict(self, obs) -> dict:
-        """The server's whole chunk as ``KStarPolicy.predict_action``'s dict (B = 1, torch)."""
+    def _ask(self, obs) -> dict:
         reply = self.client.infer(snapshot_request(obs, self.metadata, reset=self.first, seed=self.seed))
         self.first = False
         self.replies.append(reply)
+        return reply
+
+    def predict(self, obs) -> dict:
+        """The server's whole chunk as ``KStarPolicy.predict_action``'s dict (B = 1, torch)."""
+        reply = self._ask(obs)
         a = torch.as_tensor(np.array(reply["actions"], dtype=np.float32)).reshape(1, -1, 2, len(ACTION_PER_ARM))
         joints = reply.get("joints")
         return {
@@ -411,6 +397,12 @@ class RemoteAgent:
         }
 
     def select_action(self, obs) -> dict:
+        if self.action_space == "joint_trajectory":
+            from kstar.interop import features as F
+
+            actions = np.asarray(self._ask(obs)["actions"], dtype=np.float64)
+            joints, grip = F.unpack(actions, self.metadata["dof"])
+            return {"joints": joints, "gripper_open": grip > 0.5}
         from kstar.policy.agent import first_keyframe
 
         return first_keyframe(self.predict(obs))

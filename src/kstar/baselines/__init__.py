@@ -1,0 +1,1 @@
+"""Baselines that run other projects' own code (LeRobot's ACT), reached through kstar's interfaces."""
