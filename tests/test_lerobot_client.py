@@ -193,7 +193,8 @@ def test_our_evaluator_runs_lerobots_act_through_the_lerobot_server(act_run, sto
     env["PYTHONPATH"] = str(ROOT / "src")
     model = run / "checkpoints" / "000008" / "pretrained_model"
     cmd = [str(PYTHON), "-m", "kstar.baselines.lerobot_server", "--checkpoint", str(model), "--port", str(port)]
-    server = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    log = (run / "server.log").open("w")  # a file, not a pipe: a pipe nobody reads can fill and block the server
+    server = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
         uri = f"ws://127.0.0.1:{port}"
         longest = max(e.length for e in read_episodes(store))
@@ -220,6 +221,7 @@ def test_our_evaluator_runs_lerobots_act_through_the_lerobot_server(act_run, sto
     finally:
         server.kill()
         server.wait()
+        log.close()
 
 
 def test_the_client_is_lerobots_own():
