@@ -231,3 +231,29 @@ def test_the_client_is_lerobots_own():
     path, prefix = out.stdout.split()
     assert Path(path).is_relative_to(prefix) and Path(prefix).resolve() != Path(sys.prefix).resolve()
     assert not Path(path).is_relative_to(ROOT / "src")
+
+
+def test_kstar_benchmark_runs_an_act_cell_and_resumes_it(tmp_path, monkeypatch):
+    """``kstar benchmark --policies act``: its own store (ACT's camera at every step, robot-only), LeRobot's
+    trainer, our evaluator; the report has the cell, and the same command again leaves it as it was."""
+    from kstar.benchmark import BenchmarkPlan, cell_dir, run_benchmark
+    from kstar.data.store import EpisodeStore
+    from kstar.exceptions import KStarError
+
+    monkeypatch.setenv("KSTAR_LEROBOT_PYTHON", str(PYTHON))
+    plan = BenchmarkPlan(tasks=("lift_ball",), demos=(1,), policies=("act",), seeds=1, config="cpu", episodes=1,
+                         workers=1, act_steps=2, overrides={"image_size": 32})  # fmt: skip
+    summary = run_benchmark(plan, tmp_path, progress=False, log=lambda _: None)
+    store = EpisodeStore.open(tmp_path / "data" / "lift_ball_act32")
+    assert (store.meta["cameras"], store.meta["frame_stride"], store.meta["robot_only"]) == (["overhead"], 1, True)
+    run = cell_dir(tmp_path, "lift_ball", 1, "act", 0)
+    info = json.loads((run / "run.json").read_text())
+    assert (info["policy"], info["step"], info["episodes"], info["tasks"]) == ("act", 2, 1, ["lift_ball"])
+    (row,) = summary["cells"]
+    longest = store.read(store.episode_names()[0], cameras=False).length
+    assert row["policy"] == "act" and row["decisions_per_episode"] == -(-3 * longest // 2)
+    stamps = {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
+    run_benchmark(plan, tmp_path, progress=False, log=lambda _: None)
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()} == stamps
+    with pytest.raises(KStarError, match="act"):
+        run_benchmark(BenchmarkPlan(tasks=("lift_ball",), policies=("acts",)), tmp_path / "x")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kstar.baselines.act import ACT_CAMERAS, ACT_STEPS, evaluate_act, train_act, trained_act_steps
 from kstar.data.collect import collect
 from kstar.data.store import EpisodeStore
 from kstar.evaluate import evaluate
@@ -81,6 +82,10 @@ FEASIBILITY = (
 )
 
 
+#: policies trained and run by another project's code (kstar.baselines), evaluated through kstar's server protocol
+EXTERNAL_POLICIES = ("act",)
+
+
 @dataclass
 class BenchmarkPlan:
     tasks: tuple[str, ...]
@@ -99,6 +104,7 @@ class BenchmarkPlan:
     ik: str = "dls"  # the pose executor's IK, in validation and evaluation ("mink": kstar.sim.mink_ik)
     test_band: bool = False  # evaluate on the sealed test band (kstar.protocol.check_band): the final tables only
     overrides: dict = field(default_factory=dict)  # PolicyConfig fields changed from the preset, for every cell
+    act_steps: int = ACT_STEPS  # training steps of an ACT cell (kstar.baselines.act; LeRobot's ALOHA recipe)
 
     def cells(self) -> list[tuple[str, int, str, int]]:
         """``(task, demos, policy, seed)`` in the order they run: seed by seed, so that a table that is still
@@ -110,9 +116,9 @@ def check_plan(plan: BenchmarkPlan) -> None:
 
     for t in plan.tasks:
         task_class(t)
-    bad = [p for p in plan.policies if p not in policy_names()]
+    bad = [p for p in plan.policies if p not in policy_names() and p not in EXTERNAL_POLICIES]
     if bad:
-        raise KStarError(f"unknown policy {bad[0]!r}; policies: {', '.join(policy_names())}")
+        raise KStarError(f"unknown policy {bad[0]!r}; policies: {', '.join([*policy_names(), *EXTERNAL_POLICIES])}")
     if plan.config not in PRESETS:
         raise KStarError(f"unknown config {plan.config!r}; configs: {', '.join(PRESETS)}")
     if not plan.demos or min(plan.demos) < 1 or plan.seeds < 1 or plan.episodes < 1:
@@ -127,6 +133,11 @@ def _store(out: Path, task: str, config, ik: str = "dls") -> Path:
     evaluation drives the policy (a mink plan's stores are ``..._mink``)."""
     obs = "lowdim" if config.obs_mode == "lowdim" else f"rgbd{config.image_size}"
     return out / "data" / (f"{task}_{obs}" + ("" if ik == "dls" else f"_{ik}"))
+
+
+def _act_store(out: Path, task: str, config) -> Path:
+    """ACT's store of ``task``: the same demonstrations (seeds 0 up) with its own camera at every step."""
+    return out / "data" / f"{task}_act{config.image_size}"
 
 
 def cell_dir(out: Path, task: str, demos: int, policy: str, seed: int) -> Path:
@@ -147,9 +158,18 @@ def run_benchmark(
     want = max(plan.demos)
     for task in plan.tasks:
         cfg = preset(plan.config, "kstar", **{**plan.overrides, "robot": task_robot(task)})
-        _collect_or_wait(task, want, _store(out, task, cfg, plan.ik), cfg, plan.workers, log, plan.ik)
+        if any(p not in EXTERNAL_POLICIES for p in plan.policies):
+            _collect_or_wait(task, want, _store(out, task, cfg, plan.ik), cfg, plan.workers, log, plan.ik)
+        if "act" in plan.policies:
+            act_cfg = cfg.replace(obs_mode="rgbd", cameras=ACT_CAMERAS)
+            _collect_or_wait(task, want, _act_store(out, task, cfg), act_cfg, plan.workers, log, frame_stride=1)
     cells = plan.cells()
     for i, (task, demos, policy, seed) in enumerate(cells, 1):
+        if policy in EXTERNAL_POLICIES:
+            tag = f"[{i}/{len(cells)}] {task} {policy} {demos} demos seed {seed}"
+            _act_cell(plan, out, task, demos, seed, tag, log)
+            write_report(out, plan)
+            continue
         overrides = {**plan.overrides, "tasks": (task,), "robot": task_robot(task)}
         if plan.checkpoint_every:
             overrides["checkpoint_every"] = plan.checkpoint_every
@@ -171,10 +191,36 @@ def run_benchmark(
     return write_report(out, plan)
 
 
+def _act_cell(plan, out: Path, task: str, demos: int, seed: int, tag: str, log: Callable[[str], None]) -> None:
+    """Train (or resume) and evaluate one ACT cell (:mod:`kstar.baselines.act`) under the cell's lock."""
+    cfg = preset(plan.config, "kstar", **{**plan.overrides, "robot": task_robot(task)})
+    run = cell_dir(out, task, demos, "act", seed)
+    f = _eval_file(run, plan, task)
+    if trained_act_steps(run) >= plan.act_steps and f.exists():
+        return
+    lock = DirectoryLock(run, "run directory")
+    if not lock.acquire():
+        log(f"{tag}: skipped, {lock.holder_text()} has it")
+        return
+    try:
+        if trained_act_steps(run) < plan.act_steps:
+            log(f"{tag}: training {plan.act_steps} steps in {run}")
+            train_act(_act_store(out, task, cfg), run, plan.act_steps, seed=seed, episodes=demos, log=log)
+        if not f.exists():
+            log(f"{tag}: evaluating {plan.episodes} episodes")
+            s = evaluate_act(run, task, f, episodes=plan.episodes, seed=plan.eval_seed, ik_seed=plan.ik_seed,
+                             test_band=plan.test_band)  # fmt: skip
+            log(f"{tag}: {s['success_rate']:.0%} success")
+    finally:
+        lock.release()
+
+
 def _collect_or_wait(
-    task: str, want: int, store: Path, cfg, workers: int, log: Callable[[str], None], ik: str = "dls"
-) -> None:
-    """Collect the store up to ``want`` demos, or wait while another process collects it."""
+    task: str, want: int, store: Path, cfg, workers: int, log: Callable[[str], None], ik: str = "dls",
+    frame_stride: int | None = None,
+) -> None:  # fmt: skip
+    """Collect the store up to ``want`` demos, or wait while another process collects it (every step's camera
+    frames with ``frame_stride=1``: ACT's store, robot-only as a robot records it)."""
     lock = DirectoryLock(store, "episode store")
     while True:
         if lock.holder() is not None:  # another process is collecting it: do not even open it
@@ -190,8 +236,9 @@ def _collect_or_wait(
             cams = tuple(cfg.cameras) if cfg.obs_mode == "rgbd" else ()
             # a store collected --robot-only (by hand) is continued as one; the benchmark's own are complete
             robot_only = bool(EpisodeStore.open(store).meta.get("robot_only", False)) if exists else False
+            stride = {} if frame_stride is None else {"frame_stride": frame_stride}
             collect(task, want, store, cameras=cams, image_size=cfg.image_size, workers=workers, resume=exists,
-                    robot_only=robot_only, ik=ik)  # fmt: skip
+                    robot_only=robot_only or frame_stride is not None, ik=ik, **stride)  # fmt: skip
             return
         except BusyError as exc:
             log(f"collect {task}: waiting, {exc}")

@@ -457,6 +457,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         ik_seed=args.ik_seed,
         ik=args.ik,
         test_band=args.test_band,
+        act_steps=args.act_steps,
     )
     summary = run_benchmark(plan, args.out, progress=not args.quiet, log=(lambda m: None) if args.json else print)
     if args.json:
@@ -819,12 +820,15 @@ def _add_benchmark(sub) -> None:
     )
     bm.add_argument("--demos", default="20,100", help="demonstration counts (default 20,100)")
     bm.add_argument(
-        "--policies", default=",".join(BUILTIN_ORDER), help=f"comma-separated, of {', '.join(policy_names())}"
+        "--policies",
+        default=",".join(BUILTIN_ORDER),
+        help=f"comma-separated, of {', '.join(policy_names())} and act (LeRobot's ACT: make lerobot-env)",
     )
     bm.add_argument("--seeds", type=int, default=3, help="training seeds per cell (default 3)")
     bm.add_argument("--config", choices=tuple(PRESETS), default="lowdim")
     bm.add_argument("--steps", type=int, help="training steps per cell (default: the config's)")
     bm.add_argument("--checkpoint-every", type=int, help="steps between (validated) checkpoints")
+    bm.add_argument("--act-steps", type=int, default=100_000, help="training steps of an ACT cell (default 100000)")
     bm.add_argument("--validate", type=int, default=10, help="validation episodes per checkpoint (default 10)")
     bm.add_argument("--episodes", type=int, default=100, help="evaluation episodes per cell (default 100)")
     _add_band_args(bm)
