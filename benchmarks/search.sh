@@ -2,7 +2,7 @@
 # The label-free recipe search (issue 57) on the development band: one `kstar benchmark` cell per recipe.
 #   benchmarks/search.sh lane NAME [--set FIELD=VALUE ...]   run (or resume) recipe NAME, then archive it
 #   benchmarks/search.sh refit SRC NAME STEPS                recipe SRC + a head refit (reuses SRC's training)
-#   benchmarks/search.sh archive NAME                        copy NAME's reports into docs/results/search/NAME
+#   benchmarks/search.sh archive NAME                        pack NAME's reports into docs/results/search/NAME.json
 # Every cell: KSTAR_SEARCH_TASK (default push_box), KSTAR_SEARCH_DEMOS (100) robot-only demonstrations (seed 0
 # up), KSTAR_SEARCH_POLICY (kstar), the `cpu` preset (which reads no object state) with the recipe's --set
 # fields, training seeds 0 .. KSTAR_SEARCH_SEEDS-1 (1), checkpoints chosen on 10 validation episodes (50000
@@ -42,7 +42,8 @@ archive() {  # $1 recipe: its report, per-episode evaluation, validation record,
       for g in "$run"/$f; do [ -f "$g" ] && cp "$g" "$dest/"; done
     done
   done
-  echo "$(date +%T) archived $name in docs/results/search/$name"
+  .venv/bin/python benchmarks/search_report.py --pack "$name" >/dev/null  # one file per cell, the index rewritten
+  echo "$(date +%T) archived $name in docs/results/search/$name.json"
 }
 
 case "${1:-}" in

@@ -1,18 +1,23 @@
 """The recipe search's index (issue 57): one row per development cell archived by ``benchmarks/search.sh``.
 
 Reads ``docs/results/search/*/`` (each a recipe: its ``command.txt``, ``config.json``, ``run.json``,
-``validation.jsonl`` and ``eval_*.json``) and writes ``docs/results/search/cells.md`` and ``cells.json``:
+``validation.jsonl`` and ``eval_*.json``), or the same files packed into one ``docs/results/search/NAME.json``
+(``--pack NAME``: ``{"kstar_search_cell": 1, "files": {path: content}}``, JSON files parsed, ``.jsonl`` as a
+list of records, text as text; what ``benchmarks/search.sh archive`` keeps, one file per cell), and writes
+``docs/results/search/cells.md`` and ``cells.json``:
 task, policy, recipe (the config fields it changes from the `cpu` preset), training seed, development-band
 success with its Wilson interval, the checkpoint chosen and its validation success, commits and command.
 Refuses any evaluation that is not on the development band: a test-band figure never feeds the search.
 
-    python benchmarks/search_report.py
+    python benchmarks/search_report.py [--pack NAME ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import tempfile
 from pathlib import Path
 
 from kstar.policy import PolicyConfig, preset
@@ -33,6 +38,53 @@ def recipe_fields(config: dict) -> dict:
     return {k: v for k, v in config.items() if k not in ("tasks", "robot", "extra") and not same(v, base.get(k))}
 
 
+PACKED = "kstar_search_cell"
+NOT_CELLS = ("cells.json",)
+
+
+def pack(cell: Path) -> Path:
+    """Pack a cell folder into ``cell.json`` (every file, seeds' subfolders included) and remove the folder;
+    files an earlier ``cell.json`` holds and the folder does not are kept."""
+    out = cell.with_suffix(".json")
+    files = json.loads(out.read_text())["files"] if out.is_file() else {}
+    for f in sorted(p for p in cell.rglob("*") if p.is_file()):
+        text = f.read_text()
+        rel = f.relative_to(cell).as_posix()
+        if f.suffix == ".json":
+            files[rel] = json.loads(text)
+        elif f.suffix == ".jsonl":
+            files[rel] = [json.loads(line) for line in text.splitlines() if line.strip()]
+        else:
+            files[rel] = text
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({PACKED: 1, "files": files}, indent=1) + "\n")
+    tmp.replace(out)
+    shutil.rmtree(cell)
+    return out
+
+
+def unpack(packed: Path, into: Path) -> Path:
+    """The files of a packed cell written back under ``into/NAME`` (for reading); returns that folder."""
+    cell = into / packed.stem
+    for rel, content in json.loads(packed.read_text())["files"].items():
+        f = cell / rel
+        f.parent.mkdir(parents=True, exist_ok=True)
+        if rel.endswith(".jsonl"):
+            f.write_text("".join(json.dumps(r) + "\n" for r in content))
+        else:
+            f.write_text(json.dumps(content) if rel.endswith(".json") else content)
+    return cell
+
+
+def _is_packed(path: Path) -> bool:
+    if path.suffix != ".json" or path.name in NOT_CELLS:
+        return False
+    try:
+        return PACKED in json.loads(path.read_text())
+    except (ValueError, TypeError):
+        return False
+
+
 def cell_folders(folder: Path) -> list[tuple[str, Path]]:
     """``(recipe, folder)`` of every archived run: a recipe's folder holds its training seed 0, and
     ``seedN/`` inside it each further seed (``KSTAR_SEARCH_SEEDS``)."""
@@ -44,8 +96,17 @@ def cell_folders(folder: Path) -> list[tuple[str, Path]]:
 
 
 def cells(folder: Path = SEARCH) -> list[dict]:
+    """One row per training seed of every cell, folders and packed cells alike, sorted by recipe name."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for packed in sorted(p for p in folder.glob("*.json") if _is_packed(p)):
+            unpack(packed, Path(tmp))
+        found = cell_folders(folder) + cell_folders(Path(tmp))
+        return _rows(sorted(found, key=lambda c: (c[0], c[1].name != c[0], c[1].name)))  # seed 0, then seedN
+
+
+def _rows(found: list[tuple[str, Path]]) -> list[dict]:
     rows = []
-    for name, cell in cell_folders(folder):
+    for name, cell in found:
         evals = sorted(cell.glob("eval_*.json"))
         if not evals or not (cell / "config.json").exists():
             continue
@@ -121,7 +182,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--folder", type=Path, default=SEARCH)
     ap.add_argument("--json", action="store_true", help="print the rows as one JSON object")
+    ap.add_argument("--pack", nargs="*", default=[], metavar="NAME", help="pack these cell folders first")
     args = ap.parse_args()
+    for name in args.pack:
+        if not (args.folder / name).is_dir():
+            raise SystemExit(f"error: no cell folder {args.folder / name}")
+        pack(args.folder / name)
     rows = cells(args.folder)
     text = write(rows, args.folder)
     print(json.dumps({"cells": rows}) if args.json else text)

@@ -83,6 +83,11 @@ def test_the_search_index_reads_development_cells_and_refuses_any_other_band(tmp
         ("target_kp", 0, 0.75), ("target_kp", 1, 1.0)
     ]  # fmt: skip
     assert rows[1]["command"] == rows[0]["command"]  # the recipe's command, with its seeds variable
+    report.pack(cell)  # one file per cell, as search.sh archives them: the same rows
+    assert not cell.exists() and (tmp_path / "target_kp.json").is_file()
+    assert report.cells(tmp_path) == rows
+    report.unpack(tmp_path / "target_kp.json", tmp_path)
+    (tmp_path / "target_kp.json").unlink()
     (cell / "eval_push_box_seed1000000_n8_ikcurrent.json").write_text(json.dumps(dict(ev, band="test")))
     with pytest.raises(SystemExit, match="on the test band"):
         report.cells(tmp_path)
