@@ -72,18 +72,30 @@ def demo_reference(store: Path) -> dict:
             "hand_above_head_cm": [round(min(hand), 2), round(max(hand), 2)]}  # fmt: skip
 
 
+def _json_files(folder: Path) -> list[tuple[str, str]]:
+    """``(stem, text)`` of the JSON files of a folder, or of a ``.tar.xz`` holding them (the archived results)."""
+    if folder.is_file() and folder.name.endswith(".tar.xz"):
+        import tarfile
+
+        with tarfile.open(folder, "r:xz") as tar:
+            return sorted((Path(m.name).stem, tar.extractfile(m).read().decode()) for m in tar.getmembers()
+                          if m.isfile() and m.name.endswith(".json"))  # fmt: skip
+    return [(f.stem, f.read_text()) for f in sorted(folder.glob("*.json"))]
+
+
 def oracle_results(folder: Path) -> dict[str, dict]:
-    """``keyframe_oracle.py --json`` files of ``folder``: name -> (noise, offset, successes, episodes)."""
+    """``keyframe_oracle.py --json`` files of ``folder`` (or of its ``.tar.xz``): name -> (noise, offset,
+    successes, episodes)."""
     out = {}
-    for f in sorted(folder.glob("*.json")):
+    for stem, text in _json_files(folder):
         try:
-            d = json.loads(f.read_text())
+            d = json.loads(text)
         except ValueError:  # not a finished result (one being written)
             continue
         if "levels" not in d or d.get("task") != "sweep_dustpan":  # other tasks' oracle results share the folder
             continue
         for r in d["levels"]:
-            key = f.stem if len(d["levels"]) == 1 else f"{f.stem}@{r['noise_cm']}"
+            key = stem if len(d["levels"]) == 1 else f"{stem}@{r['noise_cm']}"
             out[key] = {"noise_cm": r["noise_cm"], "axes": d.get("noise_axes", "xyz"),
                         "arms": d.get("noise_arms", [0, 1]), "decisions": d.get("noise_decisions", "all"),
                         "offset": d.get("offset"), "bias_from": d.get("bias_from"),
@@ -156,7 +168,7 @@ def plot(rows: list[dict], oracle: dict[str, dict], path: Path, demos: dict | No
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trace", type=Path)
-    parser.add_argument("--oracle", type=Path, help="a folder of keyframe_oracle.py --json results")
+    parser.add_argument("--oracle", type=Path, help="a folder (or .tar.xz) of keyframe_oracle.py --json results")
     parser.add_argument("--demos", type=Path, help="a sweep_dustpan demo store: the demos' values beside")
     parser.add_argument("--plot", type=Path)
     parser.add_argument("--json", action="store_true")
