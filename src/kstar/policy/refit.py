@@ -12,7 +12,10 @@ closed loop sees) learns the dependence in a minute of CPU (slope 1.0, 1 cm held
 So, with ``head_refit_steps > 0``, every checkpoint's exported weights are the EMA weights with the
 denoiser replaced by one trained from a fresh initialisation for ``head_refit_steps`` steps of
 ``head_refit_batch`` samples on the cached ``(C, a_0)`` of the training samples, with the run's learning
-rate (10% warm-up, cosine) and the policy's own denoising loss (:meth:`training_pair` of its head). The
+rate (10% warm-up, cosine) and the policy's own denoising loss (:meth:`training_pair` of its head). Its
+LayerNorm gains start at zero: with PyTorch's default initialisation the refit head's first-grasp slope was
+0.49 / 0.90 (KStar, x / y) and 0.12 / 0.52 (DP-EE) on held-out demonstrations, with zero gains 0.95 / 1.00
+and 0.49 / 0.99 (same data, steps and schedule). The
 encoder, the graph and the kinematics regularizer keep their jointly trained weights, and only what the
 policy trains on anyway (observations and recorded actions) enters. Not in the paper, whose training
 is joint (Eq. 9); ``head_refit_steps = 0`` keeps that.
@@ -75,6 +78,9 @@ def fit_denoiser(
         den = type(model.denoiser)(
             actions.shape[1], cond.shape[1], model.config.head_hidden, model.config.head_layers
         ).to(cond.device)
+        for module in den.modules():  # residual branches start as the identity, the output at zero (DiT's
+            if isinstance(module, nn.LayerNorm):  # adaLN-Zero idea): measured, the head then follows C
+                nn.init.zeros_(module.weight)
         opt = torch.optim.AdamW(den.parameters(), lr=lr, weight_decay=model.config.weight_decay)
         warm = max(1, steps // 10)
 
