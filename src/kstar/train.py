@@ -566,6 +566,7 @@ def refit_run(
     )
     _, _, normalizer, info = load_export(run)
     info = {k: v for k, v in info.items() if k not in ("step", "selected_by")}
+    info["head_refit"] = {"steps": head_refit_steps, "batch": head_refit_batch, "commit": code_commit()}
     paths = list(data) if data is not None else list(info["data"])
     dataset = make_dataset(
         config, paths, load_robot(config.robot), episodes=info.get("train_episodes"), normalizer=normalizer
