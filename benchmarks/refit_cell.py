@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from kstar.exceptions import KStarError
 from kstar.train import refit_run
 
 
@@ -27,8 +28,11 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--json", action="store_true", help="print the selected validation record as JSON")
     a = p.parse_args()
-    best = refit_run(a.run, a.steps, a.batch, a.data, a.validate, validate_ik_seed=a.ik_seed, validate_ik=a.ik,
-                     threads=a.threads)  # fmt: skip
+    try:
+        best = refit_run(a.run, a.steps, a.batch, a.data, a.validate, validate_ik_seed=a.ik_seed, validate_ik=a.ik,
+                         threads=a.threads)  # fmt: skip
+    except KStarError as exc:
+        raise SystemExit(f"error: {exc}") from None
     if a.json:
         print(json.dumps(best))
     elif best is not None:
