@@ -30,7 +30,6 @@ back into the pose executor's action (``kstar eval --remote ws://...``).
 from __future__ import annotations
 
 import asyncio
-import http
 import threading
 import time
 from dataclasses import dataclass, field
@@ -43,7 +42,7 @@ from kstar import __version__
 from kstar.data.frames import stack_views
 from kstar.data.observation import proprio_dim
 from kstar.exceptions import KStarError
-from kstar.wire import packb, unpackb
+from kstar.wire import answer, listen
 
 ACTION_PER_ARM = ("x", "y", "z", "qw", "qx", "qy", "qz", "gripper_open")
 #: the observation's keys: the robot's own state, each camera's RGB-D with calibration, the instruction
@@ -212,48 +211,12 @@ class PolicyServer:
 
     # ------------------------------------------------------------------ the websocket
     async def _handler(self, websocket) -> None:
-        import websockets
-
-        session = Session()
-        await websocket.send(packb(self.metadata()))
-        while True:
-            try:
-                data = await websocket.recv()
-            except websockets.ConnectionClosed:
-                return
-            try:
-                if isinstance(data, str):
-                    raise RequestError("send msgpack binary frames (openpi_client's packer), not text")
-                try:
-                    obs = unpackb(data)
-                except Exception as exc:  # msgpack's errors have no common base
-                    raise RequestError(f"the frame is not msgpack: {exc}") from exc
-                reply = await asyncio.to_thread(self.infer, obs, session)
-            except RequestError as exc:
-                await websocket.send(f"error: {exc}")
-                continue
-            except Exception as exc:  # a fault of the policy itself: say so, keep serving
-                await websocket.send(f"error: the policy failed on this request: {type(exc).__name__}: {exc}")
-                continue
-            await websocket.send(packb(reply))
-
-    @staticmethod
-    def _health(connection, request):
-        if request.path == "/healthz":
-            return connection.respond(http.HTTPStatus.OK, "OK\n")
-        return None
+        session = Session()  # each connection its own episode history
+        await answer(websocket, self.metadata(), lambda obs: self.infer(obs, session), RequestError)
 
     async def serve(self, host: str = "127.0.0.1", port: int = 8000, ready=None) -> None:
         """Serve until cancelled; ``ready(port)`` is called once listening (port 0 picks a free one)."""
-        from websockets.asyncio.server import serve
-
-        async with serve(
-            self._handler, host, port, compression=None, max_size=None, process_request=self._health
-        ) as server:
-            bound = server.sockets[0].getsockname()[1]
-            if ready is not None:
-                ready(bound)
-            await server.serve_forever()
+        await listen(self._handler, host, port, ready)
 
 
 class BackgroundServer:

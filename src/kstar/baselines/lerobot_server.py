@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import http
 import json
 import math
 import threading
@@ -39,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kstar.wire import packb, unpackb
+from kstar.wire import answer, listen
 
 
 class RequestError(Exception):
@@ -148,44 +147,13 @@ class LeRobotPolicyServer:
         return {"actions": actions, "server_timing": {"infer_ms": 1000 * (time.perf_counter() - t0)}}
 
     async def _handler(self, websocket) -> None:
-        import websockets
-
-        await websocket.send(packb(self.metadata()))
-        while True:
-            try:
-                data = await websocket.recv()
-            except websockets.ConnectionClosed:
-                return
-            try:
-                if isinstance(data, str):
-                    raise RequestError("send msgpack binary frames (openpi_client's packer), not text")
-                try:
-                    obs = unpackb(data)
-                except Exception as exc:
-                    raise RequestError(f"the frame is not msgpack: {exc}") from exc
-                reply = await asyncio.to_thread(self.infer, obs)
-            except RequestError as exc:
-                await websocket.send(f"error: {exc}")
-                continue
-            except Exception as exc:  # the policy's own fault: say so, keep serving
-                await websocket.send(f"error: the policy failed on this request: {type(exc).__name__}: {exc}")
-                continue
-            await websocket.send(packb(reply))
-
-    @staticmethod
-    def _health(connection, request):
-        if request.path == "/healthz":
-            return connection.respond(http.HTTPStatus.OK, "OK\n")
-        return None
+        await answer(websocket, self.metadata(), self.infer, RequestError)
 
     async def serve(self, host: str = "127.0.0.1", port: int = 8000) -> None:
-        from websockets.asyncio.server import serve
+        def ready(port: int) -> None:
+            print(f"serving {self.policy.config.type} from {self.checkpoint} on ws://{host}:{port}", flush=True)
 
-        async with serve(self._handler, host, port, compression=None, max_size=None,
-                         process_request=self._health) as server:  # fmt: skip
-            print(f"serving {self.policy.config.type} from {self.checkpoint} on ws://{host}:"
-                  f"{server.sockets[0].getsockname()[1]}", flush=True)  # fmt: skip
-            await server.serve_forever()
+        await listen(self._handler, host, port, ready)
 
 
 def main(argv: list[str] | None = None) -> None:
