@@ -537,7 +537,7 @@ def _add_expert(sub) -> None:
 
 def _add_collect(sub) -> None:
     from kstar.policy.config import PRESETS
-    from kstar.sim.cameras import CAMERA_NAMES
+    from kstar.scene import CAMERA_NAMES
 
     col = sub.add_parser(
         "collect",
@@ -633,15 +633,26 @@ def _add_dataset(sub) -> None:
     dsi.set_defaults(func=_dataset_info)
 
 
+def _policy_name(name: str) -> str:
+    """argparse type of ``--policy``: a registered policy (looked up only when the command runs)."""
+    from kstar.policy.registry import policy_names
+
+    if name not in policy_names():
+        raise argparse.ArgumentTypeError(f"unknown policy {name!r} (choose from {', '.join(policy_names())})")
+    return name
+
+
 def _add_train(sub) -> None:
     from kstar.policy.config import PRESETS
-    from kstar.policy.registry import policy_names
+    from kstar.policy.registry import BUILTIN_ORDER
 
     tr = sub.add_parser("train", help="train a policy", description="Train KStar Diffuser or a baseline.")
     tr.add_argument("--task", required=True, help="task, or comma-separated tasks for multi-task training")
     tr.add_argument("--data", required=True, help="episode store(s), one per task, comma-separated")
     tr.add_argument("--config", choices=tuple(PRESETS), default="lowdim")
-    tr.add_argument("--policy", choices=policy_names(), default="kstar")
+    tr.add_argument(
+        "--policy", type=_policy_name, default="kstar", help=f"{', '.join(BUILTIN_ORDER)} or a registered policy"
+    )
     tr.add_argument("--out", required=True, help="run directory")
     tr.add_argument("--steps", type=int, help="training steps (default: the config's)")
     tr.add_argument("--seed", type=int, default=0)
@@ -807,7 +818,7 @@ def _add_band_args(parser) -> None:
 
 def _add_benchmark(sub) -> None:
     from kstar.policy.config import PRESETS
-    from kstar.policy.registry import BUILTIN_ORDER, policy_names
+    from kstar.policy.registry import BUILTIN_ORDER
     from kstar.sim.tasks import RLBENCH2_TASKS
 
     bm = sub.add_parser(
@@ -822,7 +833,8 @@ def _add_benchmark(sub) -> None:
     bm.add_argument(
         "--policies",
         default=",".join(BUILTIN_ORDER),
-        help=f"comma-separated, of {', '.join(policy_names())} and act (LeRobot's ACT: make lerobot-env)",
+        help=f"comma-separated, of {', '.join(BUILTIN_ORDER)}, a registered policy, or act (LeRobot's ACT: "
+        "make lerobot-env)",
     )
     bm.add_argument("--seeds", type=int, default=3, help="training seeds per cell (default 3)")
     bm.add_argument("--config", choices=tuple(PRESETS), default="lowdim")

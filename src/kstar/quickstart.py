@@ -13,14 +13,8 @@ import json
 import time
 from pathlib import Path
 
-from kstar.data.collect import collect
-from kstar.data.store import EpisodeStore
-from kstar.evaluate import evaluate
 from kstar.paths import ensure_writable_dir
-from kstar.policy import preset
-from kstar.policy.checkpoint import read_run, trained_steps
 from kstar.protocol import EVAL_SEED, MAX_DECISIONS, VALIDATION_SEED, eval_file
-from kstar.train import train
 
 DEFAULTS = {"task": "lift_ball", "demos": 50, "steps": 3000, "episodes": 20, "validate": 20}
 
@@ -34,6 +28,12 @@ def quickstart(
     progress: bool = True,
     log=print,
 ) -> dict:
+    from kstar.data.collect import collect  # here, so that `kstar --help` loads neither the simulator nor torch
+    from kstar.data.store import EpisodeStore
+    from kstar.evaluate import evaluate
+    from kstar.policy import preset
+    from kstar.policy.checkpoint import read_run, trained_steps
+    from kstar.train import train
 
     out = ensure_writable_dir(out, "quickstart folder")
     task = DEFAULTS["task"]

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch_geometric.nn import GCNConv
 
 from kstar.graph.spatial_temporal import SpatialTemporalGraph
 
@@ -21,6 +20,8 @@ class GCNEncoder(nn.Module):
         super().__init__()
         if layers < 1:
             raise ValueError(f"a GCN needs at least 1 layer, got {layers}")
+        from torch_geometric.nn import GCNConv  # here, not at import: torch_geometric takes seconds to import
+
         dims = [in_dim] + [hidden] * layers
         self.convs = nn.ModuleList(GCNConv(a, b, normalize=normalize) for a, b in zip(dims[:-1], dims[1:], strict=True))
         self.hidden = hidden

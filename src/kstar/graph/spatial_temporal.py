@@ -26,7 +26,6 @@ import warnings
 from typing import Literal
 
 import torch
-from torch_geometric.nn.conv.gcn_conv import gcn_norm
 
 from kstar.exceptions import ShapeError
 from kstar.robots import BimanualRobot
@@ -129,6 +128,8 @@ class SpatialTemporalGraph:
         """
         key = (batch, str(device), dtype)
         if key not in self._batched:
+            from torch_geometric.nn.conv.gcn_conv import gcn_norm  # a slow import, only where a model runs
+
             n = batch * self.num_nodes
             edges, weight = gcn_norm(self.batch_edge_index(batch), None, n, add_self_loops=True)
             with warnings.catch_warnings():

@@ -1,19 +1,18 @@
-"""KStar Diffuser: configuration, model parts, the policies (registered by name), checkpoints."""
+"""KStar Diffuser: configuration, model parts, the policies (registered by name), checkpoints.
+
+Importing this package is cheap (configs and the registry; no torch): the models, the loader and the
+other heavy parts load on first use (``kstar.policy.KStarPolicy``, :func:`load_policy`, ...), and the
+registry imports every module of the package at its first lookup, so each registers its policies
+(:mod:`kstar.policy.registry`): a new policy is a new module here. The CLI answers ``--help`` and its
+errors without loading torch.
+"""
 
 from __future__ import annotations
 
 import importlib
-import pkgutil
-from pathlib import Path
 
-from kstar.exceptions import CheckpointError
-from kstar.policy.checkpoint import load_export
 from kstar.policy.config import PRESETS, PolicyConfig, preset
-from kstar.policy.dp_joint import JointTrajectoryPolicy
-from kstar.policy.kstar import KStarPolicy
 from kstar.policy.registry import PolicySpec, policy_names, policy_spec, register_policy, spec_for
-from kstar.policy.text import TextEncoder
-from kstar.robots import load_robot
 
 __all__ = [
     "PRESETS",
@@ -29,60 +28,24 @@ __all__ = [
     "policy_spec",
     "preset",
     "register_policy",
+    "spec_for",
 ]
 
-
-# every module of this package, so that each registers its policies (kstar.policy.registry): a new policy
-# is a new module here, and importing any part of kstar.policy makes every policy known
-for _module in pkgutil.iter_modules(__path__):
-    importlib.import_module(f"{__name__}.{_module.name}")
-
-
-def build_model(config: PolicyConfig, robot, normalizer, state_dim: int, text_dim: int):
-    """The policy network a config describes (the model its policy registered)."""
-    return spec_for(config).model(config, robot, normalizer, state_dim, text_dim)
-
-
-def make_dataset(config: PolicyConfig, stores, robot, episodes=None, normalizer=None):
-    """The dataset serving what the config's policy trains on (its :meth:`PolicyConfig.data_spec`)."""
-    spec = spec_for(config)
-    return spec.dataset(stores, config.data_spec(), robot, episodes=episodes, normalizer=normalizer)
+#: the heavy names, loaded from their modules on first use
+_LAZY = {
+    "KStarPolicy": "kstar.policy.kstar",
+    "JointTrajectoryPolicy": "kstar.policy.dp_joint",
+    "TextEncoder": "kstar.policy.text",
+    "LoadedPolicy": "kstar.policy.loading",
+    "build_model": "kstar.policy.loading",
+    "load_policy": "kstar.policy.loading",
+    "make_dataset": "kstar.policy.loading",
+}
 
 
-class LoadedPolicy:
-    """A trained policy with what it needs at inference: robot, text features, normaliser."""
-
-    def __init__(self, model: KStarPolicy | JointTrajectoryPolicy, info: dict, text):
-        self.model = model.eval()
-        self.info = info
-        self.text = text
-        self.config = model.config
-        self.normalizer = model.normalizer
-        self.robot = model.robot
-
-    @property
-    def tasks(self) -> list[str]:
-        return list(self.info.get("tasks", []))
-
-
-def load_policy(run: str | Path, denoising_steps: int | None = None) -> LoadedPolicy:
-    """The exported policy of a run; ``denoising_steps`` overrides the config's ``denoising_steps``."""
-
-    weights, config, normalizer, info = load_export(run)
-    if denoising_steps is not None:
-        if not 1 <= denoising_steps <= config.train_timesteps:
-            raise CheckpointError(f"denoising steps must be within 1..{config.train_timesteps}, got {denoising_steps}")
-        config = config.replace(denoising_steps=int(denoising_steps))
-    robot = load_robot(config.robot)
-    text = TextEncoder(config.text_encoder)
-    if text.dim != info.get("text_dim"):
-        raise CheckpointError(
-            f"{run} was trained with {info.get('text_dim')}-d text features, this machine gives {text.dim}"
-        )
-    model = build_model(config, robot, normalizer, int(info["state_dim"]), text.dim)
-    missing, unexpected = model.load_state_dict(weights, strict=False)
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{run}: weights do not match the config (missing {missing[:3]}, unexpected {unexpected[:3]})"
-        )
-    return LoadedPolicy(model, info, text)
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

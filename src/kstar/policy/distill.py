@@ -26,11 +26,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-
-import torch
+from typing import TYPE_CHECKING
 
 from kstar.exceptions import CheckpointError, KStarError
 from kstar.policy.config import PolicyConfig
+
+if TYPE_CHECKING:
+    import torch
 
 #: the fine-tuning schedule of a student (the one measured on the two ALOHA tasks, docs/results/sampling.md)
 DISTILL_DEFAULTS = {"train_steps": 2000, "lr": 3e-4, "warmup_steps": 100, "checkpoint_every": 500}
@@ -92,6 +94,8 @@ class Distiller:
         return self.teacher.model.state_dict()
 
     def __call__(self, batch: dict, text: torch.Tensor) -> dict:
+        import torch
+
         model = self.teacher.model
         noise = torch.randn(len(batch["instruction"]), model.action_dim, device=text.device)
         target, _ = model.sample_action(batch, text, noise=noise)

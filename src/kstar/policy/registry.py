@@ -5,13 +5,15 @@ fields it sets (the paper's switches: graph, regularizer, action space), the mod
 class that serves its training samples, and its agent: what answers ``select_action`` for a loaded
 checkpoint in the one episode loop (:func:`kstar.rollout.rollout`; the loop, not the policy, executes
 the action with its action space's executor). ``kstar train``, ``kstar eval`` and ``kstar benchmark``
-look policies up here by name; :mod:`kstar.policy` imports every module of its package when it is
-imported, so a new policy is one new module there (see `docs/extending.md`). The built-in ones:
+look policies up here by name; the first lookup imports every module of :mod:`kstar.policy`, so a new
+policy is one new module there (see `docs/extending.md`). The built-in ones:
 ``kstar``, ``st-only`` and ``dp-ee`` (:mod:`kstar.policy.kstar`) and ``dp-j`` (:mod:`kstar.policy.dp_joint`).
 """
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -48,12 +50,31 @@ def _origin(spec: PolicySpec) -> tuple:
     return tuple(f"{getattr(p, '__module__', '')}.{getattr(p, '__qualname__', p)}" for p in parts), dict(spec.switches)
 
 
+_LOADED: list[bool] = []
+
+
+def _load_policy_modules() -> None:
+    """Import every module of :mod:`kstar.policy` once (each registers its policies at import)."""
+    if _LOADED:
+        return
+    _LOADED.append(True)
+    try:
+        package = importlib.import_module("kstar.policy")
+        for module in pkgutil.iter_modules(package.__path__):
+            importlib.import_module(f"kstar.policy.{module.name}")
+    except BaseException:
+        _LOADED.clear()  # a failed import is retried (and reported) at the next lookup
+        raise
+
+
 def policy_names() -> tuple[str, ...]:
     """Every registered policy: the built-in ones in their usual order, then any others."""
+    _load_policy_modules()
     return tuple(n for n in BUILTIN_ORDER if n in _POLICIES) + tuple(sorted(set(_POLICIES) - set(BUILTIN_ORDER)))
 
 
 def policy_spec(name: str) -> PolicySpec:
+    _load_policy_modules()
     if name not in _POLICIES:
         raise KStarError(f"unknown policy {name!r}; policies: {', '.join(policy_names())}")
     return _POLICIES[name]
