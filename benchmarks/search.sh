@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The label-free recipe search (issue 57) on the development band: one `kstar benchmark` cell per recipe.
 #   benchmarks/search.sh lane NAME [--set FIELD=VALUE ...]   run (or resume) recipe NAME, then archive it
-#   benchmarks/search.sh refit SRC NAME STEPS                recipe SRC + a head refit (reuses SRC's training)
+#   benchmarks/search.sh refit SRC NAME STEPS [AUG]          recipe SRC + a head refit (reuses SRC's training),
+#                                                            AUG augmented copies per sample (head_refit_augment)
 #   benchmarks/search.sh archive NAME                        pack NAME's reports into docs/results/search/NAME.json
 # Every cell: KSTAR_SEARCH_TASK (default push_box), KSTAR_SEARCH_DEMOS (100) robot-only demonstrations (seed 0
 # up), KSTAR_SEARCH_POLICY (kstar), the `cpu` preset (which reads no object state) with the recipe's --set
@@ -64,29 +65,30 @@ benchmarks/search.sh lane $name ${sets[*]:-}" \
     .venv/bin/kstar benchmark --tasks "$TASK" --demos "$DEMOS" --policies "$POLICY" --seeds "$SEEDS" --config cpu \
       --ik-seed current --workers 1 --validate 10 --episodes 100 --seed 150000 --out "$OUT/$name" --quiet "${sets[@]}"
     archive "$name" ;;
-  refit)  # refit SRC NAME STEPS: recipe SRC + a head refit of STEPS (kstar.policy.refit), reusing SRC's training
-    src=$2 name=$3 rsteps=$4
+  refit)  # refit SRC NAME STEPS [AUG]: recipe SRC + a head refit of STEPS (kstar.policy.refit), reusing SRC's training
+    src=$2 name=$3 rsteps=$4 raug=${5:-0}
     [ -d "$OUT/$src/runs/$TASK/$POLICY" ] || { echo "error: no trained $POLICY runs of $TASK in $OUT/$src" >&2; exit 2; }
     export OMP_NUM_THREADS=1 MUJOCO_GL=egl PYTHONUNBUFFERED=1
     mkdir -p "$OUT/$name/runs/$TASK/$POLICY"
     [ -e "$OUT/$name/data" ] || ln -s ../data_t2 "$OUT/$name/data"
     sets=$(sed -n 's/.*benchmarks\/search.sh lane [^ ]* *//p' "$OUT/$src/command.txt")
     printf '%s\n' "KSTAR_TASK_VERSION=2 KSTAR_SEARCH_TASK=$TASK KSTAR_SEARCH_POLICY=$POLICY KSTAR_SEARCH_DEMOS=$DEMOS KSTAR_SEARCH_SEEDS=$SEEDS \
-benchmarks/search.sh refit $src $name $rsteps" >"$OUT/$name/command.txt"
+benchmarks/search.sh refit $src $name $rsteps${5:+ $raug}" >"$OUT/$name/command.txt"
     for s in $(seq 0 $((SEEDS - 1))); do
       dst=$OUT/$name/runs/$TASK/$POLICY/d${DEMOS}_s$s
       if [ ! -f "$dst/.refit_done" ]; then
         rm -rf "$dst"
         cp -r "$OUT/$src/runs/$TASK/$POLICY/d${DEMOS}_s$s" "$dst"
         rm -f "$dst"/eval_*.json
-        .venv/bin/python benchmarks/refit_cell.py "$dst" --steps "$rsteps" --data "$STORE" --validate 10 --ik-seed current
+        .venv/bin/python benchmarks/refit_cell.py "$dst" --steps "$rsteps" --augment "$raug" --data "$STORE" \
+          --validate 10 --ik-seed current
         touch "$dst/.refit_done"
       fi
     done
     # shellcheck disable=SC2086
     .venv/bin/kstar benchmark --tasks "$TASK" --demos "$DEMOS" --policies "$POLICY" --seeds "$SEEDS" --config cpu \
       --ik-seed current --workers 1 --validate 10 --episodes 100 --seed 150000 --out "$OUT/$name" --quiet $sets \
-      --set head_refit_steps="$rsteps"
+      --set head_refit_steps="$rsteps" --set head_refit_augment="$raug"
     archive "$name" ;;
   archive) archive "$2" ;;
   *) sed -n '2,8p' "$0"; exit 2 ;;

@@ -527,7 +527,7 @@ def test_the_config_is_five_parts_of_flat_fields_and_reads_old_keys(tmp_path):
 
     cfg = preset("cpu", "dp-ee")
     assert all(len(dataclasses.fields(cls)) <= 25 for cls in GROUPS.values())
-    assert sum(len(dataclasses.fields(cls)) for cls in GROUPS.values()) + 4 == len(field_defaults()) == 67
+    assert sum(len(dataclasses.fields(cls)) for cls in GROUPS.values()) + 4 == len(field_defaults()) == 68
     assert (cfg.vit_layers, cfg.vision.vit_layers, cfg.denoising_steps, cfg.train_steps) == (4, 4, 10, 2000)
     assert (cfg.use_graph, cfg.graph.use_graph, cfg.action_head.head) == (False, False, "ddpm")
     old = {**cfg.to_dict(), "workers": 2}

@@ -84,3 +84,33 @@ def test_refitting_a_trained_run_changes_only_its_head_and_equals_training_with_
         refit_run(tmp_path / "nothing", head_refit_steps=30)
     with pytest.raises(KStarError, match="positive number"):
         refit_run(refit, head_refit_steps=0)
+    with pytest.raises(KStarError, match="augmented copies"):
+        refit_run(refit, head_refit_steps=30, head_refit_augment=-1)
+
+
+def test_augmented_conditioning_repeats_the_samples_shifted_and_leaves_the_plain_pass_as_it_was(store, tmp_path):
+    """``head_refit_augment = 2``: three passes over the same samples; the first is the eval-mode C the
+    closed loop computes, the other two differ from it (image shift, state noise) and from each other, the
+    same seed draws the same copies, and the caller's random stream is untouched."""
+    from kstar.policy import load_policy, make_dataset
+    from kstar.policy.refit import cached_conditions
+    from kstar.policy.text import TextEncoder
+
+    config = _config(state_noise=0.1)
+    train(config, store, tmp_path / "run", steps=2, seed=0, progress=False)
+    policy_model = load_policy(tmp_path / "run").model
+    data = make_dataset(config, [store], policy_model.robot, normalizer=policy_model.normalizer)
+    text = TextEncoder(config.text_encoder)
+    plain, a_plain = cached_conditions(policy_model, data, text, seed=5)
+    rng_before = torch.get_rng_state()
+    aug, a_aug = cached_conditions(policy_model, data, text, seed=5, augment=2)
+    assert torch.equal(torch.get_rng_state(), rng_before)
+    n = len(data)
+    assert plain.shape[0] == n and aug.shape == (3 * n, plain.shape[1]) and a_aug.shape == (3 * n, a_plain.shape[1])
+    assert torch.equal(aug[:n], plain)  # the first pass: no augmentation
+    assert all(torch.equal(a_aug[k * n : (k + 1) * n], a_plain) for k in range(3))  # the same recorded actions
+    first, second = aug[n : 2 * n], aug[2 * n :]
+    assert (first - plain).abs().mean() > 1e-3 and (second - first).abs().mean() > 1e-3
+    again, _ = cached_conditions(policy_model, data, text, seed=5, augment=2)
+    assert torch.equal(again, aug)
+    assert not policy_model.training  # eval mode kept (dropout off in every pass)

@@ -546,6 +546,7 @@ def refit_run(
     validate_ik: str = "dls",
     threads: int | None = None,
     say: Callable[[str], None] = print,
+    head_refit_augment: int = 0,
 ) -> dict | None:
     """Refit the head (:mod:`kstar.policy.refit`) of every checkpoint of a trained run in place, as if it
     had been trained with ``head_refit_steps``: its config gains the refit fields, every
@@ -556,17 +557,24 @@ def refit_run(
     run = Path(run)
     if head_refit_steps < 1:
         raise KStarError(f"head_refit_steps must be a positive number of steps, not {head_refit_steps}")
+    if head_refit_augment < 0:
+        raise KStarError(f"head_refit_augment is a number of augmented copies (0 or more), not {head_refit_augment}")
     steps = sorted((run / "checkpoints").glob("step_*"))
     if not (run / "config.json").is_file() or not steps:
         raise KStarError(f"{run} holds no trained checkpoints; train it first (kstar train)")
     if threads:
         torch.set_num_threads(threads)
     config = PolicyConfig.load(run / "config.json").replace(
-        head_refit_steps=head_refit_steps, head_refit_batch=head_refit_batch
+        head_refit_steps=head_refit_steps, head_refit_batch=head_refit_batch, head_refit_augment=head_refit_augment
     )
     _, _, normalizer, info = load_export(run)
     info = {k: v for k, v in info.items() if k not in ("step", "selected_by")}
-    info["head_refit"] = {"steps": head_refit_steps, "batch": head_refit_batch, "commit": code_commit()}
+    info["head_refit"] = {
+        "steps": head_refit_steps,
+        "batch": head_refit_batch,
+        "augment": head_refit_augment,
+        "commit": code_commit(),
+    }
     paths = list(data) if data is not None else list(info["data"])
     dataset = make_dataset(
         config, paths, load_robot(config.robot), episodes=info.get("train_episodes"), normalizer=normalizer

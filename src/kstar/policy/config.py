@@ -136,6 +136,7 @@ class TrainConfig:
     head_refit_steps: int = 0  # > 0: every checkpoint's denoiser is retrained from scratch for this many steps
     # on the frozen encoder's conditioning of the training samples (kstar.policy.refit; not in the paper)
     head_refit_batch: int = 64  # samples per head-refit step
+    head_refit_augment: int = 0  # the refit also sees this many augmented copies of every sample's conditioning
 
 
 @dataclass(frozen=True)

@@ -73,12 +73,14 @@ class JointTrajectoryPolicy(nn.Module):
         self.denoiser = Denoiser(self.action_dim, cond_dim, c.head_hidden, c.head_layers)
         self.head = make_head(c)
 
-    def condition(self, batch: dict, text: torch.Tensor) -> torch.Tensor:
-        batch = self.processor(batch, noise=self.config.state_noise if self.training else 0.0)
+    def condition(self, batch: dict, text: torch.Tensor, augment: bool | None = None) -> torch.Tensor:
+        """C from a raw batch; ``augment`` (default: in training mode) applies the image shift and state noise."""
+        augment = self.training if augment is None else augment
+        batch = self.processor(batch, noise=self.config.state_noise if augment else 0.0)
         parts = [self.lowdim(batch["state_history"][..., : self.obs_dim].flatten(1), text)]
         if self.config.obs_mode == "rgbd":
             rgb, points = batch["rgb"], batch["points"]
-            if self.training and self.config.augment_shift:
+            if augment and self.config.augment_shift:
                 rgb, points = random_shift(rgb, points, self.config.augment_shift)
             parts.append(self.vision(rgb, points, text))
         return torch.cat(parts, dim=-1)

@@ -96,13 +96,15 @@ class KStarPolicy(nn.Module):
 
     # ------------------------------------------------------------------ conditioning C = [H_B, H_G, H_R]
     def condition(
-        self, batch: dict, text: torch.Tensor
+        self, batch: dict, text: torch.Tensor, augment: bool | None = None
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """C from a raw batch (normalised here) and the regularizer's joints (normalised, radians)."""
-        batch = self.processor(batch, noise=self.config.state_noise if self.training else 0.0)
+        """C from a raw batch (normalised here) and the regularizer's joints (normalised, radians);
+        ``augment`` (default: in training mode) applies the image shift and the state noise."""
+        augment = self.training if augment is None else augment
+        batch = self.processor(batch, noise=self.config.state_noise if augment else 0.0)
         if self.config.obs_mode == "rgbd":
             rgb, points = batch["rgb"], batch["points"]
-            if self.training and self.config.augment_shift:
+            if augment and self.config.augment_shift:
                 rgb, points = random_shift(rgb, points, self.config.augment_shift)
             foreground = (
                 self._foreground(points, batch["joint_history"]) if self.config.vit_keypoint_foreground else None

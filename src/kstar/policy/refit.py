@@ -18,7 +18,9 @@ LayerNorm gains start at zero: with PyTorch's default initialisation the refit h
 and 0.49 / 0.99 (same data, steps and schedule). The
 encoder, the graph and the kinematics regularizer keep their jointly trained weights, and only what the
 policy trains on anyway (observations and recorded actions) enters. Not in the paper, whose training
-is joint (Eq. 9); ``head_refit_steps = 0`` keeps that.
+is joint (Eq. 9); ``head_refit_steps = 0`` keeps that. ``head_refit_augment = K`` adds K passes of the
+training samples with the training's image shift and state noise to the cached conditioning, so the
+refit head also sees C where the closed loop's will lie off the recorded frames.
 """
 
 from __future__ import annotations
@@ -33,16 +35,20 @@ REFIT_MAX_SAMPLES = 4096  # C is cached for at most this many training samples (
 CACHE_BATCH = 50
 
 
-def _condition(model: nn.Module, batch: dict, text: torch.Tensor) -> torch.Tensor:
-    out = model.condition(batch, text)
+def _condition(model: nn.Module, batch: dict, text: torch.Tensor, augment: bool = False) -> torch.Tensor:
+    out = model.condition(batch, text, augment=augment)
     return out[0] if isinstance(out, tuple) else out  # KStar: (C, joints_norm, joints); DP-J: C
 
 
 @torch.no_grad()
-def cached_conditions(model: nn.Module, dataset, text, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def cached_conditions(
+    model: nn.Module, dataset, text, seed: int, augment: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``(C [N, cond_dim], a_0 [N, action_dim])`` of the training samples under ``model`` in eval mode
     (no augmentation, no dropout: what the closed loop computes); at most :data:`REFIT_MAX_SAMPLES`,
-    drawn with ``seed`` when the dataset has more."""
+    drawn with ``seed`` when the dataset has more. ``augment`` > 0 appends that many more passes over
+    the same samples with the training's augmentation (image shift, state noise; dropout stays off),
+    drawn from ``seed``: N grows ``augment + 1``-fold."""
     n = len(dataset)
     order = list(range(n))
     if n > REFIT_MAX_SAMPLES:
@@ -53,15 +59,18 @@ def cached_conditions(model: nn.Module, dataset, text, seed: int) -> tuple[torch
     device = next(model.parameters()).device
     conds, actions = [], []
     try:
-        for start in range(0, len(order), CACHE_BATCH):
-            idx = order[start : start + CACHE_BATCH]
-            batch = default_collate([dataset.item(i) for i in idx])
-            if dataset.spec.obs_mode == "rgbd":
-                batch.update(dataset.images(idx))
-            batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
-            feats = text.encode(list(batch["instruction"])).to(device)
-            conds.append(_condition(model, batch, feats).float())
-            actions.append(model._target_action(batch).float())
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            for copy in range(augment + 1):
+                for start in range(0, len(order), CACHE_BATCH):
+                    idx = order[start : start + CACHE_BATCH]
+                    batch = default_collate([dataset.item(i) for i in idx])
+                    if dataset.spec.obs_mode == "rgbd":
+                        batch.update(dataset.images(idx))
+                    batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+                    feats = text.encode(list(batch["instruction"])).to(device)
+                    conds.append(_condition(model, batch, feats, augment=copy > 0).float())
+                    actions.append(model._target_action(batch).float())
     finally:
         model.train(was_training)
     return torch.cat(conds), torch.cat(actions)
@@ -106,7 +115,7 @@ def refit_head(model: nn.Module, dataset, text, seed: int) -> dict[str, torch.Te
     """``model``'s state dict with its denoiser refit on its own frozen conditioning (module docstring);
     ``model`` itself is left unchanged."""
     c = model.config
-    cond, actions = cached_conditions(model, dataset, text, seed)
+    cond, actions = cached_conditions(model, dataset, text, seed, c.head_refit_augment)
     den, _ = fit_denoiser(model, cond, actions, c.head_refit_steps, c.head_refit_batch, c.lr, seed)
     state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     for k, v in den.state_dict().items():
