@@ -1,11 +1,15 @@
 """Killed / survived counts per module from a `mutmut run` (issue: tests that fail when behaviour breaks).
 
     python benchmarks/mutation_report.py [--mutants mutants] [--out docs/results/mutation.json]
+        [--previous docs/results/mutation.json]
 
 Reads the ``*.py.meta`` files mutmut 3 writes under ``mutants/`` (each mutant's exit code: 1 or 3 =
 killed by a failing test, 0 = survived, 5 / 33 = no test reached the mutated function, 36 / 24 / 255
 = timeout, which counts as killed: the mutant made a test hang). Prints a markdown table and writes
 the counts and the names of the surviving mutants as JSON; `mutmut show NAME` prints a mutant's diff.
+``--previous FILE``: a run over some modules only (``mutmut run "kstar.protocol*" ...``, the modules that
+changed) keeps FILE's rows and survivors for every module this run checked no mutant of, each row marked
+with the commit it was measured at.
 """
 
 from __future__ import annotations
@@ -37,7 +41,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--mutants", default="mutants")
     ap.add_argument("--out", default="docs/results/mutation.json")
+    ap.add_argument("--previous", help="an earlier mutation.json whose rows stand in for modules not checked here")
     args = ap.parse_args()
+    previous = json.loads(Path(args.previous).read_text()) if args.previous else None
     rows, survivors = [], {}
     for meta in sorted(Path(args.mutants).rglob("*.py.meta")):
         codes = json.loads(meta.read_text())["exit_code_by_key"]
@@ -45,11 +51,16 @@ def main() -> None:
             continue
         counts = Counter(classify(c) for c in codes.values())
         module = str(meta.relative_to(args.mutants)).removesuffix(".meta")
+        old = {r["module"]: r for r in previous["modules"]} if previous else {}
+        if counts["not checked"] == len(codes) and module in old:  # not rerun: the earlier run's figures
+            rows.append({**old[module], "commit": old[module].get("commit", previous["commit"])})
+            survivors[module] = previous["survivors"].get(module, [])
+            continue
         rows.append({"module": module, "mutants": len(codes), **counts})
         survivors[module] = sorted(k for k, c in codes.items() if classify(c) in ("survived", "no tests"))
     total = Counter()
     for r in rows:
-        total.update({k: v for k, v in r.items() if k != "module"})
+        total.update({k: v for k, v in r.items() if k not in ("module", "commit")})
     checked = total["killed"] + total["survived"] + total["no tests"]
     score = total["killed"] / checked if checked else float("nan")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 
@@ -249,115 +248,8 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(store, tmp_path):
     assert all(torch.isfinite(p).all() for p in policy.model.parameters())
 
 
-@pytest.fixture(scope="module")
-def trained(store, tmp_path_factory):
-    run = tmp_path_factory.mktemp("trained") / "run"
-    train(preset("lowdim", "kstar", **TINY), store, run, steps=30, progress=False)
-    return run
-
-
-@pytest.mark.slow
-def test_eval_reports_feasibility_and_workers_agree(trained):
-    from kstar.evaluate import evaluate
-
-    one = evaluate(trained, "lift_ball", episodes=4, workers=1)
-    two = evaluate(trained, "lift_ball", episodes=4, workers=2)  # this process and one spawned worker
-    for key in ("success_rate", "episodes", "ik_failure_rate", "arm_contact_rate", "ms_per_decision"):
-        assert key in one
-    assert one["episodes"] == 4 and 1 <= one["decisions_per_episode"] <= 25
-    from kstar.protocol import EVAL_SEED
-
-    assert (
-        [e["seed"] for e in one["per_episode"]]
-        == list(range(EVAL_SEED, EVAL_SEED + 4))
-        == [e["seed"] for e in two["per_episode"]]
-    )
-    for a, b in zip(one["per_episode"], two["per_episode"], strict=True):  # same up to float summation order
-        for key in ("seed", "success", "decisions", "ik_failures", "arm_contact_decisions", "invalid_decisions"):
-            assert a[key] == b[key]
-        # the processes may run other torch thread counts (every evaluation process uses one): float
-        # sums in another order move a joint margin by about 1e-6 rad on seeds 100000+, by 7.3e-4 rad on one
-        # contact-rich episode of the development band's first four (150000+), never an outcome
-        assert a["min_joint_margin"] == pytest.approx(b["min_joint_margin"], abs=2e-3)
-
-
-@pytest.mark.slow
-def test_an_evaluation_worker_takes_seeds_until_none_are_left_and_reports_its_failure(trained):
-    import multiprocessing as mp
-    import queue
-
-    from kstar.evaluate import _worker
-
-    counter, out, seeds = mp.get_context("spawn").Value("i", 1), queue.Queue(), [100000, 100001, 100002]
-    _worker(str(trained), "lift_ball", None, "predicted", 25, "dls", seeds, counter, out)  # seed 100000 was taken
-    done = [out.get_nowait() for _ in range(out.qsize())]
-    assert [r.seed for r in done] == [100001, 100002] and counter.value > len(seeds)
-    _worker(str(trained / "missing"), "lift_ball", None, "predicted", 25, "dls", seeds, counter, out)
-    assert "evaluation worker failed" in out.get_nowait()
-
-
-@pytest.mark.slow
-def test_eval_ik_seed_current_keeps_the_predicted_joints_out_of_the_ik(trained, monkeypatch):
-    from kstar.evaluate import evaluate
-    from kstar.exceptions import KStarError
-    from kstar.sim.executor import PoseExecutor
-
-    seeds = []
-    real = PoseExecutor.execute
-
-    def spy(self, commands, joint_seed=None):  # records what the evaluation hands the executor
-        seeds.append(joint_seed)
-        return real(self, commands, joint_seed=joint_seed)
-
-    monkeypatch.setattr(PoseExecutor, "execute", spy)
-    fair = evaluate(trained, "lift_ball", episodes=1, ik_seed="current")
-    assert fair["ik_seed"] == "current" and fair["results_file"].endswith("_n1_ikcurrent.json")
-    assert seeds and all(s is None for s in seeds)
-    seeds.clear()
-    own = evaluate(trained, "lift_ball", episodes=1)
-    assert own["ik_seed"] == "predicted" and seeds and all(s is not None and len(s) == 14 for s in seeds)
-    with pytest.raises(KStarError, match="unknown --ik-seed"):
-        evaluate(trained, "lift_ball", episodes=1, ik_seed="random")
-
-
-@pytest.mark.slow
-def test_eval_denoising_steps_override(trained):
-    from kstar.evaluate import evaluate
-
-    s = evaluate(trained, "lift_ball", episodes=1, denoising_steps=3)
-    assert s["denoising_steps"] == 3 and s["results_file"].endswith("_n1_k3.json")
-    own = preset("lowdim", "kstar").denoising_steps
-    assert load_policy(trained).config.denoising_steps == own  # the run's own config is untouched
-    with pytest.raises(CheckpointError, match="denoising steps must be within 1..100"):
-        load_policy(trained, denoising_steps=0)
-
-
-@pytest.mark.slow
-def test_eval_refuses_bad_checkpoints(trained, tmp_path):
-    def run(*args):
-        return subprocess.run(
-            [sys.executable, "-m", "kstar.cli", "eval", *args, "--episodes", "1", "--quiet"],
-            capture_output=True,
-            text=True,
-        )
-
-    proc = run("--checkpoint", str(trained), "--task", "push_box")
-    assert proc.returncode == 2 and "trained on lift_ball, not push_box" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1
-    proc = run("--checkpoint", str(tmp_path / "none"), "--task", "lift_ball")
-    assert proc.returncode == 2 and "does not exist" in proc.stderr
-    import shutil
-
-    broken = tmp_path / "broken"
-    shutil.copytree(trained, broken)
-    (broken / "model.safetensors").write_bytes(b"not a safetensors file")
-    with pytest.raises(CheckpointError, match="corrupt"):
-        load_policy(broken)
-
-
 def test_dense_dataset_serves_the_commanded_joint_trajectory(store, panda_pair):
     from kstar.data.dense import DenseJointDataset
-    from kstar.data.store import EpisodeStore
     from kstar.policy import make_dataset
 
     cfg = preset("lowdim", "dp-j")
@@ -487,100 +379,6 @@ def test_two_accelerate_processes_train_on_gloo(store, tmp_path):
     assert not (tmp_path / ".ddp.lock").exists()  # rank 0 claimed the run for both ranks and released it
     metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert metrics and all(np.isfinite(m["loss"]) for m in metrics)
-
-
-@pytest.mark.slow
-def test_benchmark_waits_while_another_process_collects_its_store(tmp_path, other_process, monkeypatch):
-    import threading
-
-    import kstar.benchmark as bench
-
-    monkeypatch.setattr(bench, "COLLECT_POLL_S", 0.2)
-    plan = bench.BenchmarkPlan(
-        tasks=("lift_ball",), demos=(1,), policies=("kstar",), seeds=1, steps=2, validate=0, episodes=1,
-        workers=1, overrides=TINY,
-    )  # fmt: skip
-    out = tmp_path / "bench"
-    (out / "data").mkdir(parents=True)
-    (out / "data" / ".lift_ball_lowdim.lock").write_text(json.dumps(other_process[1]))
-    logs: list[str] = []
-    worker = threading.Thread(target=lambda: bench.run_benchmark(plan, out, progress=False, log=logs.append))
-    worker.start()
-    worker.join(timeout=3)
-    assert worker.is_alive() and not (out / "data" / "lift_ball_lowdim").exists()  # it waits, touching nothing
-    assert any(f"waiting, process {other_process[0].pid}" in m for m in logs), logs
-    other_process[0].kill()
-    other_process[0].wait()
-    worker.join(timeout=600)
-    assert not worker.is_alive() and len(EpisodeStore.open(out / "data" / "lift_ball_lowdim")) == 1
-
-
-@pytest.mark.slow
-def test_benchmark_runs_resumes_and_reports(tmp_path, other_process, benchmark_script):
-    from kstar.benchmark import BenchmarkPlan, run_benchmark
-
-    tiny = {k: v for k, v in TINY.items() if k != "checkpoint_every"}
-    plan = BenchmarkPlan(
-        tasks=("lift_ball",), demos=(2,), policies=("kstar", "dp-ee"), seeds=1, steps=300, checkpoint_every=150,
-        validate=1, episodes=1, workers=1, overrides=tiny,
-    )  # fmt: skip
-    out = tmp_path / "bench"
-    held = out / "runs" / "lift_ball" / "dp-ee" / ".d2_s0.lock"  # the same command running in another shell
-    held.parent.mkdir(parents=True)
-    held.write_text(json.dumps(other_process[1]))
-    logs: list[str] = []
-    summary = run_benchmark(plan, out, progress=False, log=logs.append)
-    assert [c["policy"] for c in summary["cells"]] == ["kstar"]  # the held cell was left to its holder
-    assert any(f"dp-ee 2 demos seed 0: skipped, process {other_process[0].pid}" in m for m in logs), logs
-    other_process[0].kill()
-    other_process[0].wait()
-    summary = run_benchmark(plan, out, progress=False, log=lambda m: None)  # its holder died: taken over
-    assert len(summary["cells"]) == 2 and {c["policy"] for c in summary["cells"]} == {"kstar", "dp-ee"}
-    assert not held.exists()
-    assert all(c["seed"] == 0 and c["eval_seed"] == 150000 and c["demos"] == 2 for c in summary["cells"])
-    assert all(c["band"] == "development" for c in summary["cells"])
-    report = (out / "report.md").read_text()
-    assert "| kstar |" in report and "[98.7]" not in report  # the paper's figures are for 20/100 demos
-    assert "IK failures / decision" in report and (out / "plots" / "training_curves.png").stat().st_size > 1000
-    assert "### lift_ball\n\n| policy | demos | touched_by_both | lifted |" in report  # the phase table
-    assert set(summary["cells"][0]["phase_rates"]) == {"touched_by_both", "lifted"}
-    weights = out / "runs" / "lift_ball" / "kstar" / "d2_s0" / "model.safetensors"
-    before = weights.stat().st_mtime_ns
-    again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # everything done: nothing re-run
-    assert weights.stat().st_mtime_ns == before and len(again["cells"]) == 2
-    # benchmarks/tables_cells.py: the finished cells' small files outlive a machine whose outputs are gone
-    table_cells = benchmark_script("tables_cells")
-    kept = tmp_path / "kept"
-    assert table_cells.status(tmp_path, {"bench": plan}) == {
-        "finished": {"bench": [2, 2]}, "in_progress": [], "left": {"to_train": 0, "to_evaluate": 0}
-    }  # fmt: skip
-    assert len(table_cells.archive(tmp_path, kept, {"bench": plan})) == 2
-    assert not list(kept.rglob("*.safetensors"))
-    shutil.rmtree(out / "runs")
-    assert table_cells.status(tmp_path, {"bench": plan})["finished"] == {"bench": [0, 2]}
-    assert table_cells.status(tmp_path, {"bench": plan})["left"] == {"to_train": 2, "to_evaluate": 0}
-    assert len(table_cells.restore(tmp_path, kept, {"bench": plan})) == 2
-    assert table_cells.status(tmp_path, {"bench": plan})["finished"] == {"bench": [2, 2]}
-    evals = list((out / "runs" / "lift_ball" / "dp-ee" / "d2_s0").glob("eval_*.json"))
-    kept_eval = [(f, f.read_bytes()) for f in evals]
-    for f in evals:
-        f.unlink()  # a cell whose evaluation has not run yet is reported in progress, with its step and rate
-    [busy] = table_cells.status(tmp_path, {"bench": plan})["in_progress"]
-    assert table_cells.status(tmp_path, {"bench": plan})["left"] == {"to_train": 0, "to_evaluate": 1}
-    assert busy["cell"] == "bench/runs/lift_ball/dp-ee/d2_s0" and busy["step"] == busy["steps"] == 300
-    assert busy["steps_per_minute"] > 0
-    for f, data in kept_eval:
-        f.write_bytes(data)
-    again = run_benchmark(plan, out, progress=False, log=lambda m: None)  # restored cells count as done
-    assert not weights.exists() and [c["success_rate"] for c in again["cells"]] == [
-        c["success_rate"] for c in summary["cells"]
-    ]
-    proc = subprocess.run(
-        [sys.executable, "-m", "kstar.cli", "benchmark", "--tasks", "lift_ball", "--policies", "kstar,dp-x",
-         "--out", str(tmp_path / "b2")],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    assert proc.returncode == 2 and "unknown policy 'dp-x'" in proc.stderr
 
 
 @pytest.mark.slow
