@@ -22,6 +22,17 @@ def aloha():
 
 
 @pytest.fixture(scope="session")
+def store(tmp_path_factory):
+    """Two lowdim lift_ball demonstrations (seeds 0, 1), no cameras; shared, never written to (a test file
+    with a store of its own defines its own ``store``)."""
+    from kstar.data.collect import collect
+
+    out = tmp_path_factory.mktemp("lowdim") / "lift"
+    collect("lift_ball", 2, out, seed=0, cameras=())
+    return out
+
+
+@pytest.fixture(scope="session")
 def robot_only_store(tmp_path_factory):
     """Two robot-only lift_ball demonstrations (seeds 0, 1) with the front and left wrist RGB-D cameras at
     32 px, as a real robot records them (no object or simulator state); shared, never written to."""

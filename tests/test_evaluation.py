@@ -8,18 +8,10 @@ import sys
 
 import pytest
 
-from kstar.data.collect import collect
 from kstar.exceptions import CheckpointError, KStarError
 from kstar.policy import load_policy, preset
 from kstar.train import train
 from tiny import TINY
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pol") / "lift"
-    collect("lift_ball", 2, out, seed=0, cameras=())
-    return out
 
 
 @pytest.fixture(scope="module")

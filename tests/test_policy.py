@@ -11,7 +11,6 @@ import pytest
 import torch
 
 import kstar.train
-from kstar.data.collect import collect
 from kstar.data.dataset import KeyframeDataset
 from kstar.data.store import EpisodeStore
 from kstar.exceptions import CheckpointError, DatasetError, KStarError
@@ -19,13 +18,6 @@ from kstar.policy import load_policy, preset
 from kstar.policy.text import TextEncoder
 from kstar.train import TrainingDiverged, build_policy, train
 from tiny import TINY
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pol") / "lift"
-    collect("lift_ball", 2, out, seed=0, cameras=())
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -20,13 +20,6 @@ from tiny import TINY
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sem") / "lift"
-    collect("lift_ball", 2, out, seed=0, cameras=())
-    return out
-
-
-@pytest.fixture(scope="module")
 def text():
     return TextEncoder()
 
